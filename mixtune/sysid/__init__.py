@@ -1,0 +1,15 @@
+"""System identification with uncertainty: FIR/ARX/ARMAX/OE/BJ by PEM and kernel-based PEM."""
+
+from ._polynomial import ModelSamples, Orders, PolynomialModel, from_transfer_function
+from .base import PolynomialEstimator, sample_gaussian
+from .io import ESTIMATORS, make_estimator, read_io_csv
+from .kernels import DC, DI, KERNELS, SS, TC, Kernel, get_kernel
+from .linear import ARX, FIR, MarginalLikelihood, regressors
+from .pem import ARMAX, BJ, OE, prediction_errors
+
+__all__ = [
+    "ARMAX", "ARX", "BJ", "DC", "DI", "ESTIMATORS", "FIR", "KERNELS", "Kernel", "MarginalLikelihood",
+    "ModelSamples", "OE", "Orders", "PolynomialEstimator", "PolynomialModel", "SS", "TC",
+    "from_transfer_function", "get_kernel", "make_estimator", "prediction_errors", "read_io_csv",
+    "regressors", "sample_gaussian",
+]

@@ -1,0 +1,147 @@
+"""Kernels for regularised impulse-response estimation, Eqs. (3.40)-(3.41).
+
+Each kernel maps hyperparameters to a prior covariance ``K`` of the impulse
+response (taps ``k = 1..n``). Hyperparameters are optimised in an unconstrained
+space: ``log(lambda)``, ``logit(beta)`` and ``atanh(rho)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import expit, logit
+
+from .._validation import check_positive
+
+__all__ = ["Kernel", "TC", "DC", "DI", "SS", "get_kernel", "KERNELS"]
+
+_BETA_MIN, _BETA_MAX = 1e-6, 1.0 - 1e-9
+
+
+class Kernel:
+    """Base class: a parametric prior covariance for an impulse response."""
+
+    name = "kernel"
+    param_names: tuple[str, ...] = ("lambda", "beta")
+
+    def matrix(self, n: int, params: dict) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def validate(self, params: dict) -> dict:
+        """Check that ``params`` holds valid hyperparameters; return them as floats."""
+        missing = [p for p in self.param_names if p not in params]
+        if missing:
+            raise ValueError(f"{self.name.upper()} kernel needs hyperparameters {missing}")
+        out = {"lambda": check_positive(params["lambda"], "lambda")}
+        beta = check_positive(params["beta"], "beta")
+        if beta >= 1:
+            raise ValueError(f"`beta`={beta} must lie in (0, 1): it is the decay rate of the impulse response")
+        out["beta"] = beta
+        if "rho" in self.param_names:
+            rho = float(params["rho"])
+            if not -1 < rho < 1:
+                raise ValueError(f"`rho`={rho} must lie in (-1, 1)")
+            out["rho"] = rho
+        return out
+
+    # unconstrained <-> natural parameters
+    def to_unconstrained(self, params: dict) -> np.ndarray:
+        z = [np.log(params["lambda"]), logit(np.clip(params["beta"], _BETA_MIN, _BETA_MAX))]
+        if "rho" in self.param_names:
+            z.append(np.arctanh(np.clip(params["rho"], -0.999, 0.999)))
+        return np.array(z)
+
+    def from_unconstrained(self, z) -> dict:
+        out = {"lambda": float(np.exp(z[0])), "beta": float(np.clip(expit(z[1]), _BETA_MIN, _BETA_MAX))}
+        if "rho" in self.param_names:
+            out["rho"] = float(np.tanh(z[2]))
+        return out
+
+    def starts(self, scale: float) -> list[dict]:
+        """Initial points of the multi-start likelihood search."""
+        out = []
+        for beta in (0.5, 0.8, 0.9, 0.97):
+            p = {"lambda": scale, "beta": beta}
+            if "rho" in self.param_names:
+                for rho in (0.0, 0.6, 0.95):
+                    out.append({**p, "rho": rho})
+            else:
+                out.append(p)
+        return out
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+def _idx(n):
+    return np.arange(1, n + 1, dtype=float)
+
+
+class TC(Kernel):
+    """Tuned-correlated kernel ``K_ij = lambda * min(beta^i, beta^j)``, Eq. (3.41).
+
+    Examples
+    --------
+    >>> TC().matrix(2, {"lambda": 1.0, "beta": 0.5}).tolist()
+    [[0.5, 0.25], [0.25, 0.25]]
+    """
+
+    name = "tc"
+
+    def matrix(self, n, params):
+        k = _idx(n)
+        return params["lambda"] * params["beta"] ** np.maximum.outer(k, k)
+
+
+class DI(Kernel):
+    """Diagonal kernel ``K = lambda * diag(beta^k)``, Eq. (3.40)."""
+
+    name = "di"
+
+    def matrix(self, n, params):
+        return np.diag(params["lambda"] * params["beta"] ** _idx(n))
+
+
+class DC(Kernel):
+    """Diagonal/correlated kernel ``K_ij = lambda * beta^((i+j)/2) * rho^|i-j|``."""
+
+    name = "dc"
+    param_names = ("lambda", "beta", "rho")
+
+    def matrix(self, n, params):
+        k = _idx(n)
+        return (
+            params["lambda"]
+            * params["beta"] ** (np.add.outer(k, k) / 2.0)
+            * params["rho"] ** np.abs(np.subtract.outer(k, k))
+        )
+
+
+class SS(Kernel):
+    """Second-order stable-spline kernel
+    ``K_ij = lambda * (beta^(i+j+max(i,j))/2 - beta^(3 max(i,j))/6)``."""
+
+    name = "ss"
+
+    def matrix(self, n, params):
+        k = _idx(n)
+        b = params["beta"]
+        mx = np.maximum.outer(k, k)
+        return params["lambda"] * (b ** (np.add.outer(k, k) + mx) / 2.0 - b ** (3 * mx) / 6.0)
+
+
+KERNELS = {"tc": TC, "dc": DC, "di": DI, "ss": SS}
+
+
+def get_kernel(kernel) -> Kernel | None:
+    """Resolve a kernel given by name (``'tc'``, ``'dc'``, ``'di'``, ``'ss'``, ``None``/``'none'``)."""
+    if kernel is None or isinstance(kernel, Kernel):
+        return kernel
+    if isinstance(kernel, str):
+        key = kernel.lower()
+        if key == "none":
+            return None
+        if key in KERNELS:
+            return KERNELS[key]()
+    raise ValueError(
+        f"unknown kernel {kernel!r}; choose one of 'tc', 'dc', 'di', 'ss' or 'none' (plain least squares)"
+    )

@@ -1,0 +1,324 @@
+"""FIR and ARX estimation: least squares and kernel-based PEM, Eqs. (3.34)-(3.41).
+
+The kernel-based estimate is the posterior of the linear regression
+``Y = Phi theta + E``, ``theta ~ N(0, K(eta))``, ``E ~ N(0, sigma2 I)``, with the
+hyperparameters ``eta`` chosen by maximising the marginal likelihood
+(empirical Bayes). The likelihood uses the QR formulation of Chen & Ljung
+(2013): one QR factorisation of ``[Phi Y]`` over the data, after which each
+evaluation costs ``O(n^3)`` whatever the number of samples ``N``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import qr, solve_triangular
+from scipy.optimize import minimize
+
+from .._validation import check_io, check_order, check_positive
+from ._polynomial import Orders
+from .base import PolynomialEstimator
+from .kernels import Kernel, get_kernel
+
+__all__ = ["FIR", "ARX", "regressors", "MarginalLikelihood", "kernel_factor"]
+
+
+def regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> np.ndarray:
+    """Regression matrix of ``y(t) = -a_1 y(t-1) ... + b_0 u(t-nk) + ... + e(t)``.
+
+    Zero initial conditions (pre-windowing): samples before ``t = 0`` are 0.
+    Returns ``Phi`` of shape ``N x (na + nb)``.
+    """
+    n = u.size
+    phi = np.zeros((n, na + nb))
+    for i in range(1, min(na, n - 1) + 1):
+        phi[i:, i - 1] = -y[: n - i]
+    for j in range(nb):
+        lag = nk + j
+        if lag < n:
+            phi[lag:, na + j] = u[: n - lag] if lag > 0 else u
+    return phi
+
+
+def kernel_factor(k: np.ndarray) -> np.ndarray:
+    """A factor ``L`` with ``L L^T = K`` for a symmetric PSD ``K`` (possibly singular).
+
+    Uses the eigendecomposition, so a rank-deficient kernel (``beta`` near 1, or
+    entries ``beta^k`` that underflow) needs no jitter.
+    """
+    w, v = np.linalg.eigh(0.5 * (k + k.T))
+    return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+class MarginalLikelihood:
+    """Marginal likelihood of ``Y ~ N(0, Phi K Phi^T + sigma2 I)`` after one pass over the data.
+
+    Parameters
+    ----------
+    phi : ndarray, shape ``N x n``
+    y : ndarray, shape ``N``
+    """
+
+    def __init__(self, phi: np.ndarray, y: np.ndarray):
+        self.n_samples, self.n_params = phi.shape
+        n = self.n_params
+        r = qr(np.column_stack([phi, y]), mode="r", check_finite=False)[0]
+        rr = np.zeros((n + 1, n + 1))
+        rr[: r.shape[0]] = r[: n + 1]
+        self.r1 = rr[:n, :n]
+        self.r2 = rr[:n, n]
+        self.r3 = rr[n, n]
+        self.yty = float(y @ y)
+
+    def _solve(self, lfac: np.ndarray, sigma2: float):
+        n = self.n_params
+        m = np.zeros((2 * n, n + 1))
+        m[:n, :n] = self.r1 @ lfac
+        m[:n, n] = self.r2
+        m[n:, :n] = np.sqrt(sigma2) * np.eye(n)
+        s = qr(m, mode="r", check_finite=False)[0]
+        return s[:n, :n], s[:n, n], (s[n, n] if s.shape[0] > n else 0.0)
+
+    def neg2loglik(self, lfac: np.ndarray, sigma2: float) -> float:
+        """``-2 log p(Y | K = L L^T, sigma2)``."""
+        s1, _, s3 = self._solve(lfac, sigma2)
+        n, nn = self.n_params, self.n_samples
+        logdet = (nn - n) * np.log(sigma2) + 2.0 * np.sum(np.log(np.abs(np.diag(s1))))
+        quad = (self.r3**2 + s3**2) / sigma2
+        return float(nn * np.log(2 * np.pi) + logdet + quad)
+
+    def posterior(self, lfac: np.ndarray, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and covariance of ``theta``."""
+        s1, s2, _ = self._solve(lfac, sigma2)
+        mean = lfac @ solve_triangular(s1, s2)
+        w = solve_triangular(s1, lfac.T, trans="T")
+        return mean, sigma2 * (w.T @ w)
+
+
+class _LinearRegressionEstimator(PolynomialEstimator):
+    """FIR/ARX by (regularised) least squares."""
+
+    def _blocks(self, orders: Orders) -> list[int]:
+        """Sizes of the parameter blocks that get their own kernel."""
+        raise NotImplementedError
+
+    def _lambda_scale(self, ml: MarginalLikelihood, blocks) -> list[float]:
+        # Ridge estimate for the scale of the initial lambda of each block.
+        n = ml.n_params
+        g = ml.r1.T @ ml.r1
+        ridge = 1e-6 * (np.trace(g) / max(n, 1) + 1e-12)
+        theta = np.linalg.solve(g + ridge * np.eye(n), ml.r1.T @ ml.r2)
+        out, start = [], 0
+        for size in blocks:
+            out.append(float(max(np.mean(theta[start : start + size] ** 2), 1e-8)))
+            start += size
+        return out
+
+    def fit(self, u, y):
+        """Estimate the model from input ``u`` and output ``y``; returns ``self``."""
+        orders = self._validated_orders()
+        kernel = get_kernel(self.kernel)
+        n = orders.n_params
+        if n == 0:
+            raise ValueError("the model has no parameters; set a positive order (n or nb)")
+        u, y = check_io(u, y, min_length=2)
+        phi = regressors(u, y, orders.na, orders.nb, orders.nk)
+        if not np.any(phi):
+            raise ValueError(
+                f"all regressors are zero: the delay nk={orders.nk} is not shorter than the "
+                f"{u.size} samples, or the input is identically zero; use a smaller nk or more data"
+            )
+        nv = self.noise_variance
+        if kernel is None:
+            return self._fit_ls(orders, phi, u, y, nv)
+        return self._fit_kernel(orders, kernel, phi, u, y, nv)
+
+    def _ls_noise_variance(self, phi, y, n):
+        nn = y.size
+        if nn <= n:
+            raise ValueError(
+                f"the least-squares noise variance needs more than {n} samples (one per parameter) "
+                f"but the data have {nn}; pass noise_variance='ml' to estimate it with the "
+                "hyperparameters, give its value, or lower the orders"
+            )
+        theta, *_ = np.linalg.lstsq(phi, y, rcond=None)
+        return float(np.sum((y - phi @ theta) ** 2) / (nn - n))
+
+    def _fit_ls(self, orders, phi, u, y, nv):
+        n = orders.n_params
+        if y.size <= n:
+            raise ValueError(
+                f"{self.model_name.upper()} with {n} parameters needs more than {n} samples for least "
+                f"squares but the data have {y.size}; lower the orders or use a kernel (kernel='tc')"
+            )
+        self.kernel_name_ = "none"
+        theta, _, rank, _ = np.linalg.lstsq(phi, y, rcond=None)
+        if rank < n:
+            raise ValueError(
+                f"the regressors are rank deficient (rank {rank} < {n} parameters): the input is not "
+                "persistently exciting for these orders; use a richer input, lower orders or a kernel"
+            )
+        sigma2 = float(np.sum((y - phi @ theta) ** 2) / (y.size - n)) if nv in ("ls", "ml") else check_positive(nv, "noise_variance")
+        cov = sigma2 * np.linalg.inv(phi.T @ phi)
+        self.jitter_ = 0.0
+        return self._finish(orders, theta, cov, sigma2, u, y)
+
+    def _fit_kernel(self, orders, kernel: Kernel, phi, u, y, nv):
+        self.kernel_name_ = kernel.name
+        blocks = self._blocks(orders)
+        ml = MarginalLikelihood(phi, y)
+        joint = nv == "ml"
+        if nv == "ls":
+            sigma2 = self._ls_noise_variance(phi, y, orders.n_params)
+        elif joint:
+            sigma2 = None
+        else:
+            sigma2 = check_positive(nv, "noise_variance")
+        if sigma2 is not None and sigma2 <= 0:
+            raise ValueError("the least-squares fit is exact (zero residual); pass noise_variance explicitly")
+        n_hyp = len(kernel.param_names)
+
+        def unpack(z):
+            params, start = [], 0
+            for _ in blocks:
+                params.append(kernel.from_unconstrained(z[start : start + n_hyp]))
+                start += n_hyp
+            s2 = float(np.exp(z[start])) if joint else sigma2
+            return params, s2
+
+        def factor(params):
+            lf = np.zeros((orders.n_params, orders.n_params))
+            start = 0
+            for size, p in zip(blocks, params):
+                lf[start : start + size, start : start + size] = kernel_factor(kernel.matrix(size, p))
+                start += size
+            return lf
+
+        def objective(z):
+            params, s2 = unpack(z)
+            val = ml.neg2loglik(factor(params), s2)
+            return val if np.isfinite(val) else 1e300
+
+        scales = self._lambda_scale(ml, blocks)
+        var_y = float(np.var(y)) + 1e-12
+        fixed = self.hyperparameters
+        if fixed is not None:
+            params = [kernel.validate(fixed)] * len(blocks) if isinstance(fixed, dict) else [kernel.validate(p) for p in fixed]
+            if len(params) != len(blocks):
+                raise ValueError(f"expected {len(blocks)} hyperparameter sets (one per block), got {len(params)}")
+            z_best = np.concatenate([kernel.to_unconstrained(p) for p in params] + ([np.log([0.1 * var_y])] if joint else []))
+            if joint:
+                res = minimize(lambda s: objective(np.concatenate([z_best[:-1], s])), z_best[-1:], method="L-BFGS-B")
+                z_best = np.concatenate([z_best[:-1], res.x])
+        else:
+            z_best, f_best = None, np.inf
+            for start in kernel.starts(1.0):
+                z0 = []
+                for sc in scales:
+                    z0.append(kernel.to_unconstrained({**start, "lambda": sc}))
+                if joint:
+                    z0.append(np.log([0.1 * var_y]))
+                z0 = np.concatenate(z0)
+                bounds = []
+                for sc in scales:
+                    bounds += [(np.log(sc) - 30, np.log(sc) + 30), (-14.0, 20.0)] + ([(-4.0, 4.0)] if n_hyp == 3 else [])
+                if joint:
+                    bounds.append((np.log(var_y) - 35, np.log(var_y) + 5))
+                res = minimize(objective, z0, method="L-BFGS-B", bounds=bounds)
+                if res.fun < f_best:
+                    z_best, f_best = res.x, res.fun
+        params, s2 = unpack(z_best)
+        lf = factor(params)
+        theta, cov = ml.posterior(lf, s2)
+        lml = -0.5 * ml.neg2loglik(lf, s2)
+        if len(blocks) == 1:
+            hyper = dict(params[0])
+        else:
+            hyper = {f"{name}_{key}": val for name, p in zip(self._block_names(), params) for key, val in p.items()}
+        self.jitter_ = 0.0
+        return self._finish(orders, theta, cov, s2, u, y, hyper=hyper, lml=lml)
+
+    def _block_names(self):
+        return ["b"]
+
+
+class FIR(_LinearRegressionEstimator):
+    """Finite impulse response model ``y(t) = sum_k g_k u(t-nk-k) + e(t)``, Eq. (3.36).
+
+    Parameters
+    ----------
+    n : int
+        Number of impulse-response taps.
+    nk : int, default 1
+        Input delay (the first tap multiplies ``u(t-nk)``).
+    kernel : {'tc', 'dc', 'di', 'ss', 'none'} or Kernel or None, default 'tc'
+        Prior of the kernel-based PEM estimate; ``None``/``'none'`` gives least squares.
+    noise_variance : 'ls', 'ml' or float, default 'ls'
+        ``'ls'``: residual variance of the least-squares fit of the same order;
+        ``'ml'``: estimated jointly with the hyperparameters; a float: known value.
+    hyperparameters : dict or None
+        Fixed kernel hyperparameters (skip the marginal-likelihood search).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> u = rng.standard_normal(400)
+    >>> y = np.convolve(u, [0, 1.0, 0.5, 0.25])[:400] + 0.01 * rng.standard_normal(400)
+    >>> m = FIR(n=10, kernel="tc").fit(u, y)
+    >>> np.round(m.impulse_response(4), 1).tolist()
+    [0.0, 1.0, 0.5, 0.2]
+    """
+
+    model_name = "fir"
+
+    def __init__(self, n=50, nk=1, kernel="tc", noise_variance="ls", hyperparameters=None):
+        self.n = n
+        self.nk = nk
+        self.kernel = kernel
+        self.noise_variance = noise_variance
+        self.hyperparameters = hyperparameters
+
+    def _orders(self):
+        return Orders(nb=check_order(self.n, "n", minimum=1), nk=check_order(self.nk, "nk"))
+
+    def _blocks(self, orders):
+        return [orders.nb]
+
+
+class ARX(_LinearRegressionEstimator):
+    """ARX model ``A(q) y(t) = B(q) u(t-nk) + e(t)``, Eq. (3.34).
+
+    With a kernel, the ``A`` and ``B`` blocks get separate priors (own
+    ``lambda, beta``).
+
+    Parameters
+    ----------
+    na, nb : int
+        Orders of ``A`` (number of ``a_i``) and ``B`` (number of ``b_j``).
+    nk : int, default 1
+        Input delay.
+    kernel, noise_variance, hyperparameters
+        As for :class:`FIR`; ``hyperparameters`` may be a list ``[hyp_A, hyp_B]``.
+        ``kernel=None`` (default) is least squares.
+    """
+
+    model_name = "arx"
+
+    def __init__(self, na=2, nb=2, nk=1, kernel=None, noise_variance="ls", hyperparameters=None):
+        self.na = na
+        self.nb = nb
+        self.nk = nk
+        self.kernel = kernel
+        self.noise_variance = noise_variance
+        self.hyperparameters = hyperparameters
+
+    def _orders(self):
+        return Orders(
+            na=check_order(self.na, "na"), nb=check_order(self.nb, "nb"), nk=check_order(self.nk, "nk")
+        )
+
+    def _blocks(self, orders):
+        return [b for b in (orders.na, orders.nb) if b > 0]
+
+    def _block_names(self):
+        return [n for n, b in (("a", self.na), ("b", self.nb)) if b > 0]
