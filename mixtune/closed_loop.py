@@ -1,0 +1,165 @@
+"""The closed-loop simulation used by every part of mixtune.
+
+One loop over time, vectorised over models x thetas: the plant queries, the
+Monte Carlo cost engine (5.34)-(5.35), the exact expected cost and the
+moment checks all call :func:`simulate`.
+
+Plant convention: the measured output is ``y_t = x_t + e_t`` with
+``A(q) x_t = B(q) u_t`` (``B`` strictly proper, so ``u_t`` may use ``y_t``) and the
+policy sees the measured ``y_t``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .policies import Policy
+from .sysid._polynomial import batched_is_stable, batched_polymul
+
+__all__ = ["Trajectory", "simulate", "expected_stage_costs", "closed_loop_stable", "stability_interval"]
+
+
+@dataclass
+class Trajectory:
+    """Closed-loop signals, each of shape ``batch x thetas x L``."""
+
+    y: np.ndarray
+    u: np.ndarray
+    x: np.ndarray  # noise-free plant output
+    r: np.ndarray  # reference, shape ``L``
+
+
+def _reference(reference, L: int) -> np.ndarray:
+    r = np.asarray(reference, dtype=float)
+    if r.ndim == 0:
+        return np.full(L, float(r))
+    if r.shape != (L,):
+        raise ValueError(f"the reference has {r.size} samples but the horizon L is {L}; pass a scalar or L samples")
+    return r
+
+
+def _check_polys(num, den):
+    num = np.asarray(num, dtype=float)
+    den = np.asarray(den, dtype=float)
+    if np.any(num[..., 0] != 0):
+        raise ValueError(
+            "the plant has direct feedthrough (b_0 != 0), which makes the loop algebraic; "
+            "closed-loop simulation needs a delay of at least one sample (nk >= 1)"
+        )
+    if not np.allclose(den[..., 0], 1.0):
+        raise ValueError("the plant denominator must be monic (a_0 = 1)")
+    return num, den
+
+
+def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None) -> Trajectory:
+    """Simulate ``L`` steps of the closed loop from rest.
+
+    Parameters
+    ----------
+    num, den : array_like, shape ``batch x nb`` and ``batch x na``
+        Plant numerator ``B`` (``b_0 = 0``) and monic denominator ``A`` in ``z^-1``;
+        one row per model (or 1-D for one plant).
+    policy : Policy
+    theta : array_like, shape ``K x d``
+    L : int
+    reference : float or array of ``L``
+    noise : array_like broadcastable to ``batch x K x L``, optional
+        Output noise ``e_t`` added to the measured output.
+    """
+    num, den = _check_polys(num, den)
+    theta = policy.check_theta(theta)
+    L = int(L)
+    r = _reference(reference, L)
+    batch = np.broadcast_shapes(num.shape[:-1], den.shape[:-1])
+    shape = batch + (theta.shape[0],)
+    bn = num[..., None, :0:-1]  # b_{nb-1} .. b_1, aligned with u_{t-nb+1} .. u_{t-1}
+    ad = den[..., None, :0:-1]
+    nb, na = bn.shape[-1], ad.shape[-1]
+    e = None if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), shape + (L,))
+    x = np.zeros(shape + (L,))
+    y = np.zeros(shape + (L,))
+    u = np.zeros(shape + (L,))
+    state = policy.initial_state(shape)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for t in range(L):
+            acc = np.zeros(shape)
+            kb = min(nb, t)
+            if kb:
+                acc += np.einsum("...k,...k->...", bn[..., nb - kb :], u[..., t - kb : t])
+            ka = min(na, t)
+            if ka:
+                acc -= np.einsum("...k,...k->...", ad[..., na - ka :], x[..., t - ka : t])
+            x[..., t] = acc
+            yt = acc if e is None else acc + e[..., t]
+            y[..., t] = yt
+            u[..., t], state = policy.step(theta, yt, r[t], state)
+    return Trajectory(y=y, u=u, x=x, r=r)
+
+
+def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance: float, reference=1.0):
+    """Exact ``E[(y_t - r_t)^2]`` over white output noise for a linear policy.
+
+    The loop is linear in the reference and the noise, so ``y_t`` is the
+    noise-free response plus ``sum_k h_{t-k} e_k`` with ``h`` the closed-loop
+    response of ``y`` to a unit noise impulse: the expected cost is the squared
+    deterministic error plus ``sigma2 * sum_{j<=t} h_j^2``.
+    """
+    if not policy.linear:
+        raise ValueError(
+            f"{type(policy).__name__} is not linear, so its expected cost has no closed form; "
+            "estimate it by Monte Carlo (many noisy runs) instead"
+        )
+    det = simulate(num, den, policy, theta, L, reference)
+    imp = np.zeros(L)
+    imp[0] = 1.0
+    h = simulate(num, den, policy, theta, L, 0.0, noise=imp).y
+    with np.errstate(over="ignore", invalid="ignore"):
+        return (det.y - det.r) ** 2 + float(noise_variance) * np.cumsum(h**2, axis=-1)
+
+
+def closed_loop_stable(num, den, policy: Policy, theta) -> np.ndarray:
+    """Asymptotic stability of the closed loop (``batch x K`` booleans).
+
+    Characteristic polynomial ``A_p A_c + B_p B_c`` with ``u = B_c/A_c (r - y)``.
+    """
+    num, den = _check_polys(num, den)
+    bc, ac = policy.controller_polynomials(policy.check_theta(theta))
+    char_a = batched_polymul(den[..., None, :], ac)
+    char_b = batched_polymul(num[..., None, :], bc)
+    m = max(char_a.shape[-1], char_b.shape[-1])
+    pad = lambda p: np.concatenate([p, np.zeros(p.shape[:-1] + (m - p.shape[-1],))], axis=-1)
+    char = pad(char_a) + pad(char_b)
+    return batched_is_stable(char)
+
+
+def stability_interval(num, den, policy: Policy, lo: float = -2.0, hi: float = 2.0, n: int = 4001):
+    """Interval(s) of a scalar theta for which the closed loop is asymptotically stable.
+
+    Scans ``n`` points of ``[lo, hi]`` and refines each boundary by bisection;
+    returns a list of ``(start, end)`` tuples.
+    """
+    grid = np.linspace(lo, hi, n)
+    st = closed_loop_stable(num, den, policy, grid)
+    st = np.asarray(st).reshape(-1)
+
+    def refine(a, b, sa):
+        for _ in range(60):
+            mid = 0.5 * (a + b)
+            if bool(closed_loop_stable(num, den, policy, [mid]).reshape(-1)[0]) == sa:
+                a = mid
+            else:
+                b = mid
+        return 0.5 * (a + b)
+
+    out, start = [], (grid[0] if st[0] else None)
+    for i in range(1, n):
+        if st[i] and not st[i - 1]:
+            start = refine(grid[i], grid[i - 1], True)
+        elif st[i - 1] and not st[i]:
+            out.append((start, refine(grid[i - 1], grid[i], True)))
+            start = None
+    if start is not None:
+        out.append((start, grid[-1]))
+    return out

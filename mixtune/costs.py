@@ -1,0 +1,71 @@
+"""Stage costs and the window-averaged return, Eqs. (5.2), (5.11), (5.33)-(5.35)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+__all__ = ["quadratic_cost", "ReturnSpec"]
+
+
+def quadratic_cost(y, u, r):
+    """Stage cost ``c_t = (y_t - r_t)^2``, Eq. (5.11)."""
+    return (y - r) ** 2
+
+
+@dataclass(frozen=True)
+class ReturnSpec:
+    """How a query of ``L`` steps is turned into a return.
+
+    Every window of ``T`` steps inside the ``L`` steps counts as one trajectory
+    from another initial condition; the return is the mean over the ``L - T + 1``
+    windows of the discounted window sum, Eqs. (5.33)-(5.35).
+
+    Examples
+    --------
+    >>> spec = ReturnSpec(T=2, L=3)
+    >>> spec.weights().tolist()   # windows (c0 + c1) and (c1 + c2), averaged
+    [0.5, 1.0, 0.5]
+    """
+
+    T: int = 10
+    L: int = 50
+    discount: float = 1.0
+    cost: Callable = quadratic_cost
+
+    def __post_init__(self):
+        if int(self.T) != self.T or self.T < 1:
+            raise ValueError(f"T={self.T} must be a positive integer (the window length)")
+        if int(self.L) != self.L or self.L < self.T:
+            raise ValueError(f"L={self.L} must be an integer >= T={self.T}: a query must hold at least one window")
+        if not 0 < self.discount <= 1:
+            raise ValueError(f"discount={self.discount} must lie in (0, 1]")
+
+    @property
+    def n_windows(self) -> int:
+        return self.L - self.T + 1
+
+    def discount_weights(self) -> np.ndarray:
+        return self.discount ** np.arange(self.T)
+
+    def weights(self) -> np.ndarray:
+        """``w`` with ``return = sum_t w_t c_t`` (the window average is linear in the costs)."""
+        w = np.zeros(self.L)
+        dw = self.discount_weights()
+        for i in range(self.n_windows):
+            w[i : i + self.T] += dw
+        return w / self.n_windows
+
+    def stage_costs(self, y, u, r) -> np.ndarray:
+        return self.cost(y, u, r)
+
+    def window_sums(self, costs) -> np.ndarray:
+        """Discounted sums of every window (last axis: ``L`` -> ``L - T + 1``)."""
+        return sliding_window_view(costs, self.T, axis=-1) @ self.discount_weights()
+
+    def returns(self, costs) -> np.ndarray:
+        """Window-averaged return of cost trajectories (last axis of length ``L``)."""
+        return costs @ self.weights()

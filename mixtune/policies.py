@@ -1,0 +1,199 @@
+"""Feedback policies ``u_t = pi(phi_t, theta, y_t)``, vectorised over many ``theta``.
+
+A policy is stepped once per sample by :func:`mixtune.closed_loop.simulate`:
+``u, state = policy.step(theta, y, r, state)``, where ``y`` and ``r`` are arrays of
+the batch shape (``models x thetas``) and ``theta`` has shape ``thetas x d``.
+Linear time-invariant policies also give their transfer function from the
+error ``r - y`` to ``u`` (:meth:`Policy.controller_polynomials`), which yields
+closed-loop poles and stability margins.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+__all__ = [
+    "Policy",
+    "Proportional",
+    "SeedIntegrator",
+    "Integrator",
+    "PI",
+    "PID",
+    "CallablePolicy",
+    "POLICIES",
+    "get_policy",
+]
+
+
+class Policy:
+    """Base class. Subclasses set ``n_params``, ``param_names`` and implement ``step``."""
+
+    n_params = 1
+    param_names: tuple[str, ...] = ("theta",)
+    linear = True
+    name = "policy"
+
+    def check_theta(self, theta) -> np.ndarray:
+        """Return ``theta`` as an array ``K x d``; a scalar or 1-D array of scalars is accepted for ``d = 1``."""
+        th = np.asarray(theta, dtype=float)
+        if th.ndim == 0:
+            th = th.reshape(1, 1)
+        elif th.ndim == 1:
+            th = th.reshape(-1, 1) if self.n_params == 1 else th.reshape(1, -1)
+        if th.ndim != 2 or th.shape[1] != self.n_params:
+            raise ValueError(
+                f"{type(self).__name__} takes theta of dimension {self.n_params} "
+                f"({', '.join(self.param_names)}), got an array of shape {np.shape(theta)}"
+            )
+        if not np.all(np.isfinite(th)):
+            raise ValueError("theta contains NaN/inf; pass finite policy parameters")
+        return th
+
+    def initial_state(self, shape) -> dict:
+        return {"u": np.zeros(shape), "i": np.zeros(shape), "e": np.zeros(shape)}
+
+    def step(self, theta, y, r, state):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def controller_polynomials(self, theta):
+        """``(num, den)`` with ``u = num/den (r - y)`` (coefficients of ``z^-k``), batched over theta."""
+        raise NotImplementedError(f"{type(self).__name__} is not a linear time-invariant policy")
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+def _p(theta, k=0):
+    return theta[:, k]
+
+
+class Proportional(Policy):
+    """Proportional control ``u_t = theta (r_t - y_t)``, Eq. (5.32)."""
+
+    name = "proportional"
+
+    def step(self, theta, y, r, state):
+        return _p(theta) * (r - y), state
+
+    def controller_polynomials(self, theta):
+        th = _p(theta)
+        return th[:, None], np.ones((th.size, 1))
+
+
+class SeedIntegrator(Policy):
+    """The seed's "integrator" ``u_t = theta (u_{t-1} + r_t - y_t)``, Eq. (5.38), taken literally."""
+
+    name = "seed-integrator"
+
+    def step(self, theta, y, r, state):
+        u = _p(theta) * (state["u"] + r - y)
+        state["u"] = u
+        return u, state
+
+    def controller_polynomials(self, theta):
+        th = _p(theta)
+        return th[:, None], np.column_stack([np.ones_like(th), -th])
+
+
+class Integrator(Policy):
+    """Conventional integral control ``u_t = u_{t-1} + theta (r_t - y_t)``."""
+
+    name = "integrator"
+
+    def step(self, theta, y, r, state):
+        u = state["u"] + _p(theta) * (r - y)
+        state["u"] = u
+        return u, state
+
+    def controller_polynomials(self, theta):
+        th = _p(theta)
+        return th[:, None], np.tile([1.0, -1.0], (th.size, 1))
+
+
+class PI(Policy):
+    """PI control ``u_t = kp e_t + ki sum_{s<=t} e_s`` with ``e = r - y``, ``theta = (kp, ki)``."""
+
+    n_params = 2
+    param_names = ("kp", "ki")
+    name = "pi"
+
+    def step(self, theta, y, r, state):
+        e = r - y
+        state["i"] = state["i"] + e
+        return _p(theta, 0) * e + _p(theta, 1) * state["i"], state
+
+    def controller_polynomials(self, theta):
+        kp, ki = _p(theta, 0), _p(theta, 1)
+        return np.column_stack([kp + ki, -kp]), np.tile([1.0, -1.0], (kp.size, 1))
+
+
+class PID(Policy):
+    """PID control ``u_t = kp e_t + ki sum e + kd (e_t - e_{t-1})``, ``theta = (kp, ki, kd)``."""
+
+    n_params = 3
+    param_names = ("kp", "ki", "kd")
+    name = "pid"
+
+    def step(self, theta, y, r, state):
+        e = r - y
+        state["i"] = state["i"] + e
+        u = _p(theta, 0) * e + _p(theta, 1) * state["i"] + _p(theta, 2) * (e - state["e"])
+        state["e"] = e
+        return u, state
+
+    def controller_polynomials(self, theta):
+        kp, ki, kd = _p(theta, 0), _p(theta, 1), _p(theta, 2)
+        num = np.column_stack([kp + ki + kd, -kp - 2 * kd, kd])
+        return num, np.tile([1.0, -1.0], (kp.size, 1))
+
+
+class CallablePolicy(Policy):
+    """A user policy ``fn(theta, y, r, u_prev) -> u`` (vectorised over the batch).
+
+    ``theta`` is passed with shape ``K x d``; ``y``, ``r`` and ``u_prev`` have the batch
+    shape whose last axis runs over the ``K`` thetas.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sat = CallablePolicy(lambda th, y, r, u: np.clip(th[:, 0] * (r - y), -1, 1))
+    >>> u, _ = sat.step(np.array([[10.0]]), np.zeros(1), np.ones(1), sat.initial_state(1))
+    >>> u.tolist()
+    [1.0]
+    """
+
+    linear = False
+    name = "callable"
+
+    def __init__(self, fn: Callable, n_params: int = 1, linear: bool = False):
+        if not callable(fn):
+            raise TypeError(f"fn must be callable, got {type(fn).__name__}")
+        self.fn = fn
+        self.n_params = int(n_params)
+        self.param_names = tuple(f"theta{i}" for i in range(self.n_params))
+        self.linear = bool(linear)
+
+    def step(self, theta, y, r, state):
+        u = np.broadcast_to(np.asarray(self.fn(theta, y, r, state["u"]), dtype=float), np.shape(y)).copy()
+        state["u"] = u
+        return u, state
+
+
+POLICIES = {
+    "proportional": Proportional,
+    "seed-integrator": SeedIntegrator,
+    "integrator": Integrator,
+    "pi": PI,
+    "pid": PID,
+}
+
+
+def get_policy(policy) -> Policy:
+    """Resolve a policy given by name or instance."""
+    if isinstance(policy, Policy):
+        return policy
+    if isinstance(policy, str) and policy.lower() in POLICIES:
+        return POLICIES[policy.lower()]()
+    raise ValueError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)} or pass a Policy")
