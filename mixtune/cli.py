@@ -133,6 +133,92 @@ def identify(
     )
 
 
+reproduce_app = typer.Typer(help="Reproduce the seed's experiments (JSON + PNG).", no_args_is_help=True)
+app.add_typer(reproduce_app, name="reproduce")
+
+
+def _print_prototype_table(results: dict) -> None:
+    from rich.table import Table
+
+    j_opt = results["j_opt"]
+    console.print(
+        f"true optimum theta = {results['theta_opt']:.4f}, J_opt = {j_opt:.4f}; "
+        f"asymptotic stability interval {[tuple(round(v, 4) for v in iv) for iv in results['stability_interval']]}"
+    )
+    for dname, d in results["designs"].items():
+        table = Table(title=f"true expected cost of theta* over {results['settings']['runs']} runs, GP design '{dname}'")
+        for col in ("strategy", "N_mb", "queries", "median", "IQR", "median regret", "mean", "max"):
+            table.add_column(col, justify="right")
+        for name, s in d["summary"].items():
+            st = d["strategies"][name]
+            table.add_row(name, str(st["n_mb"]), str(st["n_queries"]), f"{s['median']:.4f}", f"{s['iqr']:.4f}",
+                          f"{s['median_regret']:.4f}", f"{s['mean']:.4g}", f"{s['max']:.4g}")
+        console.print(table)
+        cl = d["claims"]
+        spread = ", ".join(f"vs {k}: p={v:.2g}" for k, v in cl["model_free_larger_spread_p"].items())
+        beats = ", ".join(f"vs {k}: p={v:.2g}" for k, v in cl["best_mixed_beats_p"].items())
+        console.print(f"  claim 1, model-free has the larger spread (one-sided MWU on |dev|): {spread}")
+        console.print(f"  claim 2, best mixed ({cl['best_mixed']}) has lower cost (one-sided MWU): {beats}")
+
+
+@reproduce_app.command("prototype")
+@user_errors
+def reproduce_prototype(
+    runs: int = typer.Option(20, "--runs", help="Independent repetitions (the seed's figure uses many; 200 for the report)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
+    mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
+    grid_points: int = typer.Option(6, "--grid-points", help="Model-based grid points in [0, 0.5] (6 = the seed's 0:0.1:0.5)."),
+    na: int = typer.Option(10, "--na", help="ARX order of A of the identified model."),
+    nb: int = typer.Option(10, "--nb", help="ARX order of B of the identified model."),
+    mb_noise: str = typer.Option("none", "--mb-noise", help="'none' (seed) or 'exact': add the expected noise cost to model-based returns."),
+    workers: int = typer.Option(1, "--workers", help="Start a Dask LocalCluster with this many workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler (tcp://host:port)."),
+    out: Path = typer.Option(Path("out/prototype"), "--out", help="Output folder for results.json and the figures."),
+):
+    """Reproduce the prototypical example (Sec. 5.3.1): every strategy, exact true cost of theta*."""
+    from .experiments.prototype import PrototypeConfig, run_prototype
+
+    if mb_noise not in ("none", "exact"):
+        raise UserError(f"--mb-noise {mb_noise!r} must be 'none' or 'exact'")
+    if mc < 2:
+        raise UserError(f"--mc {mc} must be >= 2")
+    if workers < 1:
+        raise UserError(f"--workers {workers} must be >= 1")
+    config = PrototypeConfig(runs=runs, seed=seed, n_mc=mc, grid_points=grid_points, na=na, nb=nb, mb_noise=mb_noise)
+    results = run_prototype(config, out, workers=workers, scheduler=scheduler)
+    _print_prototype_table(results)
+    console.print(f"wall time {results['settings']['wall_time_s']:.1f} s; wrote {out / 'results.json'} and figures to {out}")
+
+
+@app.command()
+@user_errors
+def cost(
+    theta: list[float] = typer.Option(..., "--theta", help="Policy parameter(s); repeat --theta for several."),
+    plant: str = typer.Option("prototype", "--plant", help="Registered plant."),
+    policy: str = typer.Option("seed-integrator", "--policy", help="proportional, seed-integrator, integrator."),
+    T: int = typer.Option(10, "--T", help="Window length."),
+    L: int = typer.Option(50, "--L", help="Query length."),
+    sigma2: float = typer.Option(0.01, "--sigma2", help="Output-noise variance."),
+):
+    """Print the exact expected cost of each theta on a known plant (and closed-loop stability)."""
+    import numpy as np
+
+    from .closed_loop import closed_loop_stable
+    from .costs import ReturnSpec
+    from .plants import make_plant
+    from .policies import get_policy
+
+    pol = get_policy(policy)
+    if pol.n_params != 1:
+        raise UserError(f"--policy {policy} takes a vector theta; `mixtune cost` handles scalar policies only")
+    p = make_plant(plant, noise_variance=sigma2)
+    th = np.asarray(theta, dtype=float)
+    j = p.expected_return(pol, th, ReturnSpec(T=T, L=L))
+    stable = closed_loop_stable(p.b, p.a, pol, th)
+    for t, v, s in zip(th, j, stable):
+        console.print(f"theta={t:g}  J={v:.6g}  closed loop {'stable' if s else 'UNSTABLE (finite only over L steps)'}")
+
+
 def main(argv=None):  # pragma: no cover - thin entry point
     """Entry point of the ``mixtune`` script."""
     try:

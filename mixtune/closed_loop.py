@@ -74,27 +74,27 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None)
     r = _reference(reference, L)
     batch = np.broadcast_shapes(num.shape[:-1], den.shape[:-1])
     shape = batch + (theta.shape[0],)
-    bn = num[..., None, :0:-1]  # b_{nb-1} .. b_1, aligned with u_{t-nb+1} .. u_{t-1}
-    ad = den[..., None, :0:-1]
-    nb, na = bn.shape[-1], ad.shape[-1]
+    # per-lag coefficients, each broadcastable to ``batch x K``
+    bn = [num[..., j, None] for j in range(1, num.shape[-1])]
+    ad = [den[..., i, None] for i in range(1, den.shape[-1])]
     e = None if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), shape + (L,))
-    x = np.zeros(shape + (L,))
-    y = np.zeros(shape + (L,))
-    u = np.zeros(shape + (L,))
+    # time-major buffers so that each lag is one contiguous slab
+    x = np.zeros((L,) + shape)
+    y = np.zeros((L,) + shape)
+    u = np.zeros((L,) + shape)
     state = policy.initial_state(shape)
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(L):
             acc = np.zeros(shape)
-            kb = min(nb, t)
-            if kb:
-                acc += np.einsum("...k,...k->...", bn[..., nb - kb :], u[..., t - kb : t])
-            ka = min(na, t)
-            if ka:
-                acc -= np.einsum("...k,...k->...", ad[..., na - ka :], x[..., t - ka : t])
-            x[..., t] = acc
+            for j in range(1, min(len(bn), t) + 1):
+                acc += bn[j - 1] * u[t - j]
+            for i in range(1, min(len(ad), t) + 1):
+                acc -= ad[i - 1] * x[t - i]
+            x[t] = acc
             yt = acc if e is None else acc + e[..., t]
-            y[..., t] = yt
-            u[..., t], state = policy.step(theta, yt, r[t], state)
+            y[t] = yt
+            u[t], state = policy.step(theta, yt, r[t], state)
+    x, y, u = (np.moveaxis(a, 0, -1) for a in (x, y, u))
     return Trajectory(y=y, u=u, x=x, r=r)
 
 

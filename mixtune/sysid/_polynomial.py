@@ -110,21 +110,27 @@ def batched_lfilter(num: np.ndarray, den: np.ndarray, x: np.ndarray) -> np.ndarr
     return y
 
 
-def batched_is_stable(den: np.ndarray, tol: float = 0.0) -> np.ndarray:
-    """Whether every root of the monic polynomials ``den`` (``... x m``) lies in ``|z| < 1 - tol``."""
-    den = np.asarray(den, dtype=float)
-    m = den.shape[-1] - 1
-    batch = den.shape[:-1]
-    if m == 0:
-        return np.ones(batch, dtype=bool)
-    comp = np.zeros(batch + (m, m))
-    comp[..., 0, :] = -den[..., 1:] / den[..., :1]
-    if m > 1:
-        idx = np.arange(m - 1)
-        comp[..., idx + 1, idx] = 1.0
-    radius = np.abs(np.linalg.eigvals(comp)).max(axis=-1)
-    return radius < 1.0 - tol
+def batched_is_stable(den: np.ndarray) -> np.ndarray:
+    """Whether every root of the polynomials ``den`` (``... x m``, in ``z^-1``) lies in ``|z| < 1``.
 
+    Schur-Cohn test by the Levinson step-down recursion: the polynomial is
+    stable iff every reflection coefficient has modulus below one. ``O(m^2)``
+    per polynomial and vectorised over the batch (no eigenvalue problem).
+    """
+    a = np.array(den, dtype=float)
+    a = a / a[..., :1]
+    m = a.shape[-1] - 1
+    stable = np.ones(a.shape[:-1], dtype=bool)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for i in range(m, 0, -1):
+            k = a[..., i]
+            stable &= np.abs(k) < 1.0
+            if i > 1:
+                inner = a[..., 1:i]
+                a = np.concatenate(
+                    [a[..., :1], (inner - k[..., None] * inner[..., ::-1]) / (1.0 - k[..., None] ** 2)], axis=-1
+                )
+    return stable & np.all(np.isfinite(np.asarray(den, dtype=float)), axis=-1)
 
 
 class _LinearModelMixin:

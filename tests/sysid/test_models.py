@@ -92,3 +92,12 @@ def test_to_dict_has_required_fields(prototype_data):
                 "log_marginal_likelihood", "parameters", "covariance", "a", "b"):
         assert key in d
     assert len(d["impulse_response"]) == 100 and d["a"][0] == 1.0 and "c" not in d
+
+
+def test_schur_cohn_stability_matches_eigenvalues(rng):
+    from mixtune.sysid._polynomial import batched_is_stable
+
+    den = np.column_stack([np.ones(4000), 0.6 * rng.standard_normal((4000, 6))])
+    by_roots = np.array([np.abs(np.roots(d)).max() < 1 for d in den])
+    assert 0.05 < by_roots.mean() < 0.95
+    np.testing.assert_array_equal(batched_is_stable(den), by_roots)

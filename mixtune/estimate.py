@@ -1,0 +1,139 @@
+"""Cost estimates: the model-based Monte Carlo distribution (5.34)-(5.35) and the
+model-free estimate of one query (5.36)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .closed_loop import closed_loop_stable, expected_stage_costs, simulate
+from .costs import ReturnSpec
+from .policies import Policy
+from .sysid import ModelSamples
+
+__all__ = ["ModelBasedCost", "ModelFreeEstimate", "model_based_cost", "model_free_estimate"]
+
+
+@dataclass
+class ModelBasedCost:
+    """Monte Carlo distribution of the return over sampled models, per theta.
+
+    Attributes
+    ----------
+    theta : ndarray, ``K x d``
+    mean, var : ndarray, ``K``
+        Sample mean and sample variance of the returns, Eq. (5.34).
+    returns : ndarray, ``M x K``
+        Window-averaged return of each sampled model, Eq. (5.35).
+    unstable_fraction : ndarray, ``K``
+        Fraction of sampled models whose closed loop is unstable at each theta
+        (NaN for policies without a transfer function).
+    open_loop_unstable_fraction : float
+    noise : str
+        ``'none'`` (the seed's noise-free return) or ``'exact'`` (expected noise contribution added).
+    """
+
+    theta: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+    returns: np.ndarray
+    unstable_fraction: np.ndarray
+    open_loop_unstable_fraction: float
+    noise: str = "none"
+
+
+def model_based_cost(
+    samples: ModelSamples,
+    policy: Policy,
+    theta,
+    spec: ReturnSpec,
+    reference=1.0,
+    noise: str = "none",
+    noise_variance: float | None = None,
+) -> ModelBasedCost:
+    """Closed-loop return of every sampled model under every theta, Eqs. (5.34)-(5.35).
+
+    All ``M`` models and ``K`` thetas are simulated together (one loop over the
+    ``L`` time steps). With ``noise='exact'`` the expected contribution of white
+    output noise of variance ``noise_variance`` (default: the samples' noise
+    variance) is added in closed form; the policy must then be linear and the
+    cost quadratic.
+    """
+    theta = policy.check_theta(theta)
+    num, den = samples.input_polynomials()
+    if noise == "none":
+        traj = simulate(num, den, policy, theta, spec.L, reference)
+        with np.errstate(over="ignore", invalid="ignore"):
+            costs = spec.stage_costs(traj.y, traj.u, traj.r)
+    elif noise == "exact":
+        if spec.cost.__name__ != "quadratic_cost":
+            raise ValueError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
+        nv = samples.noise_variance if noise_variance is None else float(noise_variance)
+        costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference)
+    else:
+        raise ValueError(f"noise={noise!r} is not valid; use 'none' or 'exact'")
+    with np.errstate(over="ignore", invalid="ignore"):
+        returns = spec.returns(costs)
+    # Overflow of strongly unstable sampled loops: keep them, at the largest finite value.
+    big = np.finfo(float).max / 1e6
+    returns = np.where(np.isfinite(returns), np.minimum(returns, big), big)
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean = returns.mean(axis=0)
+        var = returns.var(axis=0, ddof=1) if returns.shape[0] > 1 else np.zeros(returns.shape[1])
+    if policy.linear:
+        unstable = 1.0 - closed_loop_stable(num, den, policy, theta).mean(axis=0)
+    else:
+        unstable = np.full(theta.shape[0], np.nan)
+    return ModelBasedCost(
+        theta=theta,
+        mean=mean,
+        var=var,
+        returns=returns,
+        unstable_fraction=unstable,
+        open_loop_unstable_fraction=samples.unstable_fraction,
+        noise=noise,
+    )
+
+
+@dataclass
+class ModelFreeEstimate:
+    """Estimate of the return from one query of the real plant, Eq. (5.36).
+
+    Attributes
+    ----------
+    theta : ndarray, ``d``
+    mean : float
+        Mean of the ``L - T + 1`` window sums.
+    var_seed : float
+        The seed's reliability: sample variance of the (overlapping) window sums.
+    var_mean : float
+        Variance of the mean corrected for the overlap: a Bartlett (Newey-West)
+        long-run variance of the window sums with bandwidth ``T``, divided by the
+        number of windows.
+    window_sums : ndarray
+    """
+
+    theta: np.ndarray
+    mean: float
+    var_seed: float
+    var_mean: float
+    window_sums: np.ndarray
+
+
+def model_free_estimate(costs, spec: ReturnSpec, theta=None) -> ModelFreeEstimate:
+    """Model-free estimate of the return from the stage costs of one query."""
+    costs = np.asarray(costs, dtype=float)
+    if costs.shape != (spec.L,):
+        raise ValueError(f"expected {spec.L} stage costs (one query of L steps), got shape {costs.shape}")
+    s = spec.window_sums(costs)
+    n = s.size
+    mean = float(s.mean())
+    var_seed = float(np.sum((s - mean) ** 2) / (n - 1)) if n > 1 else 0.0
+    d = s - mean
+    lrv = float(d @ d / n)
+    for k in range(1, min(spec.T, n - 1) + 1):
+        lrv += 2.0 * (1.0 - k / (spec.T + 1)) * float(d[k:] @ d[:-k] / n)
+    var_mean = max(lrv, float(d @ d / n)) / n
+    th = None if theta is None else np.atleast_1d(np.asarray(theta, dtype=float))
+    return ModelFreeEstimate(theta=th, mean=mean, var_seed=var_seed, var_mean=var_mean, window_sums=s)
