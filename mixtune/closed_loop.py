@@ -65,8 +65,9 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None)
     theta : array_like, shape ``K x d``
     L : int
     reference : float or array of ``L``
-    noise : array_like broadcastable to ``batch x K x L``, optional
-        Output noise ``e_t`` added to the measured output.
+    noise : array_like of shape ``... x L``, optional
+        Output noise ``e_t`` added to the measured output; its leading axes
+        broadcast with ``batch x K`` (e.g. ``runs x K x L`` for many noisy runs).
     """
     num, den = _check_polys(num, den)
     theta = policy.check_theta(theta)
@@ -74,6 +75,8 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None)
     r = _reference(reference, L)
     batch = np.broadcast_shapes(num.shape[:-1], den.shape[:-1])
     shape = batch + (theta.shape[0],)
+    if noise is not None:
+        shape = np.broadcast_shapes(shape, np.shape(noise)[:-1])
     # per-lag coefficients, each broadcastable to ``batch x K``
     bn = [num[..., j, None] for j in range(1, num.shape[-1])]
     ad = [den[..., i, None] for i in range(1, den.shape[-1])]

@@ -1,0 +1,90 @@
+import numpy as np
+import pytest
+
+from mixtune.closed_loop import expected_stage_costs, simulate
+from mixtune.costs import ReturnSpec
+from mixtune.estimate import model_based_cost, model_free_estimate
+from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, BudgetedPlant, BudgetExceededError, make_plant
+from mixtune.policies import SeedIntegrator
+from mixtune.sysid import ARX, ModelSamples, Orders
+
+SPEC = ReturnSpec(T=10, L=50)
+
+
+def test_return_weights_equal_window_average(rng):
+    c = rng.random(50)
+    sums = [c[i : i + 10].sum() for i in range(41)]
+    assert SPEC.returns(c) == pytest.approx(np.mean(sums))
+    spec = ReturnSpec(T=3, L=6, discount=0.5)
+    sums = [c[i] + 0.5 * c[i + 1] + 0.25 * c[i + 2] for i in range(4)]
+    assert spec.returns(c[:6]) == pytest.approx(np.mean(sums))
+    with pytest.raises(ValueError, match="at least one window"):
+        ReturnSpec(T=10, L=5)
+
+
+def test_engine_equals_per_model_simulation(prototype_data):
+    u, y = prototype_data
+    est = ARX(na=4, nb=4, kernel="tc").fit(u, y)
+    samples = est.sample(40, random_state=0)
+    theta = np.array([0.0, 0.05, 0.1, 0.3])
+    mb = model_based_cost(samples, SeedIntegrator(), theta, SPEC)
+    p = samples.polynomials
+    per_model = np.array(
+        [[SPEC.returns((simulate(p["b"][i], p["a"][i], SeedIntegrator(), [th], 50).y[0] - 1) ** 2) for th in theta] for i in range(40)]
+    )
+    np.testing.assert_allclose(mb.returns, per_model, rtol=1e-10)
+    np.testing.assert_allclose(mb.mean, per_model.mean(0), rtol=1e-10)
+    np.testing.assert_allclose(mb.var, per_model.var(0, ddof=1), rtol=1e-8)
+    assert mb.var[0] == 0.0  # theta = 0: the input is zero, every model agrees (SPEC pitfall)
+
+
+def test_engine_on_the_true_model_with_exact_noise_equals_the_expected_cost():
+    orders = Orders(na=4, nb=2, nk=3)
+    theta_true = np.r_[PROTOTYPE_A[1:], PROTOTYPE_B[3:]]
+    samples = ModelSamples(np.tile(theta_true, (3, 1)), orders, noise_variance=0.01)
+    mb = model_based_cost(samples, SeedIntegrator(), [0.1, 0.2], SPEC, noise="exact")
+    exact = make_plant("prototype").expected_return(SeedIntegrator(), [0.1, 0.2], SPEC)
+    np.testing.assert_allclose(mb.mean, exact, rtol=1e-12)
+    assert np.all(mb.unstable_fraction == 1.0)  # both thetas are outside the stability interval
+
+
+def test_model_free_variances_against_the_exact_variance(rng):
+    """Var of the window mean has a closed form for Gaussian y: Var(x'Wx) = 2 tr((W S)^2) + 4 m'WSWm."""
+    theta = 0.1
+    det = simulate(PROTOTYPE_B, PROTOTYPE_A, SeedIntegrator(), [theta], 50)
+    m = det.y[0] - 1.0
+    imp = np.r_[1.0, np.zeros(49)]
+    h = simulate(PROTOTYPE_B, PROTOTYPE_A, SeedIntegrator(), [theta], 50, 0.0, noise=imp).y[0]
+    G = np.array([[h[t - k] if t >= k else 0.0 for k in range(50)] for t in range(50)])
+    S = 0.01 * G @ G.T
+    W = np.diag(SPEC.weights())
+    exact_var = 2 * np.trace(W @ S @ W @ S) + 4 * m @ W @ S @ W @ m
+    plant = make_plant("prototype", random_state=1)
+    est = [model_free_estimate((plant.run_policy(SeedIntegrator(), theta, 50).y - 1) ** 2, SPEC, theta) for _ in range(3000)]
+    means = np.array([e.mean for e in est])
+    assert abs(means.var() / exact_var - 1) < 0.1
+    seed_var = np.mean([e.var_seed for e in est])
+    corr_var = np.mean([e.var_mean for e in est])
+    # the seed's variance is far off the variance of the mean; the corrected one is much closer
+    assert abs(np.log(corr_var / exact_var)) < abs(np.log(seed_var / exact_var))
+
+
+def test_budget_is_enforced_and_recorded():
+    oracle = BudgetedPlant(make_plant("prototype", random_state=0), n_total=200)
+    oracle.identify(np.ones(100))
+    oracle.query(SeedIntegrator(), 0.1, SPEC)
+    oracle.query(SeedIntegrator(), 0.2, SPEC)
+    with pytest.raises(BudgetExceededError, match="0 remain"):
+        oracle.query(SeedIntegrator(), 0.3, SPEC)
+    with pytest.raises(BudgetExceededError):
+        oracle.identify(np.ones(1))
+    assert oracle.used == 200 and [r.kind for r in oracle.records] == ["identification", "query", "query"]
+    assert oracle.records[2].theta.tolist() == [0.2] and oracle.records[2].cost.shape == (50,)
+
+
+def test_plant_noise_is_seeded():
+    a = make_plant("prototype", random_state=3).experiment(np.ones(20))
+    b = make_plant("prototype", random_state=3).experiment(np.ones(20))
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="unknown plant"):
+        make_plant("motor")

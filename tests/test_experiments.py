@@ -1,0 +1,66 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mixtune.experiments.prototype import PrototypeConfig, run_prototype, true_optimum
+from mixtune.strategies import Setting, collect, split_of, strategy_names
+from mixtune.plants import make_plant
+
+
+def test_splits_of_the_prototype():
+    st = Setting()
+    assert strategy_names(st) == ["model-based", "mixed-1", "mixed-2", "mixed-3", "model-free"]
+    assert [split_of(n, st) for n in strategy_names(st)] == [(200, 0), (150, 1), (100, 2), (50, 3), (0, 4)]
+    with pytest.raises(ValueError, match="do not fit"):
+        split_of("mixed-5", st)
+    with pytest.raises(ValueError, match="inside Theta"):
+        Setting(grid=np.array([0.0, 0.7]))
+
+
+def test_collect_spends_exactly_the_budget():
+    st = Setting(n_mc=20)
+    d = collect("mixed-2", make_plant("prototype", random_state=0), st, random_state=0)
+    assert d.n_mb == 100 and len(d.mf) == 2 and d.mb.returns.shape == (20, 6)
+    assert all(0 <= e.theta[0] <= 0.5 for e in d.mf)
+
+
+def test_true_optimum_matches_spec():
+    th, j = true_optimum(Setting())
+    assert abs(th - 0.131) < 0.002 and abs(j - 8.014) < 0.002
+
+
+def test_same_seed_gives_the_same_results(tmp_path):
+    cfg = PrototypeConfig(runs=2, seed=5, n_mc=30)
+    a = run_prototype(cfg, tmp_path / "a")
+    b = run_prototype(cfg, tmp_path / "b")
+    for r in (a, b):
+        r["settings"].pop("wall_time_s")
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    c = run_prototype(PrototypeConfig(runs=2, seed=6, n_mc=30), tmp_path / "c")
+    assert c["strategies"]["mixed-3"]["theta_star"] != a["strategies"]["mixed-3"]["theta_star"]
+    for name in ("fig_5_3_true_cost.png", "fig_5_4_reconstructions.png", "fig_5_5_boxplot.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 10_000
+    with pytest.raises(FileExistsError):
+        run_prototype(cfg, tmp_path / "a")
+
+
+def test_reproduce_cli_schema_and_errors(tmp_path):
+    out = tmp_path / "p"
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--runs", "2", "--mc", "20", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads((out / "results.json").read_text())
+    assert d["experiment"] == "prototype" and d["settings"]["N_tot"] == 200 and d["settings"]["runs"] == 2
+    assert set(d["strategies"]) == {"model-based", "mixed-1", "mixed-2", "mixed-3", "model-free"}
+    assert d["strategies"]["mixed-1"]["n_mb"] == 150 and len(d["strategies"]["mixed-1"]["true_cost"]) == 2
+    assert min(min(s["true_cost"]) for s in d["strategies"].values()) >= d["j_opt"] - 1e-9
+    for args, msg in ((["--workers", "0"], "--workers"), (["--mc", "1"], "--mc"), (["--mb-noise", "x"], "--mb-noise"),
+                      (["--grid-points", "1"], "grid_points")):
+        r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--out", str(tmp_path / "q"), *args],
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "mixtune", "cost", "--theta", "0.13"], capture_output=True, text=True)
+    assert r.returncode == 0 and "J=8.014" in r.stdout

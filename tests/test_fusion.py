@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from mixtune.fusion import SEED_DESIGN, FusionGP, GPDesign
+
+
+def test_recovers_the_minimum_of_a_smooth_curve():
+    th = np.linspace(0, 1, 9)
+    y = 2.0 + 5 * (th - 0.37) ** 2
+    gp = FusionGP((0, 1), GPDesign(warp="none", prior_mean="high")).fit(th, y, np.full(9, 1e-6))
+    assert abs(gp.theta_star_[0] - 0.37) < 0.01
+    m, v = gp.predict(th[:, None])
+    np.testing.assert_allclose(m, y, atol=1e-2)
+
+
+def test_per_point_noise_weights_the_points():
+    # a precise point and a very noisy contradicting one at the same theta: the mean follows the precise one
+    th = np.array([0.2, 0.2, 0.8])
+    y = np.array([1.0, 10.0, 3.0])
+    gp = FusionGP((0, 1), GPDesign(warp="none")).fit(th, y, np.array([1e-4, 1e4, 1e-4]))
+    m, _ = gp.predict([[0.2]])
+    assert abs(m[0] - 1.0) < 0.1
+
+
+def test_log_warp_avoids_the_raw_scale_ringing_of_the_prototype_grid():
+    # SPEC section 7: the raw-scale GP on the seed's grid puts theta* near 0.36, the log-scale fit does not
+    th = np.arange(0, 0.51, 0.1)
+    j = np.array([10.10, 8.247, 12.71, 277.2, 1.1e4, 3.9e5])
+    var = (0.05 * j) ** 2
+    raw = FusionGP((0, 0.5), SEED_DESIGN).fit(th, j, var)
+    log = FusionGP((0, 0.5), GPDesign(warp="log")).fit(th, j, var)
+    assert raw.theta_star_[0] > 0.3
+    assert 0.08 < log.theta_star_[0] < 0.16
+
+
+def test_model_prior_mean_is_used_away_from_data():
+    grid = np.linspace(0, 1, 11)
+    curve = 1 + 10 * (grid - 0.5) ** 2
+    gp = FusionGP((0, 1), GPDesign(warp="none", prior_mean="model")).fit([[0.1]], [1.0 + 10 * 0.16], [1e-6], prior_points=(grid, curve))
+    m, _ = gp.predict([[0.9]])
+    assert abs(m[0] - (1 + 10 * 0.16)) < 0.5  # far from the point the prior curve speaks
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="NaN"):
+        FusionGP().fit([0.1, 0.2], [1.0, np.nan], [1.0, 1.0])
+    with pytest.raises(ValueError, match="positive costs"):
+        FusionGP(design=GPDesign(warp="log")).fit([0.1, 0.2], [1.0, -1.0], [1.0, 1.0])
+    with pytest.raises(ValueError, match="same non-zero length"):
+        FusionGP().fit([0.1, 0.2], [1.0], [1.0])
+    with pytest.raises(ValueError, match="lo < hi"):
+        FusionGP(bounds=(1, 0)).fit([0.1], [1.0], [1.0])
+    with pytest.raises(ValueError, match="prior_points"):
+        FusionGP(design=GPDesign(prior_mean="model")).fit([0.1], [1.0], [1.0])
+    with pytest.raises(ValueError, match="warp"):
+        GPDesign(warp="sqrt")
