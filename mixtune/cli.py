@@ -190,6 +190,35 @@ def reproduce_prototype(
     console.print(f"wall time {results['settings']['wall_time_s']:.1f} s; wrote {out / 'results.json'} and figures to {out}")
 
 
+@reproduce_app.command("moments")
+@user_errors
+def reproduce_moments(
+    seed: int = typer.Option(0, "--seed", help="Seed of the identification data, the plant noise and the Monte Carlo."),
+    mc: int = typer.Option(10000, "--mc", help="Number of Monte Carlo runs per theta."),
+    out: Path = typer.Option(Path("out/moments"), "--out", help="Output folder for results.json and the figures."),
+):
+    """Reproduce Sec. 5.2.1: propagated moments of the return vs Monte Carlo (Figs. 5.1, 5.2)."""
+    from rich.table import Table
+
+    from .experiments.moments import MomentsConfig, run_moments
+
+    res = run_moments(MomentsConfig(seed=seed, n_mc=mc), out)
+    mom = Table(title=f"mean / variance of J: Monte Carlo ({mc} runs per theta) vs propagation")
+    for col in ("theta", "MC", "1st order (seed)", "2nd order"):
+        mom.add_column(col, justify="right")
+    for i, th in enumerate(res["theta"]):
+        mom.add_row(f"{th:g}", *(f"{res[k]['mean'][i]:.3f} / {res[k]['var'][i]:.3f}" for k in ("mc", "gaussian", "second_order")))
+    console.print(mom)
+    dist = Table(title="KS / W1 distance to the Monte Carlo distribution")
+    for col in ("theta", "Gaussian", "chi-square", "2nd-order Gaussian", "2nd-order chi-square"):
+        dist.add_column(col, justify="right")
+    for i, th in enumerate(res["theta"]):
+        dist.add_row(f"{th:g}", *(f"{res[k]['ks'][i]:.3f} / {res[k]['w1'][i]:.3f}"
+                                  for k in ("gaussian", "chi2", "second_order", "second_order_chi2")))
+    console.print(dist)
+    console.print(f"wrote {out / 'results.json'} and figures to {out}")
+
+
 @app.command()
 @user_errors
 def cost(

@@ -30,8 +30,8 @@ class GPDesign:
         posterior median of ``J``.
     prior_mean : {'high', 'model'} or float
         ``'high'``: a constant equal to the largest observed value (in the fitted
-        scale), as in the seed; ``'model'``: the model-based curve (linear
-        interpolation of the model-based points); a float: that constant
+        scale), as in the seed; ``'model'``: the model-based curve (natural
+        cubic spline through the model-based points); a float: that constant
         (in the fitted scale).
     mf_variance : {'mean', 'seed'}
         Which model-free reliability to use: the overlap-corrected variance of
@@ -157,7 +157,14 @@ class FusionGP:
             gx = np.asarray(prior_points[0], dtype=float).ravel()
             gy, _ = self._warp(np.asarray(prior_points[1], dtype=float).ravel(), np.zeros(gx.size))
             order = np.argsort(gx)
-            return lambda th: np.interp(np.asarray(th)[:, 0], gx[order], gy[order])
+            if gx.size < 3:
+                return lambda th: np.interp(np.asarray(th)[:, 0], gx[order], gy[order])
+            from scipy.interpolate import CubicSpline
+
+            # a smooth interpolant: a piecewise-linear prior would pin the minimiser to a grid node
+            spline = CubicSpline(gx[order], gy[order], bc_type="natural")
+            lo, hi = gx[order][0], gx[order][-1]
+            return lambda th: spline(np.clip(np.asarray(th)[:, 0], lo, hi))
         c = float(pm)
         return lambda th: np.full(np.shape(th)[0], c)
 
