@@ -64,3 +64,21 @@ def test_reproduce_cli_schema_and_errors(tmp_path):
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
     r = subprocess.run([sys.executable, "-m", "mixtune", "cost", "--theta", "0.13"], capture_output=True, text=True)
     assert r.returncode == 0 and "J=8.014" in r.stdout
+
+
+def test_reproduce_moments_cli(tmp_path):
+    out = tmp_path / "m"
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "moments", "--mc", "2000", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads((out / "results.json").read_text())
+    assert d["experiment"] == "moments" and d["theta"] == [-1.0, -0.5, 0.0, 1.0]
+    for key in ("gaussian", "second_order"):
+        assert len(d[key]["ks"]) == 4 and len(d[key]["w1"]) == 4
+    i0 = d["theta"].index(0.0)
+    assert d["second_order"]["mean"][i0] == pytest.approx(11.0) and d["second_order"]["var"][i0] == pytest.approx(4.2)
+    assert abs(d["mc"]["mean"][i0] - 11.0) < 0.2
+    assert (out / "fig_5_1_gaussian.png").exists() and (out / "fig_5_2_chi2.png").exists()
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "moments", "--mc", "3", "--out", str(tmp_path / "x")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "n_mc" in r.stderr and "Traceback" not in r.stderr
