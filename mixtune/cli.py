@@ -59,6 +59,18 @@ def _root(
     """mixtune: mix model-based and model-free RL to tune a controller on a budget."""
 
 
+def _fresh_dir(out: Optional[Path], default: str) -> Path:
+    """``out`` as given, or a new folder ``default``, ``default-2``, ... that does not exist yet."""
+    if out is not None:
+        return out
+    base = Path(default)
+    cand, i = base, 1
+    while cand.exists():
+        i += 1
+        cand = base.with_name(f"{base.name}-{i}")
+    return cand
+
+
 def _check_out(path: Path, force: bool) -> Path:
     if path.exists() and not force:
         raise FileExistsError(f"{path} already exists; choose another --out or pass --force to overwrite it")
@@ -173,9 +185,10 @@ def reproduce_prototype(
     mb_noise: str = typer.Option("none", "--mb-noise", help="'none' (seed) or 'exact': add the expected noise cost to model-based returns."),
     workers: int = typer.Option(1, "--workers", help="Start a Dask LocalCluster with this many workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler (tcp://host:port)."),
-    out: Path = typer.Option(Path("out/prototype"), "--out", help="Output folder for results.json and the figures."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder (must not hold results yet). Default: a new out/prototype[-N]."),
 ):
     """Reproduce the prototypical example (Sec. 5.3.1): every strategy, exact true cost of theta*."""
+    out = _fresh_dir(out, "out/prototype")
     from .experiments.prototype import PrototypeConfig, run_prototype
 
     if mb_noise not in ("none", "exact"):
@@ -195,9 +208,10 @@ def reproduce_prototype(
 def reproduce_moments(
     seed: int = typer.Option(0, "--seed", help="Seed of the identification data, the plant noise and the Monte Carlo."),
     mc: int = typer.Option(10000, "--mc", help="Number of Monte Carlo runs per theta."),
-    out: Path = typer.Option(Path("out/moments"), "--out", help="Output folder for results.json and the figures."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder (must not hold results yet). Default: a new out/moments[-N]."),
 ):
     """Reproduce Sec. 5.2.1: propagated moments of the return vs Monte Carlo (Figs. 5.1, 5.2)."""
+    out = _fresh_dir(out, "out/moments")
     from rich.table import Table
 
     from .experiments.moments import MomentsConfig, run_moments
@@ -217,6 +231,68 @@ def reproduce_moments(
                                   for k in ("gaussian", "chi2", "second_order", "second_order_chi2")))
     console.print(dist)
     console.print(f"wrote {out / 'results.json'} and figures to {out}")
+
+
+@reproduce_app.command("baselines")
+@user_errors
+def reproduce_baselines(
+    runs: int = typer.Option(20, "--runs", help="Independent repetitions."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
+    budget: int = typer.Option(200, "--budget", help="N_tot, plant samples per strategy and run."),
+    mc: int = typer.Option(1000, "--mc", help="N_MC of the mixed strategy."),
+    curve_runs: int = typer.Option(20, "--curve-runs", help="REINFORCE learning-curve runs (0 = skip)."),
+    curve_budget: int = typer.Option(2000, "--curve-budget", help="Budget of the REINFORCE learning curve."),
+    workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/baselines[-N]."),
+):
+    """PILCO, REINFORCE and BO on the plant vs the best mixed strategy, same budget (seed ch. 4)."""
+    from rich.table import Table
+
+    from .experiments.baselines import BaselinesConfig, run_baselines
+
+    for name, val, lo in (("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1), ("--curve-runs", curve_runs, 0)):
+        if val < lo:
+            raise UserError(f"{name} {val} must be >= {lo}")
+    out = _fresh_dir(out, "out/baselines")
+    res = run_baselines(BaselinesConfig(runs=runs, seed=seed, budget=budget, n_mc=mc, curve_runs=curve_runs,
+                                        curve_budget=curve_budget), out, workers=workers, scheduler=scheduler)
+    table = Table(title=f"true expected cost of theta* over {runs} runs, N_tot = {budget} (J_opt = {res['j_opt']:.4f})")
+    for col in ("strategy", "median", "IQR", "median regret", "mean", "max", "mixed-best lower (MWU p)"):
+        table.add_column(col, justify="right")
+    for name, s in res["summary"].items():
+        p = res["mixed_best_beats_p"].get(name)
+        table.add_row(name, f"{s['median']:.4f}", f"{s['iqr']:.4f}", f"{s['median_regret']:.4f}", f"{s['mean']:.4g}",
+                      f"{s['max']:.4g}", "" if p is None else f"{p:.2g}")
+    console.print(table)
+    curve = res["reinforce_learning_curve"]["median_true_cost"]
+    if curve:
+        console.print(f"REINFORCE with N_tot = {curve_budget}: median true cost of the search mean after "
+                      f"1, 10, {len(curve)} queries: {curve[0]:.3f}, {curve[min(9, len(curve) - 1)]:.3f}, {curve[-1]:.3f}")
+    console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {out / 'results.json'} and figures to {out}")
+
+
+@reproduce_app.command("pilco-pendulum")
+@user_errors
+def reproduce_pilco_pendulum(
+    seeds: int = typer.Option(5, "--seeds", help="Number of seeds."),
+    trials: int = typer.Option(10, "--trials", help="Maximum learned trials after the random one."),
+    workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/pilco-pendulum[-N]."),
+):
+    """PILCO swing-up of the pendulum (validation of the PILCO baseline): learning curves and success rate."""
+    from .experiments.baselines import run_pilco_pendulum
+
+    if workers < 1:
+        raise UserError(f"--workers {workers} must be >= 1")
+    out = _fresh_dir(out, "out/pilco-pendulum")
+    res = run_pilco_pendulum(seeds, out, trials=trials, workers=workers, scheduler=scheduler)
+    for r in res["runs"]:
+        console.print(f"seed {r['seed']}: first success at learned trial {r['first_success']}, "
+                      f"trial costs {[round(c, 1) for c in r['trial_cost']]}")
+    console.print(f"success rate {res['success_rate']:.0%} over {seeds} seeds; wall time {res['wall_time_s']:.0f} s; "
+                  f"wrote {out / 'results.json'} and {out / 'fig_pilco_pendulum.png'}")
 
 
 @app.command()

@@ -57,7 +57,7 @@ def run_sweep(fn: Callable, tasks: Sequence, *, workers: int = 1, scheduler: str
             raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r} ({exc}); check the address") from None
         cluster = None
     else:
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
     try:
         futures = {client.submit(limited_threads, fn, task, pure=False): i for i, task in enumerate(tasks)}

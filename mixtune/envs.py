@@ -1,0 +1,117 @@
+"""Gymnasium environments and the adapter that makes any Gymnasium env a mixtune plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import gymnasium as gym
+from gymnasium import spaces
+
+__all__ = ["SwingUpPendulum", "GymPlant", "pendulum_dynamics", "ENV_ID"]
+
+ENV_ID = "mixtune/PendulumSwingUp-v0"
+
+
+def pendulum_dynamics(state, u, *, length=1.0, mass=1.0, friction=0.01, g=9.82):
+    """Time derivative of ``[omega, phi]`` of a rod pendulum (``phi = 0`` hanging down)."""
+    omega, phi = state
+    domega = (u - friction * omega - mass * g * length * np.sin(phi) / 2.0) / (mass * length**2 / 3.0)
+    return np.array([domega, omega])
+
+
+class SwingUpPendulum(gym.Env):
+    """PILCO's pendulum swing-up: rod of length 1 and mass 1, friction 0.01, g = 9.82,
+    dt = 0.1, torque limit 2.5, start hanging down, goal upright (``phi = pi``).
+
+    Observation ``[omega, phi]`` (``phi`` unwrapped) plus Gaussian measurement
+    noise; reward ``-(1 - exp(-d^2 / (2 * 0.5^2)))`` with ``d`` the distance of the
+    tip to the upright position. Episodes are truncated after ``horizon`` steps.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, dt=0.1, horizon=40, u_max=2.5, obs_noise_std=0.01, init_std=0.1, substeps=10):
+        self.dt, self.horizon, self.u_max = dt, horizon, u_max
+        self.obs_noise_std, self.init_std, self.substeps = obs_noise_std, init_std, substeps
+        self.action_space = spaces.Box(-u_max, u_max, shape=(1,), dtype=np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float64)
+        self._state = np.zeros(2)
+        self._t = 0
+
+    def _obs(self):
+        return self._state + self.obs_noise_std * self.np_random.standard_normal(2)
+
+    @staticmethod
+    def tip_cost(phi, width=0.5):
+        d2 = 2.0 * (1.0 + np.cos(phi))  # |tip - upright|^2 for length 1
+        return 1.0 - np.exp(-d2 / (2 * width**2))
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._state = self.init_std * self.np_random.standard_normal(2)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        u = float(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], -self.u_max, self.u_max))
+        h = self.dt / self.substeps
+        x = self._state
+        for _ in range(self.substeps):  # RK4, zero-order hold on u
+            k1 = pendulum_dynamics(x, u)
+            k2 = pendulum_dynamics(x + h / 2 * k1, u)
+            k3 = pendulum_dynamics(x + h / 2 * k2, u)
+            k4 = pendulum_dynamics(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self._state = x
+        self._t += 1
+        reward = -self.tip_cost(x[1])
+        return self._obs(), float(reward), False, self._t >= self.horizon, {"state": x.copy()}
+
+
+gym.register(id=ENV_ID, entry_point=SwingUpPendulum)
+
+
+class GymPlant:
+    """A Gymnasium environment as a plant: ``experiment(u)`` applies an action sequence,
+    ``run_policy(fn, L)`` runs a state-feedback policy ``u = fn(obs)``.
+
+    Parameters
+    ----------
+    env : gymnasium.Env or str
+        An environment or a registered id.
+    seed : int
+        Seed of the first ``reset``; each later episode continues the env's generator.
+    """
+
+    def __init__(self, env, seed=None):
+        self.env = gym.make(env) if isinstance(env, str) else env
+        self.seed = seed
+        self._first = True
+
+    def _reset(self):
+        obs, _ = self.env.reset(seed=self.seed if self._first else None)
+        self._first = False
+        return obs
+
+    def experiment(self, u):
+        obs = self._reset()
+        observations, rewards = [obs], []
+        for a in np.asarray(u, dtype=float).reshape(len(u), -1):
+            obs, r, term, trunc, _ = self.env.step(a)
+            observations.append(obs)
+            rewards.append(r)
+            if term:
+                break
+        return np.array(observations), np.array(rewards)
+
+    def run_policy(self, fn, L: int):
+        obs = self._reset()
+        observations, actions, rewards = [obs], [], []
+        for _ in range(int(L)):
+            a = np.atleast_1d(np.asarray(fn(obs), dtype=float))
+            obs, r, term, trunc, _ = self.env.step(a)
+            observations.append(obs)
+            actions.append(a)
+            rewards.append(r)
+            if term:
+                break
+        return np.array(observations), np.array(actions), np.array(rewards)
