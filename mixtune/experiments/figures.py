@@ -72,23 +72,32 @@ def prototype_figures(results: dict, out_dir: Path) -> list[Path]:
         paths.append(out_dir / "fig_5_4_reconstructions.png")
         fig.savefig(paths[-1], dpi=120)
         plt.close(fig)
-    # Fig 5.5
+    # Fig 5.5: true cost of theta* (top) and its regret J - J_opt (bottom), per design
     designs = results["designs"]
-    fig, axes = plt.subplots(1, len(designs), figsize=(5 * len(designs), 4.5), sharey=True)
-    axes = np.atleast_1d(axes)
-    for ax, (dname, d) in zip(axes, designs.items()):
+    j_opt = results["j_opt"]
+    fig, axes = plt.subplots(2, len(designs), figsize=(5 * len(designs), 8), sharey="row", squeeze=False)
+    for col, (dname, d) in enumerate(designs.items()):
         strat = d["strategies"]
-        ax.boxplot([strat[n]["true_cost"] for n in strat], tick_labels=list(strat), showfliers=True)
-        ax.axhline(results["j_opt"], color="r", lw=1, ls="--", label=f"J_opt = {results['j_opt']:.3f}")
+        names = list(strat)
+        ax = axes[0, col]
+        ax.boxplot([strat[n]["true_cost"] for n in names], tick_labels=names, showfliers=True)
+        ax.axhline(j_opt, color="r", lw=1, ls="--", label=f"J_opt = {j_opt:.3f}")
         ax.set_yscale("log")
         ax.set_title(f"design '{dname}'")
         ax.tick_params(axis="x", rotation=30)
         ax.grid(alpha=0.3, which="both")
-    axes[0].set_ylabel("true expected cost of theta*")
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"{results['settings']['runs']} runs, N_tot={results['settings']['N_tot']}")
+        ax = axes[1, col]
+        ax.boxplot([np.maximum(np.asarray(strat[n]["true_cost"]) - j_opt, 1e-5) for n in names], tick_labels=names)
+        ax.set_yscale("log")
+        ax.tick_params(axis="x", rotation=30)
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel("true expected cost of theta*")
+    axes[1, 0].set_ylabel("regret J(theta*) - J_opt (floor 1e-5)")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"{results['settings']['runs']} runs, N_tot={results['settings']['N_tot']}, grid of "
+                 f"{len(results['settings']['grid'])} points, {results['settings']['model']}")
     fig.tight_layout()
     paths.append(out_dir / "fig_5_5_boxplot.png")
-    fig.savefig(paths[-1], dpi=120)
+    fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
