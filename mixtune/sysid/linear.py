@@ -265,8 +265,8 @@ class FIR(_LinearRegressionEstimator):
     >>> u = rng.standard_normal(400)
     >>> y = np.convolve(u, [0, 1.0, 0.5, 0.25])[:400] + 0.01 * rng.standard_normal(400)
     >>> m = FIR(n=10, kernel="tc").fit(u, y)
-    >>> np.round(m.impulse_response(4), 1).tolist()
-    [0.0, 1.0, 0.5, 0.2]
+    >>> np.round(m.impulse_response(4), 2).tolist()
+    [0.0, 1.0, 0.5, 0.25]
     """
 
     model_name = "fir"
