@@ -82,3 +82,22 @@ def test_reproduce_moments_cli(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "moments", "--mc", "3", "--out", str(tmp_path / "x")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "n_mc" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_reproduce_baselines_cli_smoke(tmp_path):
+    out = tmp_path / "b"
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "baselines", "--runs", "1", "--budget", "100", "--mc", "50",
+                        "--curve-runs", "1", "--curve-budget", "150", "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads((out / "results.json").read_text())
+    assert set(d["strategies"]) == {"pilco", "reinforce", "bo-plant", "mixed-best"}
+    assert all(len(s["true_cost"]) == 1 and s["true_cost"][0] >= d["j_opt"] - 1e-9 for s in d["strategies"].values())
+    assert len(d["reinforce_learning_curve"]["median_true_cost"]) == 3
+    assert (out / "fig_baselines_boxplot.png").exists()
+    for args, msg in ((["--budget", "40"], "allows no query"), (["--runs", "0"], "--runs")):
+        r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "baselines", "--out", str(tmp_path / "x"), *args],
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "pilco-pendulum", "--seeds", "0", "--out", str(tmp_path / "y")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--seeds" in r.stderr and "Traceback" not in r.stderr

@@ -22,7 +22,8 @@ from ..fusion import GPDesign
 from ..plants import BudgetedPlant, make_plant
 from ..strategies import Setting, choose_theta, collect
 from .prototype import seed_claims, summarise, true_optimum
-from .sweep import run_sweep
+from .figures import pyplot
+from .sweep import new_results_path, run_sweep
 
 __all__ = ["BaselinesConfig", "run_baselines", "run_pilco_pendulum"]
 
@@ -76,13 +77,10 @@ def _curve_run(task):
 
 def run_baselines(config: BaselinesConfig, out_dir: Path, *, workers: int = 1, scheduler: str | None = None) -> dict:
     out_dir = Path(out_dir)
-    path = out_dir / "results.json"
-    if path.exists():
-        raise FileExistsError(f"{path} already exists; choose another --out (results are never overwritten)")
     setting = Setting(n_total=config.budget, n_mc=config.n_mc)  # validates the budget
     if setting.max_queries < 1:
         raise ValueError(f"--budget {config.budget} allows no query of L={setting.spec.L}; use at least {setting.spec.L}")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    path = new_results_path(out_dir)
     ss_runs, ss_curve = np.random.SeedSequence(config.seed).spawn(2)
     t0 = time.perf_counter()
     runs = run_sweep(_one_run, [(config, s) for s in ss_runs.spawn(config.runs)], workers=workers,
@@ -119,10 +117,7 @@ def _mixed_vs_each(tc):
 
 
 def _figures(results, out_dir):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     strat = results["strategies"]
@@ -150,12 +145,9 @@ def _figures(results, out_dir):
 def run_pilco_pendulum(seeds: int, out_dir: Path, *, trials: int = 10, workers: int = 1, scheduler=None) -> dict:
     """PILCO swing-up over ``seeds`` seeds: learning curves (PNG) and the success rate."""
     out_dir = Path(out_dir)
-    path = out_dir / "results.json"
-    if path.exists():
-        raise FileExistsError(f"{path} already exists; choose another --out (results are never overwritten)")
     if seeds < 1 or trials < 1:
         raise ValueError("--seeds and --trials must be >= 1")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    path = new_results_path(out_dir)
     cfg = PilcoPendulumConfig(n_trials=trials)
     t0 = time.perf_counter()
     res = run_sweep(_pendulum_task, [(cfg, s) for s in range(seeds)], workers=workers, scheduler=scheduler,
@@ -165,10 +157,7 @@ def run_pilco_pendulum(seeds: int, out_dir: Path, *, trials: int = 10, workers: 
                "success_rate": float(np.mean(ever)), "final_trial_success_rate": float(np.mean([r["success"][-1] for r in res])),
                "first_success": [r["first_success"] for r in res], "runs": res, "wall_time_s": time.perf_counter() - t0}
     path.write_text(json.dumps(results, indent=1))
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for r in res:

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["prototype_figures"]
+__all__ = ["prototype_figures", "pyplot"]
 
 
-def _plt():
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -20,7 +21,7 @@ def _plt():
 
 def prototype_figures(results: dict, out_dir: Path) -> list[Path]:
     """Figs. 5.3 (true cost), 5.4 (reconstructions of one run), 5.5 (boxplot)."""
-    plt = _plt()
+    plt = pyplot()
     out_dir = Path(out_dir)
     paths = []
     # Fig 5.3

@@ -20,6 +20,8 @@ from ..moments import (
 from ..plants import make_plant
 from ..policies import Proportional
 from ..sysid import FIR
+from .figures import pyplot
+from .sweep import new_results_path
 
 __all__ = ["MomentsConfig", "run_moments"]
 
@@ -46,10 +48,7 @@ def run_moments(config: MomentsConfig, out_dir: Path) -> dict:
     if config.n_mc < 10:
         raise ValueError(f"n_mc={config.n_mc} is too small for a distribution comparison; use at least 10")
     out_dir = Path(out_dir)
-    path = out_dir / "results.json"
-    if path.exists():
-        raise FileExistsError(f"{path} already exists; choose another --out (results are never overwritten)")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    path = new_results_path(out_dir)
     ss_id, ss_plant, ss_mc = np.random.SeedSequence(config.seed).spawn(3)
     plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(ss_plant))
     u = np.random.default_rng(ss_id).standard_normal(config.n_samples)
@@ -91,10 +90,7 @@ def run_moments(config: MomentsConfig, out_dir: Path) -> dict:
 
 
 def _figures(results, samples, config, out_dir):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     for fname, kinds in (("fig_5_1_gaussian.png", ("best", "gaussian", "second_order")), ("fig_5_2_chi2.png", ("chi2", "second_order_chi2"))):
         ncol = 2 if len(config.thetas) > 2 else len(config.thetas)

@@ -20,7 +20,7 @@ from ..fusion import SEED_DESIGN, GPDesign
 from ..plants import make_plant
 from ..strategies import Setting, choose_theta, collect, strategy_names
 from ..sysid import ARX
-from .sweep import run_sweep
+from .sweep import new_results_path, run_sweep
 
 __all__ = ["PrototypeConfig", "DESIGNS", "run_prototype", "true_optimum", "summarise"]
 
@@ -148,10 +148,7 @@ def run_prototype(config: PrototypeConfig, out_dir: Path, *, workers: int = 1, s
     """Run the sweep, write ``results.json`` and the figures to ``out_dir``; return the results."""
     setting = config.setting()
     out_dir = Path(out_dir)
-    results_path = out_dir / "results.json"
-    if results_path.exists():
-        raise FileExistsError(f"{results_path} already exists; choose another --out (results are never overwritten)")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    results_path = new_results_path(out_dir)
     seqs = np.random.SeedSequence(config.seed).spawn(config.runs)
     tasks = [(config, i, s, i == 0) for i, s in enumerate(seqs)]
     t0 = time.perf_counter()
