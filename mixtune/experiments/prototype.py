@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ from scipy import optimize, stats
 from ..closed_loop import stability_interval
 from ..fusion import SEED_DESIGN, GPDesign
 from ..plants import make_plant
-from ..strategies import Setting, choose_theta, collect, strategy_names
+from ..strategies import Setting, choose_theta, collect, split_of, strategy_names
 from ..sysid import ARX
 from .sweep import new_results_path, run_sweep
 
@@ -164,16 +164,16 @@ def run_prototype(config: PrototypeConfig, out_dir: Path, *, workers: int = 1, s
     for dname in config.designs:
         strategies = {}
         for name in names:
-            n_mb = setting.n_total - (setting.max_queries if name == "model-free" else (0 if name == "model-based" else int(name.split("-")[1]))) * setting.spec.L
+            n_mb, k = split_of(name, setting)
             strategies[name] = {
                 "n_mb": int(n_mb),
-                "n_queries": int((setting.n_total - n_mb) // setting.spec.L),
+                "n_queries": int(k),
                 "theta_star": [r["theta_star"][dname][name] for r in runs],
                 "true_cost": [r["true_cost"][dname][name] for r in runs],
             }
         tc = {n: s["true_cost"] for n, s in strategies.items()}
-        by_design[dname] = {"design": vars(config.designs[dname]) if hasattr(config.designs[dname], "__dict__") else str(config.designs[dname]),
-                            "strategies": strategies, "summary": summarise(tc, j_opt), "claims": seed_claims(tc)}
+        by_design[dname] = {"design": asdict(config.designs[dname]), "strategies": strategies,
+                            "summary": summarise(tc, j_opt), "claims": seed_claims(tc)}
     results = {
         "experiment": "prototype",
         "settings": {
