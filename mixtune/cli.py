@@ -182,7 +182,7 @@ def reproduce_prototype(
     grid_points: int = typer.Option(6, "--grid-points", help="Model-based grid points in [0, 0.5] (6 = the seed's 0:0.1:0.5)."),
     na: int = typer.Option(10, "--na", help="ARX order of A of the identified model."),
     nb: int = typer.Option(10, "--nb", help="ARX order of B of the identified model."),
-    mb_noise: str = typer.Option("none", "--mb-noise", help="'none' (seed) or 'exact': add the expected noise cost to model-based returns."),
+    mb_noise: str = typer.Option("exact", "--mb-noise", help="'exact' (default, measured better): add the expected output-noise cost to model-based returns; 'none': the seed's noise-free return."),
     workers: int = typer.Option(1, "--workers", help="Start a Dask LocalCluster with this many workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler (tcp://host:port)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder (must not hold results yet). Default: a new out/prototype[-N]."),

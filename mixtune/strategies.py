@@ -35,7 +35,10 @@ class Setting:
     grid: np.ndarray = field(default_factory=lambda: np.round(np.arange(0.0, 0.51, 0.1), 10))
     n_mc: int = 1000
     estimator: PolynomialEstimator = field(default_factory=lambda: ARX(na=10, nb=10, nk=1, kernel="tc"))
-    mb_noise: str = "none"
+    #: 'exact' adds the expected cost of output noise (variance: the model's simulation
+    #: residual) to every sampled model's return; 'none' is the seed's noise-free return.
+    #: 'exact' measured better on the prototype (200 runs) and needs a linear policy.
+    mb_noise: str = "exact"
     reference: float = 1.0
     input_std: float = 1.0
 

@@ -41,7 +41,7 @@ class PrototypeConfig:
     grid_points: int = 6
     na: int = 10
     nb: int = 10
-    mb_noise: str = "none"
+    mb_noise: str = "exact"
     noise_variance: float = 0.01
     designs: dict = field(default_factory=lambda: dict(DESIGNS))
 
