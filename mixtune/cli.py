@@ -71,6 +71,13 @@ def _fresh_dir(out: Optional[Path], default: str) -> Path:
     return cand
 
 
+def _at_least(*checks: tuple[str, int, int]) -> None:
+    """Refuse each ``(option, value, minimum)`` with ``value < minimum``."""
+    for name, val, lo in checks:
+        if val < lo:
+            raise UserError(f"{name} {val} must be >= {lo}")
+
+
 def _check_out(path: Path, force: bool) -> Path:
     if path.exists() and not force:
         raise FileExistsError(f"{path} already exists; choose another --out or pass --force to overwrite it")
@@ -193,10 +200,7 @@ def reproduce_prototype(
 
     if mb_noise not in ("none", "exact"):
         raise UserError(f"--mb-noise {mb_noise!r} must be 'none' or 'exact'")
-    if mc < 2:
-        raise UserError(f"--mc {mc} must be >= 2")
-    if workers < 1:
-        raise UserError(f"--workers {workers} must be >= 1")
+    _at_least(("--mc", mc, 2), ("--workers", workers, 1))
     config = PrototypeConfig(runs=runs, seed=seed, n_mc=mc, grid_points=grid_points, na=na, nb=nb, mb_noise=mb_noise)
     results = run_prototype(config, out, workers=workers, scheduler=scheduler)
     _print_prototype_table(results)
@@ -251,9 +255,7 @@ def reproduce_baselines(
 
     from .experiments.baselines import BaselinesConfig, run_baselines
 
-    for name, val, lo in (("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1), ("--curve-runs", curve_runs, 0)):
-        if val < lo:
-            raise UserError(f"{name} {val} must be >= {lo}")
+    _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1), ("--curve-runs", curve_runs, 0))
     out = _fresh_dir(out, "out/baselines")
     res = run_baselines(BaselinesConfig(runs=runs, seed=seed, budget=budget, n_mc=mc, curve_runs=curve_runs,
                                         curve_budget=curve_budget), out, workers=workers, scheduler=scheduler)
@@ -284,8 +286,7 @@ def reproduce_pilco_pendulum(
     """PILCO swing-up of the pendulum (validation of the PILCO baseline): learning curves and success rate."""
     from .experiments.baselines import run_pilco_pendulum
 
-    if workers < 1:
-        raise UserError(f"--workers {workers} must be >= 1")
+    _at_least(("--workers", workers, 1))
     out = _fresh_dir(out, "out/pilco-pendulum")
     res = run_pilco_pendulum(seeds, out, trials=trials, workers=workers, scheduler=scheduler)
     for r in res["runs"]:
