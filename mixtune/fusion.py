@@ -134,8 +134,11 @@ class FusionGP:
             gp = SingleTaskGP(tx, ty, tv, mean_module=ZeroMean(), outcome_transform=None)
         mll = ExactMarginalLogLikelihood(gp.likelihood, gp)
         try:
-            with warnings.catch_warnings():
+            # BoTorch retries a failed fit from random draws of the priors: seed them,
+            # without touching the caller's global torch generator
+            with warnings.catch_warnings(), torch.random.fork_rng():
                 warnings.simplefilter("ignore", InputDataWarning)
+                torch.manual_seed(0)
                 fit_gpytorch_mll(mll)
         except Exception as exc:  # noqa: BLE001 - the optimiser's failure keeps the prior-based hyperparameters
             self.fit_warning_ = f"hyperparameter fit failed ({type(exc).__name__}); prior hyperparameters kept"

@@ -127,7 +127,11 @@ def gp_moment_match(gp: SEGPModel, m: torch.Tensor, s: torch.Tensor):
 
 
 def fit_dynamics(X: np.ndarray, Y: np.ndarray, max_points: int | None = None, random_state=None) -> SEGPModel:
-    """Train one SE-ARD GP per column of ``Y`` by marginal likelihood (BoTorch ``SingleTaskGP``)."""
+    """Train one SE-ARD GP per column of ``Y`` by marginal likelihood (BoTorch ``SingleTaskGP``).
+
+    ``random_state`` seeds the subsample (when ``max_points`` is exceeded) and the
+    random restarts of the hyperparameter fit, so the fit is reproducible.
+    """
     import warnings
 
     from botorch.exceptions.warnings import InputDataWarning
@@ -144,12 +148,15 @@ def fit_dynamics(X: np.ndarray, Y: np.ndarray, max_points: int | None = None, ra
         idx = np.sort(rng.choice(X.shape[0], max_points, replace=False))
         X, Y = X[idx], Y[idx]
     tx = torch.tensor(X, dtype=DT)
+    torch_seed = int(np.random.default_rng(random_state).integers(2**31))
     betas, iks, ls, sv, nv = [], [], [], [], []
     for a in range(Y.shape[1]):
         ty = torch.tensor(Y[:, a : a + 1], dtype=DT)
         covar = ScaleKernel(RBFKernel(ard_num_dims=X.shape[1]))
-        with warnings.catch_warnings():
+        # BoTorch retries a failed fit from random prior draws: seed them from random_state
+        with warnings.catch_warnings(), torch.random.fork_rng():
             warnings.simplefilter("ignore", InputDataWarning)
+            torch.manual_seed(torch_seed + a)
             gp = SingleTaskGP(tx, ty, covar_module=covar, mean_module=ZeroMean(), outcome_transform=None)
             gp.likelihood.noise_covar.raw_noise.data.fill_(-5.0)
             fit_gpytorch_mll(ExactMarginalLogLikelihood(gp.likelihood, gp), optimizer_kwargs={"options": {"maxiter": 150}})

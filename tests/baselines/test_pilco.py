@@ -125,3 +125,19 @@ def test_pilco_pendulum_smoke():
     cfg = PilcoPendulumConfig(horizon=8, n_trials=1, n_basis=4, lbfgs_iter=3, max_points=20)
     r = pilco_pendulum(cfg, seed=0)
     assert len(r["trial_cost"]) == 2 and len(r["success"]) == 1 and np.isfinite(r["predicted_cost"][0])
+
+
+def test_pilco_narx_is_reproducible_and_charges_the_budget():
+    from mixtune.baselines.pilco import PilcoNarxConfig, pilco_narx
+    from mixtune.costs import ReturnSpec
+    from mixtune.plants import BudgetedPlant, make_plant
+
+    cfg = PilcoNarxConfig(lbfgs_iter=3, n_scan=3, max_points=60)
+    out = []
+    for _ in range(2):
+        oracle = BudgetedPlant(make_plant("prototype", random_state=0), 100)
+        theta, hist = pilco_narx(oracle, ReturnSpec(), cfg=cfg, random_state=0)
+        out.append(theta)
+        assert oracle.remaining == 0 and [r.kind for r in oracle.records] == ["identification", "query"]
+        assert 0 <= theta <= 0.5 and len(hist) == 2
+    assert out[0] == out[1]
