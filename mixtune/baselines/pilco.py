@@ -273,7 +273,7 @@ def _optimize(params, objective, max_iter):
             return torch.tensor(float("inf"), dtype=DT)
         val.backward()
         if float(val.detach()) < best[0]:
-            best[0], best[1] = float(val), [p.detach().clone() for p in params]
+            best[0], best[1] = float(val.detach()), [p.detach().clone() for p in params]
         return val
 
     try:
