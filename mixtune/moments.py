@@ -28,6 +28,7 @@ from scipy import stats
 from ._validation import check_random_state
 from .closed_loop import simulate
 from .policies import Policy
+from .sysid import sample_gaussian
 
 __all__ = [
     "FIRPosterior",
@@ -163,8 +164,7 @@ def monte_carlo_returns(post: FIRPosterior, policy: Policy, theta: float, T: int
                         size: int = 10000, random_state=None) -> np.ndarray:
     """Returns of ``size`` closed-loop runs, each with a model ``h ~ N(h_hat, Sigma)`` and its own noise."""
     rng = check_random_state(random_state)
-    w, v = np.linalg.eigh(0.5 * (post.cov + post.cov.T))
-    h = post.mean + (rng.standard_normal((size, post.n)) * np.sqrt(np.clip(w, 0, None))) @ v.T
+    h = sample_gaussian(post.mean, post.cov, size, rng)
     e = np.sqrt(post.noise_variance) * rng.standard_normal((size, T))
     y, _ = _trajectories(post, policy, theta, T, h, e, reference)
     r = np.broadcast_to(np.asarray(reference, dtype=float), (T,))

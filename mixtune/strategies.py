@@ -9,7 +9,7 @@ minimiser of its posterior mean is the deployed ``theta*``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -142,6 +142,6 @@ def choose_theta(data: SplitData, setting: Setting, design: GPDesign) -> FusionG
     """Fit the fusion GP to a strategy's points; its ``theta_star_`` is the deployed theta."""
     theta, y, var = training_points(data, design)
     if design.prior_mean == "model" and data.mb is None:
-        design = GPDesign(warp=design.warp, prior_mean="high", mf_variance=design.mf_variance, var_floor=design.var_floor)
+        design = replace(design, prior_mean="high")  # model-free: no model-based curve to use
     prior = None if data.mb is None else (data.mb.theta[:, 0], data.mb.mean)
     return FusionGP(setting.bounds, design).fit(theta, y, var, prior_points=prior)

@@ -180,7 +180,6 @@ def sin_moments(m, s, idx, scale=1.0):
 
     Returns the augmented mean and covariance.
     """
-    k = len(idx)
     mi = m[idx]
     si = s[idx][:, idx]
     vi = torch.diagonal(si)
@@ -191,7 +190,7 @@ def sin_moments(m, s, idx, scale=1.0):
           - torch.exp(-(va + vb + 2 * si) / 2) * torch.cos(mi[:, None] + mi[None, :])) / 2
     cov_new = scale**2 * sq - torch.outer(em, em)
     cross = s[:, idx] * (scale * torch.exp(-vi / 2) * torch.cos(mi))[None, :]  # Cov[x, sin x_i] = Cov[x, x_i] E[cos x_i]
-    return _augment(m, s, em, cov_new, cross, k)
+    return _augment(m, s, em, cov_new, cross)
 
 
 def trig_moments(m, s, i):
@@ -205,10 +204,10 @@ def trig_moments(m, s, i):
     csc = e2 * torch.sin(2 * mi) / 2 - es * ec
     cov_new = torch.stack([torch.stack([vs, csc]), torch.stack([csc, vc])])
     cross = torch.stack([s[:, i] * ec, -s[:, i] * es], -1)
-    return _augment(m, s, torch.stack([es, ec]), cov_new, cross, 2)
+    return _augment(m, s, torch.stack([es, ec]), cov_new, cross)
 
 
-def _augment(m, s, m_new, s_new, cross, k):
+def _augment(m, s, m_new, s_new, cross):
     mm = torch.cat([m, m_new])
     top = torch.cat([s, cross], 1)
     bottom = torch.cat([cross.T, s_new], 1)
@@ -413,14 +412,15 @@ def narx_expected_costs(gp: SEGPModel, theta, L: int, ny: int, nu: int, referenc
     m = torch.zeros(d, dtype=DT)
     s = torch.zeros(d, d, dtype=DT)
     s = s.index_put((torch.tensor(0), torch.tensor(0)), gp.noise_var[0])  # y_0 = e_0
+    # u_t = w' s_t + theta r with w = theta (e_{u_{t-1}} - e_{y_t}), the same at every step
+    sel = torch.zeros(d, dtype=DT)
+    sel[ny], sel[0] = 1.0, -1.0
+    w = theta * sel
     out = []
     for t in range(L):
         out.append((m[0] - reference) ** 2 + s[0, 0])
         if t == L - 1:
             break
-        w = torch.zeros(d, dtype=DT)
-        w = w + torch.nn.functional.one_hot(torch.tensor(ny), d).to(DT) * theta
-        w = w - torch.nn.functional.one_hot(torch.tensor(0), d).to(DT) * theta
         mu_u = w @ m + theta * reference
         cov_su = s @ w
         mj = torch.cat([m, mu_u[None]])

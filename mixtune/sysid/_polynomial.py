@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from .._validation import check_signal
+from .._validation import check_io, check_signal
 
 __all__ = [
     "Orders",
@@ -171,8 +171,6 @@ class _LinearModelMixin:
 
         ``y_hat = (1 - D A / C) y + D B / (C F) u``.
         """
-        from .._validation import check_io
-
         u, y = check_io(u, y)
         p = self._polynomials()
         da = np.convolve(p["d"], p["a"])

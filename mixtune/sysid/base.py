@@ -7,22 +7,30 @@ import numpy as np
 from .._validation import check_is_fitted, check_order, check_random_state
 from ._polynomial import ModelSamples, Orders, _LinearModelMixin
 
-__all__ = ["PolynomialEstimator", "sample_gaussian"]
+__all__ = ["PolynomialEstimator", "psd_factor", "sample_gaussian"]
+
+
+def psd_factor(cov) -> np.ndarray:
+    """A factor ``L`` with ``L L^T = cov`` for a symmetric PSD matrix (possibly singular).
+
+    Uses the eigendecomposition, so a rank-deficient matrix (a kernel with ``beta``
+    near 1, entries ``beta^k`` that underflow, a degenerate posterior) needs no jitter.
+    """
+    cov = np.asarray(cov, dtype=float)
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    return v * np.sqrt(np.clip(w, 0.0, None))
 
 
 def sample_gaussian(mean, cov, size: int, random_state=None) -> np.ndarray:
     """Draw ``size`` samples of ``N(mean, cov)`` through a symmetric square root of ``cov``.
 
-    The eigendecomposition tolerates a singular (semi-definite) covariance,
-    unlike a Cholesky factor, so no jitter is needed.
+    :func:`psd_factor` tolerates a singular (semi-definite) covariance, unlike a
+    Cholesky factor, so no jitter is needed.
     """
     rng = check_random_state(random_state)
     mean = np.asarray(mean, dtype=float)
-    cov = np.asarray(cov, dtype=float)
-    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
-    root = v * np.sqrt(np.clip(w, 0.0, None))
     z = rng.standard_normal((int(size), mean.size))
-    return mean + z @ root.T
+    return mean + z @ psd_factor(cov).T
 
 
 class PolynomialEstimator(_LinearModelMixin):

@@ -16,7 +16,7 @@ from scipy.optimize import minimize
 
 from .._validation import check_io, check_order, check_positive
 from ._polynomial import Orders
-from .base import PolynomialEstimator
+from .base import PolynomialEstimator, psd_factor
 from .kernels import Kernel, get_kernel
 
 __all__ = ["FIR", "ARX", "regressors", "MarginalLikelihood", "kernel_factor"]
@@ -39,14 +39,8 @@ def regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> np.nd
     return phi
 
 
-def kernel_factor(k: np.ndarray) -> np.ndarray:
-    """A factor ``L`` with ``L L^T = K`` for a symmetric PSD ``K`` (possibly singular).
-
-    Uses the eigendecomposition, so a rank-deficient kernel (``beta`` near 1, or
-    entries ``beta^k`` that underflow) needs no jitter.
-    """
-    w, v = np.linalg.eigh(0.5 * (k + k.T))
-    return v * np.sqrt(np.clip(w, 0.0, None))
+#: ``L`` with ``L L^T = K``; the kernel may be singular (``beta`` near 1), no jitter needed.
+kernel_factor = psd_factor
 
 
 class MarginalLikelihood:
