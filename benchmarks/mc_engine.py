@@ -50,7 +50,7 @@ def main():
     rng = np.random.default_rng(0)
     plant = make_plant("prototype", random_state=0)
     u = rng.standard_normal(200)
-    est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.experiment(u))
+    est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.identify(u))
     samples = est.sample(args.mc, random_state=1)
     thetas = np.linspace(0, 0.5, args.thetas)
     spec = ReturnSpec(T=10, L=50)

@@ -4,5 +4,6 @@ model-based and model-free reinforcement learning."""
 __version__ = "0.1.0"
 
 from . import sysid  # noqa: E402
+from .study import Study  # noqa: E402
 
-__all__ = ["__version__", "sysid"]
+__all__ = ["__version__", "sysid", "Study"]

@@ -320,7 +320,7 @@ def cost(
     p = make_plant(plant, noise_variance=sigma2)
     th = np.asarray(theta, dtype=float)
     j = p.expected_return(pol, th, ReturnSpec(T=T, L=L))
-    stable = closed_loop_stable(p.b, p.a, pol, th)
+    stable = closed_loop_stable(p.num, p.den, pol, th)
     for t, v, s in zip(th, j, stable):
         console.print(f"theta={t:g}  J={v:.6g}  closed loop {'stable' if s else 'UNSTABLE (finite only over L steps)'}")
 

@@ -15,10 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import MixtuneError
 from .policies import Policy
 from .sysid._polynomial import batched_is_stable, batched_polymul
 
-__all__ = ["Trajectory", "simulate", "expected_stage_costs", "closed_loop_stable", "stability_interval"]
+__all__ = ["Trajectory", "reference_signal", "simulate", "expected_stage_costs", "closed_loop_stable", "stability_interval"]
 
 
 @dataclass
@@ -27,16 +28,18 @@ class Trajectory:
 
     y: np.ndarray
     u: np.ndarray
-    x: np.ndarray  # noise-free plant output
+    x: np.ndarray  # noise-free plant output (a stepped plant: the measured output)
     r: np.ndarray  # reference, shape ``L``
+    terminated: bool = False  # the plant ended the run early (the rest holds the last values)
 
 
-def _reference(reference, L: int) -> np.ndarray:
+def reference_signal(reference, L: int) -> np.ndarray:
+    """The reference as ``L`` samples: a scalar is a constant (step) reference."""
     r = np.asarray(reference, dtype=float)
     if r.ndim == 0:
-        return np.full(L, float(r))
-    if r.shape != (L,):
-        raise ValueError(f"the reference has {r.size} samples but the horizon L is {L}; pass a scalar or L samples")
+        r = np.full(int(L), float(r))
+    if r.shape != (L,) or not np.all(np.isfinite(r)):
+        raise MixtuneError(f"the reference has {r.size} samples but the horizon L is {L}; pass a scalar or L finite samples")
     return r
 
 
@@ -72,7 +75,7 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None)
     num, den = _check_polys(num, den)
     theta = policy.check_theta(theta)
     L = int(L)
-    r = _reference(reference, L)
+    r = reference_signal(reference, L)
     batch = np.broadcast_shapes(num.shape[:-1], den.shape[:-1])
     shape = batch + (theta.shape[0],)
     if noise is not None:

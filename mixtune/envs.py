@@ -6,6 +6,8 @@ import numpy as np
 import gymnasium as gym
 from gymnasium import spaces
 
+from .plants import SteppedPlant
+
 __all__ = ["SwingUpPendulum", "GymPlant", "pendulum_dynamics", "ENV_ID"]
 
 ENV_ID = "mixtune/PendulumSwingUp-v0"
@@ -70,48 +72,40 @@ class SwingUpPendulum(gym.Env):
 gym.register(id=ENV_ID, entry_point=SwingUpPendulum)
 
 
-class GymPlant:
-    """A Gymnasium environment as a plant: ``experiment(u)`` applies an action sequence,
-    ``run_policy(fn, L)`` runs a state-feedback policy ``u = fn(obs)``.
+class GymPlant(SteppedPlant):
+    """A Gymnasium environment as a mixtune :class:`~mixtune.plants.Plant`.
+
+    The action is the plant input ``u`` (a 1-element array); the measured output
+    ``y`` is ``output(obs)``: an index into the observation (default 0) or a
+    callable. An episode that terminates ends the run (the rest holds the last
+    values, ``Trajectory.terminated`` is set); every ``identify``/``run`` resets.
 
     Parameters
     ----------
     env : gymnasium.Env or str
         An environment or a registered id.
+    output : int or callable
     seed : int
         Seed of the first ``reset``; each later episode continues the env's generator.
     """
 
-    def __init__(self, env, seed=None):
+    def __init__(self, env, output=0, seed=None):
         self.env = gym.make(env) if isinstance(env, str) else env
+        self.output = output
         self.seed = seed
         self._first = True
+        self.observations: list = []
 
-    def _reset(self):
+    def _y(self, obs) -> float:
+        self.observations.append(np.asarray(obs, dtype=float))
+        return self.output(obs) if callable(self.output) else np.asarray(obs, dtype=float).reshape(-1)[self.output]
+
+    def reset(self) -> float:
         obs, _ = self.env.reset(seed=self.seed if self._first else None)
         self._first = False
-        return obs
+        self.observations = []
+        return self._y(obs)
 
-    def experiment(self, u):
-        obs = self._reset()
-        observations, rewards = [obs], []
-        for a in np.asarray(u, dtype=float).reshape(len(u), -1):
-            obs, r, term, trunc, _ = self.env.step(a)
-            observations.append(obs)
-            rewards.append(r)
-            if term:
-                break
-        return np.array(observations), np.array(rewards)
-
-    def run_policy(self, fn, L: int):
-        obs = self._reset()
-        observations, actions, rewards = [obs], [], []
-        for _ in range(int(L)):
-            a = np.atleast_1d(np.asarray(fn(obs), dtype=float))
-            obs, r, term, trunc, _ = self.env.step(a)
-            observations.append(obs)
-            actions.append(a)
-            rewards.append(r)
-            if term:
-                break
-        return np.array(observations), np.array(actions), np.array(rewards)
+    def step(self, u: float):
+        obs, _, term, _, _ = self.env.step(np.array([u], dtype=np.float64))
+        return None if term else self._y(obs)

@@ -1,26 +1,36 @@
 """Plants and the budgeted plant oracle.
 
-A plant answers two kinds of request: an open-loop identification experiment
-(an input sequence in, the measured output back) and a closed-loop policy query
-(a ``theta`` in, ``L`` samples of the loop back). :class:`BudgetedPlant` charges
-every sample against ``N_tot`` and records every interaction; a request that
-would overspend is refused before the plant is touched.
+Every plant implements one protocol, :class:`Plant`: an open-loop
+identification experiment ``identify(u) -> y`` and a closed-loop run
+``run(policy, theta, L, reference) -> Trajectory`` of ``L`` samples from rest.
+:class:`LTIPlant` simulates a transfer function, :class:`CallablePlant` drives a
+user's sampler ``step(u_t) -> y_{t+1}`` (an instrument driver, a simulator),
+:class:`mixtune.envs.GymPlant` a Gymnasium environment, and :class:`ManualPlant`
+asks a person (or a function) for each record. :class:`BudgetedPlant` wraps any
+of them, charges every sample against ``N_tot`` and records every interaction;
+a request is validated, then charged, then run, so a refused request costs nothing.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
 from ._validation import check_positive, check_random_state, check_signal
-from .closed_loop import Trajectory, expected_stage_costs, simulate
+from .closed_loop import Trajectory, expected_stage_costs, reference_signal, simulate
 from .costs import ReturnSpec
+from .errors import BudgetExceededError, MixtuneError
 from .policies import Policy
 from .sysid import PolynomialModel, from_transfer_function
 
 __all__ = [
+    "Plant",
     "LTIPlant",
+    "SteppedPlant",
+    "CallablePlant",
+    "ManualPlant",
     "BudgetedPlant",
     "BudgetExceededError",
     "Interaction",
@@ -35,8 +45,29 @@ PROTOTYPE_B = (0.0, 0.0, 0.0, 0.28261, 0.50666)
 PROTOTYPE_A = (1.0, -1.41833, 1.58939, -1.31608, 0.88642)
 
 
-class BudgetExceededError(ValueError):
-    """A request would spend more plant samples than the budget has left."""
+@runtime_checkable
+class Plant(Protocol):
+    """What mixtune needs of a plant.
+
+    ``identify(u)`` runs an open-loop experiment from rest and returns the
+    measured output ``y`` (1-D, ``len(u)`` samples, ``y_t`` measured before
+    ``u_t`` is applied). ``run(policy, theta, L, reference)`` runs the policy with
+    one ``theta`` for ``L`` samples from rest and returns a :class:`Trajectory`
+    of 1-D signals of length ``L``.
+    """
+
+    def identify(self, u) -> np.ndarray: ...
+
+    def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory: ...
+
+
+def _one_theta(policy: Policy, theta) -> np.ndarray:
+    theta = policy.check_theta(theta)
+    if theta.shape[0] != 1:
+        raise MixtuneError(
+            f"a plant run takes one theta, got {theta.shape[0]} of dimension {theta.shape[1]}; run them one at a time"
+        )
+    return theta
 
 
 class LTIPlant:
@@ -44,17 +75,19 @@ class LTIPlant:
 
     Parameters
     ----------
-    a, b : array_like
-        Denominator (monic) and numerator in ``z^-1``; ``b_0 = 0`` for closed-loop use.
+    num, den : array_like
+        Numerator ``B`` and monic denominator ``A`` in ``z^-1`` (the order of
+        :class:`control.TransferFunction` and :func:`mixtune.closed_loop.simulate`);
+        ``b_0 = 0`` for closed-loop use.
     noise_variance : float
         Variance of the white output noise (the controller sees the noisy output).
     random_state : int, Generator or None
         Seed of the output noise.
     """
 
-    def __init__(self, a, b, noise_variance: float = 0.0, random_state=None):
-        self.a = np.asarray(a, dtype=float)
-        self.b = np.asarray(b, dtype=float)
+    def __init__(self, num, den, noise_variance: float = 0.0, random_state=None):
+        self.num = np.asarray(num, dtype=float)
+        self.den = np.asarray(den, dtype=float)
         self.noise_variance = noise_variance
         self.random_state = random_state
         self._rng = check_random_state(random_state)
@@ -63,42 +96,165 @@ class LTIPlant:
     def from_transfer_function(cls, sys, noise_variance: float = 0.0, random_state=None) -> "LTIPlant":
         """Build the plant from a discrete-time :class:`control.TransferFunction`."""
         m = from_transfer_function(sys)
-        return cls(m.a, m.b, noise_variance, random_state)
+        return cls(m.b, m.a, noise_variance, random_state)
 
     @property
     def model(self) -> PolynomialModel:
-        return PolynomialModel(a=self.a, b=self.b, noise_variance=self.noise_variance)
+        return PolynomialModel(a=self.den, b=self.num, noise_variance=self.noise_variance)
 
     def _noise(self, shape) -> np.ndarray:
         if self.noise_variance == 0:
             return np.zeros(shape)
         return np.sqrt(self.noise_variance) * self._rng.standard_normal(shape)
 
-    def experiment(self, u) -> np.ndarray:
+    def identify(self, u) -> np.ndarray:
         """Open-loop run from rest: returns the measured output for input ``u``."""
         u = check_signal(u, "u")
         return self.model.simulate(u) + self._noise(u.shape)
 
-    def run_policy(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
+    def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
         """Closed-loop run of ``L`` steps from rest with one ``theta`` (noisy measured output)."""
-        theta = policy.check_theta(theta)
-        if theta.shape[0] != 1:
-            raise ValueError("a plant query runs one theta at a time")
-        traj = simulate(self.b, self.a, policy, theta, L, reference, noise=self._noise((1, L)))
+        theta = _one_theta(policy, theta)
+        r = reference_signal(reference, L)
+        traj = simulate(self.num, self.den, policy, theta, L, r, noise=self._noise((1, L)))
         return Trajectory(y=traj.y[0], u=traj.u[0], x=traj.x[0], r=traj.r)
 
     def expected_return(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
         """Exact expected window-averaged return of each theta (expectation over the noise)."""
         if spec.cost.__name__ != "quadratic_cost":
             raise ValueError("the exact expected cost is available for the quadratic cost (y - r)^2 only")
-        c = expected_stage_costs(self.b, self.a, policy, theta, spec.L, self.noise_variance, reference)
+        c = expected_stage_costs(self.num, self.den, policy, theta, spec.L, self.noise_variance, reference)
         return spec.returns(c)
 
     def __repr__(self) -> str:
-        return f"LTIPlant(a={self.a.tolist()}, b={self.b.tolist()}, noise_variance={self.noise_variance})"
+        return f"LTIPlant(num={self.num.tolist()}, den={self.den.tolist()}, noise_variance={self.noise_variance})"
 
 
-@dataclass
+class SteppedPlant:
+    """A plant driven one sample at a time: subclasses give ``reset() -> y_0`` and
+    ``step(u_t) -> y_{t+1}``; identification and closed-loop runs are built on them.
+
+    ``step`` may return ``None`` to say the run ended early (a fall, a trip of a
+    safety switch); the rest of the run then holds the last output and input,
+    and :attr:`Trajectory.terminated` is set.
+    """
+
+    def reset(self) -> float:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def step(self, u: float):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _measure(self, value) -> float:
+        y = float(np.asarray(value, dtype=float).reshape(-1)[0])
+        if not np.isfinite(y):
+            raise MixtuneError(f"{type(self).__name__} returned a non-finite output {y}; check the plant or its sensor")
+        return y
+
+    def identify(self, u) -> np.ndarray:
+        u = check_signal(u, "u")
+        y = np.empty(u.size)
+        y[0] = self._measure(self.reset())
+        for t in range(1, u.size):
+            nxt = self.step(float(u[t - 1]))
+            if nxt is None:
+                y[t:] = y[t - 1]
+                break
+            y[t] = self._measure(nxt)
+        return y
+
+    def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
+        theta = _one_theta(policy, theta)
+        L = int(L)
+        r = reference_signal(reference, L)
+        y, u = np.zeros(L), np.zeros(L)
+        state = policy.initial_state((1,))
+        yt, terminated = self._measure(self.reset()), False
+        for t in range(L):
+            y[t] = yt
+            if terminated:
+                u[t] = u[t - 1]
+                continue
+            ut, state = policy.step(theta, np.array([yt]), r[t], state)
+            u[t] = float(ut[0])
+            if t < L - 1:
+                nxt = self.step(u[t])
+                terminated = nxt is None
+                yt = yt if terminated else self._measure(nxt)
+        return Trajectory(y=y, u=u, x=y.copy(), r=r, terminated=terminated)
+
+
+class CallablePlant(SteppedPlant):
+    """A user's sampler as a plant: ``step(u_t) -> y_{t+1}`` and ``reset() -> y_0``.
+
+    Examples
+    --------
+    >>> state = {"x": 0.0}
+    >>> def reset():
+    ...     state["x"] = 0.0
+    ...     return 0.0
+    >>> def step(u):                      # y_{t+1} = 0.5 y_t + u_t
+    ...     state["x"] = 0.5 * state["x"] + u
+    ...     return state["x"]
+    >>> CallablePlant(step, reset).identify([1.0, 0.0, 0.0]).tolist()
+    [0.0, 1.0, 0.5]
+    """
+
+    def __init__(self, step: Callable, reset: Callable | None = None):
+        if not callable(step) or (reset is not None and not callable(reset)):
+            raise TypeError("CallablePlant needs callables step(u) -> y and reset() -> y0")
+        self._step, self._reset = step, reset
+
+    def reset(self) -> float:
+        return 0.0 if self._reset is None else self._reset()
+
+    def step(self, u: float):
+        return self._step(u)
+
+
+class ManualPlant:
+    """A plant whose records come from outside: a person in the lab, a data logger.
+
+    ``answer(request) -> (u, y)`` is called with a dict describing the
+    experiment (``kind``, ``n_samples``, ``u`` or ``theta`` and ``reference``) and
+    returns the applied input and the measured output. The default asks on the
+    terminal for the path of a CSV file with columns ``u, y``.
+    """
+
+    def __init__(self, answer: Callable | None = None):
+        self.answer = answer
+
+    def _ask(self, request: dict):
+        if self.answer is not None:
+            return self.answer(request)
+        from .sysid import read_io_csv
+
+        shown = {k: (np.round(v, 6).tolist() if isinstance(v, np.ndarray) else v) for k, v in request.items()}
+        path = input(f"run this experiment on the plant, then give the CSV (u,y) path:\n{shown}\n> ")
+        return read_io_csv(path.strip())
+
+    def _checked(self, request, n):
+        u, y = self._ask(request)
+        u, y = check_signal(u, "u"), check_signal(y, "y")
+        if u.size != n or y.size != n:
+            raise MixtuneError(f"the record has {u.size} inputs and {y.size} outputs; the experiment asked for {n} of each")
+        return u, y
+
+    def identify(self, u) -> np.ndarray:
+        u = check_signal(u, "u")
+        got, y = self._checked({"kind": "identify", "n_samples": u.size, "u": u}, u.size)
+        if not np.allclose(got, u, rtol=1e-6, atol=1e-9):
+            raise MixtuneError("the recorded input differs from the identification input that was asked; apply that input")
+        return y
+
+    def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
+        theta = _one_theta(policy, theta)
+        r = reference_signal(reference, L)
+        u, y = self._checked({"kind": "query", "n_samples": int(L), "theta": theta[0], "reference": r}, int(L))
+        return Trajectory(y=y, u=u, x=y.copy(), r=r)
+
+
+@dataclass(frozen=True)
 class Interaction:
     """One recorded interaction with the plant."""
 
@@ -110,9 +266,12 @@ class Interaction:
     samples: int = 0
 
 
-@dataclass
 class BudgetedPlant:
-    """A plant behind an oracle that charges every sample against ``n_total``.
+    """Any :class:`Plant` behind an oracle that charges every sample against ``n_total``.
+
+    The ledger is append-only: ``used`` is the sum of the recorded
+    interactions and cannot be set. A request is validated before it is
+    charged and charged before the plant is touched.
 
     Examples
     --------
@@ -124,50 +283,68 @@ class BudgetedPlant:
     >>> oracle.query(SeedIntegrator(), 0.1, ReturnSpec(L=50))
     Traceback (most recent call last):
     ...
-    mixtune.plants.BudgetExceededError: a query of 50 samples exceeds the budget: 60 of 100 samples are spent, 40 remain; raise n_total or plan fewer/shorter experiments
+    mixtune.errors.BudgetExceededError: a query of 50 samples exceeds the budget: 60 of 100 samples are spent, 40 remain; raise the budget (n_tot) or plan fewer/shorter experiments
     """
 
-    plant: LTIPlant
-    n_total: int
-    records: list = field(default_factory=list)
-    used: int = 0
+    def __init__(self, plant: Plant, n_total):
+        try:
+            n = float(n_total)
+        except (TypeError, ValueError):
+            raise MixtuneError(f"the budget n_tot={n_total!r} must be a whole number of plant samples") from None
+        if not np.isfinite(n) or n < 0 or n != int(n):
+            raise MixtuneError(f"the budget n_tot={n_total!r} must be a non-negative whole number of plant samples")
+        if not isinstance(plant, Plant):
+            raise TypeError(f"{type(plant).__name__} is not a Plant: it needs identify(u) and run(policy, theta, L, reference)")
+        self.plant = plant
+        self.n_total = int(n)
+        self._records: list[Interaction] = []
 
-    def __post_init__(self):
-        if int(self.n_total) != self.n_total or self.n_total < 0:
-            raise ValueError(f"n_total={self.n_total} must be a non-negative integer number of samples")
+    @property
+    def records(self) -> tuple[Interaction, ...]:
+        return tuple(self._records)
+
+    @property
+    def used(self) -> int:
+        return sum(r.samples for r in self._records)
 
     @property
     def remaining(self) -> int:
-        return int(self.n_total - self.used)
+        return self.n_total - self.used
 
-    def _charge(self, n: int, what: str):
+    def _check_affordable(self, n: int, what: str):
         if n > self.remaining:
             raise BudgetExceededError(
                 f"{what} of {n} samples exceeds the budget: {self.used} of {self.n_total} samples are "
-                f"spent, {self.remaining} remain; raise n_total or plan fewer/shorter experiments"
+                f"spent, {self.remaining} remain; raise the budget (n_tot) or plan fewer/shorter experiments"
             )
-        self.used += n
 
     def identify(self, u) -> np.ndarray:
         """Run an identification experiment (costs ``len(u)``); returns the measured output."""
         u = check_signal(u, "u")
-        self._charge(u.size, "an identification experiment")
-        y = self.plant.experiment(u)
-        self.records.append(Interaction("identification", u.copy(), y.copy(), samples=u.size))
+        self._check_affordable(u.size, "an identification experiment")
+        y = np.asarray(self.plant.identify(u), dtype=float)
+        self._records.append(Interaction("identification", u.copy(), y.copy(), samples=u.size))
         return y
+
+    def run(self, policy: Policy, theta, L: int, reference=1.0, spec: ReturnSpec | None = None) -> Trajectory:
+        """Run the policy for ``L`` steps (costs ``L``); returns the trajectory."""
+        theta = _one_theta(policy, theta)
+        L = int(L)
+        r = reference_signal(reference, L)
+        self._check_affordable(L, "a query")
+        traj = self.plant.run(policy, theta, L, r)
+        costs = None if spec is None else spec.stage_costs(traj.y, traj.u, traj.r)
+        self._records.append(Interaction("query", traj.u.copy(), traj.y.copy(), theta[0].copy(), costs, L))
+        return traj
 
     def query(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
         """Run the policy for ``spec.L`` steps (costs ``L``); returns the stage costs."""
-        theta = policy.check_theta(theta)
-        self._charge(spec.L, "a query")
-        traj = self.plant.run_policy(policy, theta, spec.L, reference)
-        costs = spec.stage_costs(traj.y, traj.u, traj.r)
-        self.records.append(Interaction("query", traj.u.copy(), traj.y.copy(), theta[0].copy(), costs.copy(), spec.L))
-        return costs
+        self.run(policy, theta, spec.L, reference, spec=spec)
+        return self._records[-1].cost
 
 
 def _prototype(noise_variance=0.01, random_state=None):
-    return LTIPlant(PROTOTYPE_A, PROTOTYPE_B, noise_variance, random_state)
+    return LTIPlant(PROTOTYPE_B, PROTOTYPE_A, noise_variance, random_state)
 
 
 #: Registry of built-in plants: name -> factory(noise_variance=..., random_state=...).
@@ -177,7 +354,10 @@ PLANTS = {"prototype": _prototype}
 def make_plant(name: str, **kwargs) -> LTIPlant:
     """Build a registered plant (``'prototype'`` is plant (5.37) with ``sigma2 = 0.01``)."""
     if name not in PLANTS:
-        raise ValueError(f"unknown plant {name!r}; registered plants: {', '.join(PLANTS)}")
+        raise MixtuneError(f"unknown plant {name!r}; registered plants: {', '.join(PLANTS)}")
+    unknown = sorted(set(kwargs) - {"noise_variance", "random_state"})
+    if unknown:
+        raise MixtuneError(f"plant {name!r} takes noise_variance and random_state, not {', '.join(unknown)}")
     if "noise_variance" in kwargs and kwargs["noise_variance"] is not None:
         if float(kwargs["noise_variance"]) != 0:
             check_positive(kwargs["noise_variance"], "noise_variance")

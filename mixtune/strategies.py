@@ -1,10 +1,16 @@
-"""The strategies of Sec. 5.3.1: model-based, mixed-k and model-free.
+"""Sequential strategies: one interface for every way of spending the budget.
 
-A strategy spends a budget ``N_tot`` as ``N_mb + k L``: an identification
-experiment of ``N_mb`` white-noise samples, then ``k`` queries at thetas drawn
-uniformly in ``Theta``. The data are turned into model-based points (Monte Carlo
-over sampled models on a grid) and model-free points, fused by one GP, and the
-minimiser of its posterior mean is the deployed ``theta*``.
+A strategy looks at the history of a study (the experiments told so far) and
+proposes the next experiment -- an identification input of ``N`` samples or a
+``theta`` to run in closed loop for ``L`` samples -- or ``None`` when it has
+spent what it planned. Its recommendation ``theta*`` is computed from the same
+history. A strategy keeps no state of its own (only a cache of fits), and every
+random draw is derived from its seed and the step number, so a study resumed
+from its store continues exactly where it stopped.
+
+The strategies of Sec. 5.3.1 are :class:`FixedSplit` (model-based, mixed-k,
+model-free: ``N_mb + k L <= N_tot``, queries uniform in ``Theta``);
+:class:`BOPlant` is Bayesian optimisation on the plant alone.
 """
 
 from __future__ import annotations
@@ -13,15 +19,36 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ._validation import check_random_state
+from .closed_loop import reference_signal
 from .costs import ReturnSpec
+from .errors import MixtuneError
 from .estimate import ModelBasedCost, ModelFreeEstimate, model_based_cost, model_free_estimate
 from .fusion import FusionGP, GPDesign
-from .plants import BudgetedPlant, LTIPlant
 from .policies import Policy, SeedIntegrator
 from .sysid import ARX, PolynomialEstimator
 
-__all__ = ["Setting", "SplitData", "collect", "choose_theta", "strategy_names", "split_of"]
+__all__ = [
+    "Setting",
+    "Experiment",
+    "Record",
+    "SplitData",
+    "Recommendation",
+    "Strategy",
+    "FixedSplit",
+    "BOPlant",
+    "DEFAULT_DESIGN",
+    "make_strategy",
+    "strategy_names",
+    "split_of",
+    "training_points",
+    "choose_theta",
+]
+
+#: The fusion design the strategies use unless told otherwise (measured best, README).
+DEFAULT_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
+
+# purposes of the random streams derived from a strategy's seed
+_PROPOSE, _MODELS = 0, 1
 
 
 @dataclass
@@ -44,17 +71,299 @@ class Setting:
 
     def __post_init__(self):
         if self.n_total < 0 or int(self.n_total) != self.n_total:
-            raise ValueError(f"n_total={self.n_total} must be a non-negative integer")
+            raise MixtuneError(f"n_total={self.n_total} must be a non-negative integer")
         if self.n_mc < 2:
-            raise ValueError(f"n_mc={self.n_mc} must be >= 2 to give a sample variance")
-        g = np.asarray(self.grid, dtype=float).ravel()
-        lo, hi = self.bounds
-        if g.size == 0 or np.any(g < lo) or np.any(g > hi):
-            raise ValueError(f"the model-based grid must be non-empty and inside Theta = [{lo}, {hi}]")
+            raise MixtuneError(f"n_mc={self.n_mc} must be >= 2 to give a sample variance")
+        box = self.box
+        if box.shape[0] != self.policy.n_params:
+            raise MixtuneError(
+                f"Theta has {box.shape[0]} dimension(s) but the policy {self.policy.name} has "
+                f"{self.policy.n_params} parameter(s) ({', '.join(self.policy.param_names)})"
+            )
+        g = np.asarray(self.grid, dtype=float).reshape(-1, box.shape[0])
+        if g.size == 0 or np.any(g < box[:, 0]) or np.any(g > box[:, 1]):
+            raise MixtuneError(f"the model-based grid must be non-empty and inside Theta = {box.tolist()}")
+
+    @property
+    def box(self) -> np.ndarray:
+        """``Theta`` as a ``d x 2`` array of ``(low, high)`` rows."""
+        b = np.atleast_2d(np.asarray(self.bounds, dtype=float))
+        if b.shape[-1] != 2 or np.any(b[:, 1] <= b[:, 0]) or not np.all(np.isfinite(b)):
+            raise MixtuneError(f"Theta bounds {self.bounds!r} must be finite (low, high) pairs with low < high")
+        return b
 
     @property
     def max_queries(self) -> int:
         return self.n_total // self.spec.L
+
+    def reference_signal(self) -> np.ndarray:
+        return reference_signal(self.reference, self.spec.L)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """What a strategy asks the plant to do.
+
+    ``kind == 'identify'``: apply the input ``u`` (``n_samples``) open loop from rest.
+    ``kind == 'query'``: run the policy with ``theta`` for ``n_samples = L`` steps
+    from rest, following ``reference``. ``id`` is set once a study has stored it.
+    """
+
+    kind: str
+    n_samples: int
+    u: np.ndarray | None = None
+    theta: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    id: int | None = None
+
+    def to_dict(self) -> dict:
+        out = {"id": self.id, "kind": self.kind, "n_samples": int(self.n_samples)}
+        if self.kind == "identify":
+            out["u"] = np.asarray(self.u).tolist()
+        else:
+            out["theta"] = np.asarray(self.theta).tolist()
+            out["reference"] = np.asarray(self.reference).tolist()
+        return out
+
+
+@dataclass(frozen=True)
+class Record:
+    """A told experiment: what was asked and what the plant returned."""
+
+    id: int
+    kind: str
+    n_samples: int
+    u: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray | None = None
+    reference: np.ndarray | None = None
+
+
+@dataclass
+class SplitData:
+    """What a strategy learned from the plant: model-based and model-free points."""
+
+    name: str
+    n_mb: int
+    mb: ModelBasedCost | None
+    mf: list[ModelFreeEstimate]
+    estimator: PolynomialEstimator | None = None
+
+
+@dataclass
+class Recommendation:
+    """The deployed ``theta*``, its predicted cost and a 95 % band, with the fit behind them."""
+
+    theta_star: np.ndarray
+    predicted_cost: float
+    band: tuple[float, float]
+    gp: FusionGP
+    data: SplitData
+
+    def to_dict(self) -> dict:
+        return {"theta_star": self.theta_star.tolist(), "predicted_cost": float(self.predicted_cost),
+                "band": [float(self.band[0]), float(self.band[1])]}
+
+
+def training_points(data: SplitData, design: GPDesign):
+    """``(theta, y, var)`` of the fusion GP from a strategy's data (``theta``: ``n x d``)."""
+    th, y, v = [], [], []
+    if data.mb is not None:
+        th.append(data.mb.theta)
+        y.append(data.mb.mean)
+        v.append(data.mb.var)
+    if data.mf:
+        th.append(np.array([m.theta for m in data.mf]))
+        y.append(np.array([m.mean for m in data.mf]))
+        v.append(np.array([m.var_mean if design.mf_variance == "mean" else m.var_seed for m in data.mf]))
+    return np.concatenate(th), np.concatenate(y), np.concatenate(v)
+
+
+def choose_theta(data: SplitData, setting: Setting, design: GPDesign) -> FusionGP:
+    """Fit the fusion GP to a strategy's points; its ``theta_star_`` is the deployed theta."""
+    theta, y, var = training_points(data, design)
+    if design.prior_mean == "model" and data.mb is None:
+        design = replace(design, prior_mean="high")  # model-free: no model-based curve to use
+    prior = None if data.mb is None else (data.mb.theta[:, 0], data.mb.mean)
+    return FusionGP(setting.box, design).fit(theta, y, var, prior_points=prior)
+
+
+def _clone(est: PolynomialEstimator) -> PolynomialEstimator:
+    return type(est)(**est.get_params())
+
+
+class Strategy:
+    """Base class of the sequential strategies.
+
+    Parameters
+    ----------
+    setting : Setting
+    design : GPDesign
+        Fusion design of :meth:`recommend`.
+    seed : int or numpy.random.SeedSequence
+        Root of every random draw (identification inputs, query thetas, sampled models).
+    """
+
+    name = "strategy"
+
+    def __init__(self, setting: Setting, design: GPDesign = DEFAULT_DESIGN, seed=0):
+        self.setting = setting
+        self.design = design
+        self.seed = seed
+        self._cache: dict = {}
+
+    def _rng(self, *key: int) -> np.random.Generator:
+        ss = self.seed if isinstance(self.seed, np.random.SeedSequence) else np.random.SeedSequence(self.seed)
+        return np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=tuple(ss.spawn_key) + key))
+
+    def propose(self, history: tuple[Record, ...], step: int, budget_left: int) -> Experiment | None:
+        """The next experiment after ``history`` (``step``: experiments asked so far), or ``None``."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    # ------------------------------------------------------------ shared pieces
+    def _identification(self, step: int, n: int) -> Experiment:
+        u = self.setting.input_std * self._rng(_PROPOSE, step).standard_normal(int(n))
+        return Experiment("identify", int(n), u=u)
+
+    def _query(self, theta) -> Experiment:
+        s = self.setting
+        theta = np.clip(np.asarray(theta, dtype=float).reshape(-1), s.box[:, 0], s.box[:, 1])
+        return Experiment("query", s.spec.L, theta=theta, reference=s.reference_signal())
+
+    def _uniform_query(self, step: int) -> Experiment:
+        box = self.setting.box
+        return self._query(self._rng(_PROPOSE, step).uniform(box[:, 0], box[:, 1]))
+
+    def model_based(self, history) -> tuple[ModelBasedCost | None, PolynomialEstimator | None]:
+        """Model posterior and model-based cost curve from the identification records (cached)."""
+        ident = [r for r in history if r.kind == "identify"]
+        if not ident:
+            return None, None
+        key = ("mb",) + tuple(r.id for r in ident)
+        if key not in self._cache:
+            s = self.setting
+            # records from rest, one after the other (one record in the fixed splits)
+            u = np.concatenate([r.u for r in ident])
+            y = np.concatenate([r.y for r in ident])
+            est = _clone(s.estimator).fit(u, y)
+            samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
+            mb = model_based_cost(samples, s.policy, s.grid, s.spec, s.reference_signal(), noise=s.mb_noise,
+                                  noise_variance=est.output_noise_variance_)
+            self._cache[key] = (mb, est)
+        return self._cache[key]
+
+    def model_free(self, history) -> list[ModelFreeEstimate]:
+        """Model-free estimate (5.36) of every told query."""
+        spec = self.setting.spec
+        return [model_free_estimate(spec.stage_costs(r.y, r.u, r.reference), spec, r.theta)
+                for r in history if r.kind == "query"]
+
+    def evidence(self, history, use_model: bool = True) -> SplitData:
+        mb, est = self.model_based(history) if use_model else (None, None)
+        n_mb = sum(r.n_samples for r in history if r.kind == "identify")
+        return SplitData(name=self.name, n_mb=n_mb, mb=mb, mf=self.model_free(history), estimator=est)
+
+    def recommend(self, history, design: GPDesign | None = None) -> Recommendation | None:
+        """``theta*`` from the told history (``None`` before any data)."""
+        data = self.evidence(history)
+        if data.mb is None and not data.mf:
+            return None
+        design = self.design if design is None else design
+        key = ("gp", design) + tuple(r.id for r in history)
+        if key not in self._cache:
+            self._cache = {k: v for k, v in self._cache.items() if k[0] != "gp"} | {
+                key: choose_theta(data, self.setting, design)}
+        gp = self._cache[key]
+        return _recommendation(gp, data)
+
+
+def _recommendation(gp: FusionGP, data: SplitData) -> Recommendation:
+    th = np.asarray(gp.theta_star_, dtype=float).reshape(1, -1)
+    m, v = gp.predict(th, warped=True)
+    sd = float(np.sqrt(max(v[0], 0.0)))
+    lo, hi = m[0] - 1.96 * sd, m[0] + 1.96 * sd
+    if gp.design.warp == "log":
+        pred, band = float(np.exp(m[0])), (float(np.exp(lo)), float(np.exp(hi)))
+    else:
+        pred, band = float(m[0]), (float(lo), float(hi))
+    return Recommendation(theta_star=th[0], predicted_cost=pred, band=band, gp=gp, data=data)
+
+
+class FixedSplit(Strategy):
+    """``N_mb`` white-noise identification samples, then ``k`` queries uniform in ``Theta``.
+
+    ``k = 0`` is the model-based strategy, ``N_mb = 0`` the model-free one.
+    By default ``N_mb = N_tot - k L`` (0 when ``k`` is the largest that fits).
+    """
+
+    def __init__(self, setting: Setting, n_queries: int, n_mb: int | None = None,
+                 design: GPDesign = DEFAULT_DESIGN, seed=0):
+        super().__init__(setting, design, seed)
+        k, m, L = int(n_queries), setting.max_queries, setting.spec.L
+        if not 0 <= k <= m:
+            raise MixtuneError(f"{k} queries of L={L} samples do not fit a budget of {setting.n_total}; "
+                               f"use at most {m} queries or raise the budget")
+        if n_mb is None:
+            n_mb = setting.n_total - k * L if k < m else 0
+        if n_mb < 0 or n_mb + k * L > setting.n_total:
+            raise MixtuneError(f"N_mb = {n_mb} plus {k} queries of {L} exceed the budget of {setting.n_total}")
+        self.n_queries, self.n_mb = k, int(n_mb)
+
+    @property
+    def name(self) -> str:
+        if self.n_queries == 0:
+            return "model-based"
+        if self.n_mb == 0:
+            return "model-free"
+        return f"mixed-{self.n_queries}"
+
+    def propose(self, history, step, budget_left):
+        if self.n_mb > 0 and not any(r.kind == "identify" for r in history):
+            return self._identification(step, self.n_mb)
+        if sum(r.kind == "query" for r in history) < self.n_queries:
+            return self._uniform_query(step)
+        return None
+
+
+class BOPlant(Strategy):
+    """Bayesian optimisation on the plant alone: LogEI on the fusion GP of model-free points.
+
+    The first query is uniform in ``Theta``; each later one maximises BoTorch's
+    ``LogExpectedImprovement`` (minimisation, ``best_f`` the smallest posterior
+    mean at the queried points) over a dense grid, until the budget is spent.
+    """
+
+    name = "bo-plant"
+
+    def __init__(self, setting: Setting, design: GPDesign = DEFAULT_DESIGN, seed=0, n_grid: int = 501):
+        super().__init__(setting, design, seed)
+        self.n_grid = n_grid
+
+    def evidence(self, history, use_model: bool = False) -> SplitData:
+        return super().evidence(history, use_model=False)
+
+    def propose(self, history, step, budget_left):
+        if budget_left < self.setting.spec.L:
+            return None
+        if not any(r.kind == "query" for r in history):
+            return self._uniform_query(step)
+        return self._query(next_query(self.recommend(history).gp, self.n_grid))
+
+
+def next_query(gp: FusionGP, n_grid: int = 501) -> np.ndarray:
+    """The theta that maximises LogEI (minimisation) under the fitted GP (dense grid or Sobol set)."""
+    import torch
+    from botorch.acquisition.analytic import LogExpectedImprovement
+
+    model = gp.model_
+    box = gp._bounds()
+    cand = gp._candidates(box) if box.shape[0] > 1 else np.linspace(box[0, 0], box[0, 1], int(n_grid))[:, None]
+    x = (cand - box[:, 0]) / (box[:, 1] - box[:, 0])
+    with torch.no_grad():
+        best = float(model.posterior(model.train_inputs[0]).mean.min())
+        acq = LogExpectedImprovement(model, best_f=best, maximize=False)
+        vals = acq(torch.tensor(x, dtype=torch.float64).unsqueeze(-2))
+    return cand[int(torch.argmax(vals))]
 
 
 def strategy_names(setting: Setting) -> list[str]:
@@ -70,78 +379,19 @@ def split_of(name: str, setting: Setting) -> tuple[int, int]:
         k = 0
     elif name == "model-free":
         k = m
-    elif name.startswith("mixed-"):
-        k = int(name.split("-", 1)[1])
+    elif name.startswith("mixed-") and name[6:].isdigit():
+        k = int(name[6:])
     else:
-        raise ValueError(f"unknown strategy {name!r}; choose from {', '.join(strategy_names(setting))}")
+        raise MixtuneError(f"unknown strategy {name!r}; choose from {', '.join(strategy_names(setting))}")
     if not 0 <= k <= m:
-        raise ValueError(f"{name}: {k} queries of L={setting.spec.L} do not fit a budget of {setting.n_total}")
+        raise MixtuneError(f"{name}: {k} queries of L={setting.spec.L} do not fit a budget of {setting.n_total}")
     n_mb = setting.n_total - k * setting.spec.L if k < m else 0
     return n_mb, k
 
 
-@dataclass
-class SplitData:
-    """What one strategy learned from the plant: model-based and model-free points."""
-
-    name: str
-    n_mb: int
-    mb: ModelBasedCost | None
-    mf: list[ModelFreeEstimate]
-    estimator: PolynomialEstimator | None = None
-
-
-def _clone(est: PolynomialEstimator) -> PolynomialEstimator:
-    return type(est)(**est.get_params())
-
-
-def collect(name: str, plant: LTIPlant, setting: Setting, random_state=None) -> SplitData:
-    """Spend the budget of strategy ``name`` on ``plant``: identify, sample models, query."""
-    rng = check_random_state(random_state)
+def make_strategy(name: str, setting: Setting, design: GPDesign = DEFAULT_DESIGN, seed=0) -> Strategy:
+    """A strategy by name: ``model-based``, ``mixed-K``, ``model-free`` or ``bo-plant``."""
+    if name == "bo-plant":
+        return BOPlant(setting, design, seed)
     n_mb, k = split_of(name, setting)
-    oracle = BudgetedPlant(plant, setting.n_total)
-    mb = est = None
-    if n_mb > 0:
-        u = setting.input_std * rng.standard_normal(n_mb)
-        y = oracle.identify(u)
-        est = _clone(setting.estimator).fit(u, y)
-        samples = est.sample(setting.n_mc, random_state=rng)
-        mb = model_based_cost(
-            samples,
-            setting.policy,
-            setting.grid,
-            setting.spec,
-            setting.reference,
-            noise=setting.mb_noise,
-            noise_variance=est.output_noise_variance_,
-        )
-    mf = []
-    lo, hi = setting.bounds
-    for _ in range(k):
-        theta = rng.uniform(lo, hi)
-        costs = oracle.query(setting.policy, theta, setting.spec, setting.reference)
-        mf.append(model_free_estimate(costs, setting.spec, theta))
-    return SplitData(name=name, n_mb=n_mb, mb=mb, mf=mf, estimator=est)
-
-
-def training_points(data: SplitData, design: GPDesign):
-    """``(theta, y, var)`` of the fusion GP from a strategy's data."""
-    th, y, v = [], [], []
-    if data.mb is not None:
-        th.append(data.mb.theta[:, 0])
-        y.append(data.mb.mean)
-        v.append(data.mb.var)
-    if data.mf:
-        th.append(np.array([m.theta[0] for m in data.mf]))
-        y.append(np.array([m.mean for m in data.mf]))
-        v.append(np.array([m.var_mean if design.mf_variance == "mean" else m.var_seed for m in data.mf]))
-    return np.concatenate(th)[:, None], np.concatenate(y), np.concatenate(v)
-
-
-def choose_theta(data: SplitData, setting: Setting, design: GPDesign) -> FusionGP:
-    """Fit the fusion GP to a strategy's points; its ``theta_star_`` is the deployed theta."""
-    theta, y, var = training_points(data, design)
-    if design.prior_mean == "model" and data.mb is None:
-        design = replace(design, prior_mean="high")  # model-free: no model-based curve to use
-    prior = None if data.mb is None else (data.mb.theta[:, 0], data.mb.mean)
-    return FusionGP(setting.bounds, design).fit(theta, y, var, prior_points=prior)
+    return FixedSplit(setting, k, n_mb, design, seed)

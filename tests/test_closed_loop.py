@@ -37,7 +37,7 @@ def test_exact_expected_cost_matches_monte_carlo_on_the_noisy_plant(rng):
     assert np.all(np.abs(j_mc.mean(axis=0) - exact) < 4 * se)
     # and through the plant interface (one query at a time)
     plant = make_plant("prototype", random_state=0)
-    runs = [SPEC.returns((plant.run_policy(SeedIntegrator(), 0.1, SPEC.L).y - 1) ** 2) for _ in range(2000)]
+    runs = [SPEC.returns((plant.run(SeedIntegrator(), 0.1, SPEC.L).y - 1) ** 2) for _ in range(2000)]
     assert abs(np.mean(runs) - exact[1]) < 4 * np.std(runs) / np.sqrt(2000)
 
 

@@ -60,7 +60,7 @@ def test_model_free_variances_against_the_exact_variance(rng):
     W = np.diag(SPEC.weights())
     exact_var = 2 * np.trace(W @ S @ W @ S) + 4 * m @ W @ S @ W @ m
     plant = make_plant("prototype", random_state=1)
-    est = [model_free_estimate((plant.run_policy(SeedIntegrator(), theta, 50).y - 1) ** 2, SPEC, theta) for _ in range(3000)]
+    est = [model_free_estimate((plant.run(SeedIntegrator(), theta, 50).y - 1) ** 2, SPEC, theta) for _ in range(3000)]
     means = np.array([e.mean for e in est])
     assert abs(means.var() / exact_var - 1) < 0.1
     seed_var = np.mean([e.var_seed for e in est])
@@ -83,8 +83,8 @@ def test_budget_is_enforced_and_recorded():
 
 
 def test_plant_noise_is_seeded():
-    a = make_plant("prototype", random_state=3).experiment(np.ones(20))
-    b = make_plant("prototype", random_state=3).experiment(np.ones(20))
+    a = make_plant("prototype", random_state=3).identify(np.ones(20))
+    b = make_plant("prototype", random_state=3).identify(np.ones(20))
     np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="unknown plant"):
         make_plant("motor")

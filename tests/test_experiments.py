@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mixtune.experiments.prototype import PrototypeConfig, run_prototype, true_optimum
-from mixtune.strategies import Setting, collect, split_of, strategy_names
+from mixtune.strategies import Setting, make_strategy, split_of, strategy_names
+from mixtune.study import Study
 from mixtune.plants import make_plant
 
 
@@ -20,11 +21,15 @@ def test_splits_of_the_prototype():
         Setting(grid=np.array([0.0, 0.7]))
 
 
-def test_collect_spends_exactly_the_budget():
+def test_a_simulated_study_spends_exactly_the_budget():
     st = Setting(n_mc=20)
-    d = collect("mixed-2", make_plant("prototype", random_state=0), st, random_state=0)
+    strategy = make_strategy("mixed-2", st, seed=0)
+    study = Study.simulated(strategy)
+    study.optimize(make_plant("prototype", random_state=0), progress=False)
+    d = strategy.evidence(study.history())
     assert d.n_mb == 100 and len(d.mf) == 2 and d.mb.returns.shape == (20, 6)
     assert all(0 <= e.theta[0] <= 0.5 for e in d.mf)
+    assert study.status(with_best=False)["budget"] == {"n_tot": 200, "used": 200, "reserved": 0, "left": 0}
 
 
 def test_true_optimum_matches_spec():

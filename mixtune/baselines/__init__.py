@@ -1,7 +1,9 @@
-"""Baselines of the seed's chapter 4 on the same plant/budget/policy interfaces:
+"""Baselines of the seed's chapter 4, one tuner signature for all:
+``tuner(oracle, setting, config=None, random_state=None) -> TuneResult``.
 PILCO (Algorithm 1), REINFORCE (Algorithm 2) and Bayesian optimisation on the plant alone."""
 
+from .base import TuneResult
 from .bo import BOConfig, bo_on_plant
 from .reinforce import ReinforceConfig, reinforce, score_function_gradient
 
-__all__ = ["BOConfig", "bo_on_plant", "ReinforceConfig", "reinforce", "score_function_gradient"]
+__all__ = ["TuneResult", "BOConfig", "bo_on_plant", "ReinforceConfig", "reinforce", "score_function_gradient"]

@@ -14,10 +14,12 @@ Everything here works in float64 torch tensors.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from .base import TuneResult
 
 __all__ = [
     "SEGPModel",
@@ -328,7 +330,7 @@ def _pendulum_rollout_cost(gp: SEGPModel, policy: RBFPolicy, cfg: PilcoPendulumC
     return total
 
 
-def pilco_pendulum(cfg: PilcoPendulumConfig = PilcoPendulumConfig(), seed: int = 0):
+def pilco_pendulum(cfg: PilcoPendulumConfig | None = None, seed: int = 0):
     """Algorithm 1 on the swing-up: 1 random trial, then up to ``n_trials`` learned ones.
 
     Returns a dict with the true cost of every trial, whether each learned trial
@@ -338,6 +340,7 @@ def pilco_pendulum(cfg: PilcoPendulumConfig = PilcoPendulumConfig(), seed: int =
     """
     from ..envs import SwingUpPendulum
 
+    cfg = PilcoPendulumConfig() if cfg is None else cfg
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     env = SwingUpPendulum(horizon=cfg.horizon, u_max=cfg.u_max, init_std=cfg.init_std)
@@ -437,16 +440,19 @@ def narx_expected_costs(gp: SEGPModel, theta, L: int, ny: int, nu: int, referenc
     return torch.stack(out)
 
 
-def pilco_narx(oracle, spec, bounds=(0.0, 0.5), cfg: PilcoNarxConfig = PilcoNarxConfig(), random_state=None,
-               reference: float = 1.0):
+def pilco_narx(oracle, setting, config: PilcoNarxConfig | None = None, random_state=None) -> TuneResult:
     """Algorithm 1 on an input-output plant with the scalar policy (5.38); every rollout is a charged query.
 
-    Returns ``(theta_star, history)``.
+    ``history``: ``(theta, predicted return, measured return or None)`` per policy optimisation.
     """
     from ..policies import SeedIntegrator
 
+    cfg = PilcoNarxConfig() if config is None else config
+    if not isinstance(setting.policy, SeedIntegrator) or np.ndim(setting.reference) != 0:
+        raise ValueError("PILCO's NARX propagation is written for policy (5.38) with a step reference")
+    spec, reference = setting.spec, float(setting.reference)
     rng = np.random.default_rng(random_state)
-    lo, hi = map(float, bounds)
+    lo, hi = map(float, setting.box[0])
     n_init = min(cfg.n_init, oracle.remaining)
     if n_init < 2:
         raise ValueError(f"PILCO needs at least 2 samples for its random first experiment; {oracle.remaining} remain")
@@ -482,7 +488,7 @@ def pilco_narx(oracle, spec, bounds=(0.0, 0.5), cfg: PilcoNarxConfig = PilcoNarx
         theta = float(lo + (hi - lo) / (1 + math.exp(-float(z.detach()))))
         if oracle.remaining < spec.L:
             hist.append((theta, best_val, None))
-            return theta, hist
+            return TuneResult(theta_star=np.array([theta]), history=hist)
         costs = oracle.query(policy, theta, spec, reference)
         rec = oracle.records[-1]
         Xq, Yq = narx_rows(rec.u, rec.y, cfg.ny, cfg.nu)

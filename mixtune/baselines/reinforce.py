@@ -10,17 +10,17 @@ raw-cost step would be dominated by one unstable query.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .._validation import check_random_state
-from ..costs import ReturnSpec
 from ..estimate import model_free_estimate
 from ..plants import BudgetedPlant
-from ..policies import Policy
+from ..strategies import Setting
+from .base import TuneResult
 
-__all__ = ["ReinforceConfig", "ReinforceResult", "score_function_gradient", "reinforce"]
+__all__ = ["ReinforceConfig", "score_function_gradient", "reinforce"]
 
 
 def score_function_gradient(theta, returns, mu, log_std, baseline=0.0):
@@ -51,17 +51,18 @@ class ReinforceConfig:
     min_std_frac: float = 0.01
 
 
-@dataclass
-class ReinforceResult:
-    theta_star: float
-    history: list = field(default_factory=list)  # (theta queried, J_mf, mu after the step, std after the step)
+def reinforce(oracle: BudgetedPlant, setting: Setting, config: ReinforceConfig | None = None,
+              random_state=None) -> TuneResult:
+    """Spend the oracle's whole budget on REINFORCE queries; ``theta*`` is the final mean.
 
-
-def reinforce(oracle: BudgetedPlant, policy: Policy, spec: ReturnSpec, bounds=(0.0, 0.5),
-              config: ReinforceConfig = ReinforceConfig(), random_state=None) -> ReinforceResult:
-    """Spend the oracle's whole budget on REINFORCE queries; ``theta*`` is the final mean."""
+    ``history``: ``(theta queried, J_mf, mu after the step, std after the step)`` per query.
+    """
+    config = ReinforceConfig() if config is None else config
     rng = check_random_state(random_state)
-    lo, hi = map(float, bounds)
+    policy, spec = setting.policy, setting.spec
+    if setting.box.shape[0] != 1:
+        raise ValueError("this REINFORCE searches a scalar theta; use a policy with one parameter")
+    lo, hi = map(float, setting.box[0])
     width = hi - lo
     mu = 0.5 * (lo + hi) if config.mu0 is None else float(config.mu0)
     log_std = np.log(0.25 * width if config.std0 is None else float(config.std0))
@@ -70,7 +71,7 @@ def reinforce(oracle: BudgetedPlant, policy: Policy, spec: ReturnSpec, bounds=(0
     hist = []
     while oracle.remaining >= spec.L:
         theta = float(np.clip(mu + np.exp(log_std) * rng.standard_normal(), lo, hi))
-        j = model_free_estimate(oracle.query(policy, theta, spec), spec, theta).mean
+        j = model_free_estimate(oracle.query(policy, theta, spec, setting.reference), spec, theta).mean
         ret = np.log(j) if config.log_return else j
         if baseline is None:
             baseline = ret  # the first query only sets the baseline
@@ -81,4 +82,4 @@ def reinforce(oracle: BudgetedPlant, policy: Policy, spec: ReturnSpec, bounds=(0
             log_std = max(log_std - config.lr_log_std * g_ls / 2.0, min_log_std)
             baseline = config.baseline_decay * baseline + (1 - config.baseline_decay) * ret
         hist.append((theta, j, mu, float(np.exp(log_std))))
-    return ReinforceResult(theta_star=mu, history=hist)
+    return TuneResult(theta_star=np.array([mu]), history=hist)

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from ..baselines import bo_on_plant, reinforce
-from ..baselines.pilco import PilcoNarxConfig, PilcoPendulumConfig, pilco_narx, pilco_pendulum
-from ..fusion import GPDesign
+from ..baselines.pilco import PilcoPendulumConfig, pilco_narx, pilco_pendulum
 from ..plants import BudgetedPlant, make_plant
-from ..strategies import Setting, choose_theta, collect
+from ..strategies import Setting, make_strategy
+from ..study import Study
 from .prototype import seed_claims, summarise, true_optimum
 from .figures import pyplot
 from .sweep import new_results_path, run_sweep
@@ -51,15 +51,15 @@ def _one_run(task):
         rng = np.random.default_rng(strat_ss)
         oracle = BudgetedPlant(plant, config.budget)
         if name == "pilco":
-            th, _ = pilco_narx(oracle, setting.spec, setting.bounds, PilcoNarxConfig(), random_state=rng)
+            th = pilco_narx(oracle, setting, random_state=rng).theta_star[0]
         elif name == "reinforce":
-            th = reinforce(oracle, setting.policy, setting.spec, setting.bounds, random_state=rng).theta_star
+            th = reinforce(oracle, setting, random_state=rng).theta_star[0]
         elif name == "bo-plant":
-            th = bo_on_plant(oracle, setting.policy, setting.spec, setting.bounds, random_state=rng).theta_star
+            th = bo_on_plant(oracle, setting, random_state=rng).theta_star[0]
         else:
             k = max(1, setting.max_queries // 2)
-            data = collect(f"mixed-{k}", plant, setting, random_state=rng)
-            th = float(choose_theta(data, setting, GPDesign(warp="log")).theta_star_[0])
+            study = Study.simulated(make_strategy(f"mixed-{k}", setting, seed=strat_ss))
+            th = study.optimize(oracle, progress=False).theta_star[0]
         out[name] = (float(th), float(truth.expected_return(setting.policy, [th], setting.spec)[0]))
     return out
 
@@ -70,7 +70,7 @@ def _curve_run(task):
     truth = make_plant("prototype")
     a, b = seed_seq.spawn(2)
     oracle = BudgetedPlant(make_plant("prototype", random_state=np.random.default_rng(a)), config.curve_budget)
-    res = reinforce(oracle, setting.policy, setting.spec, setting.bounds, random_state=np.random.default_rng(b))
+    res = reinforce(oracle, setting, random_state=np.random.default_rng(b))
     mus = [h[2] for h in res.history]
     return truth.expected_return(setting.policy, mus, setting.spec).tolist()
 

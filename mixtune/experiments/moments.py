@@ -52,7 +52,7 @@ def run_moments(config: MomentsConfig, out_dir: Path) -> dict:
     ss_id, ss_plant, ss_mc = np.random.SeedSequence(config.seed).spawn(3)
     plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(ss_plant))
     u = np.random.default_rng(ss_id).standard_normal(config.n_samples)
-    est = FIR(n=config.n_taps, nk=1, kernel="tc").fit(u, plant.experiment(u))
+    est = FIR(n=config.n_taps, nk=1, kernel="tc").fit(u, plant.identify(u))
     post = FIRPosterior.from_estimator(est, noise_variance=config.noise_variance)
     policy = Proportional()
     res = {"mc": {"mean": [], "var": []}, "gaussian": {"mean": [], "var": [], "ks": [], "w1": []},

@@ -18,7 +18,8 @@ from scipy import optimize, stats
 from ..closed_loop import stability_interval
 from ..fusion import SEED_DESIGN, GPDesign
 from ..plants import make_plant
-from ..strategies import Setting, choose_theta, collect, split_of, strategy_names
+from ..strategies import Setting, make_strategy, split_of, strategy_names
+from ..study import Study
 from ..sysid import ARX
 from .sweep import new_results_path, run_sweep
 
@@ -80,10 +81,14 @@ def _one_run(task):
     for name, child in zip(names, seed_seq.spawn(len(names))):
         plant_ss, strat_ss = child.spawn(2)
         plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(plant_ss))
-        data = collect(name, plant, setting, random_state=np.random.default_rng(strat_ss))
+        strategy = make_strategy(name, setting, seed=strat_ss)
+        study = Study.simulated(strategy)
+        study.optimize(plant, progress=False)
+        history = study.history()
         for dname, design in config.designs.items():
-            gp = choose_theta(data, setting, design)
-            th = float(gp.theta_star_[0])
+            rec = strategy.recommend(history, design)
+            gp, data = rec.gp, rec.data
+            th = float(rec.theta_star[0])
             out["theta_star"].setdefault(dname, {})[name] = th
             out["true_cost"].setdefault(dname, {})[name] = float(
                 true_plant.expected_return(setting.policy, [th], setting.spec)[0]
@@ -158,7 +163,7 @@ def run_prototype(config: PrototypeConfig, out_dir: Path, *, workers: int = 1, s
     plant = make_plant("prototype", noise_variance=config.noise_variance)
     curve_theta = np.linspace(-0.4, 0.6, 201)
     curve = plant.expected_return(setting.policy, curve_theta, setting.spec)
-    interval = stability_interval(plant.b, plant.a, setting.policy, -2, 2)
+    interval = stability_interval(plant.num, plant.den, setting.policy, -2, 2)
     names = strategy_names(setting)
     by_design = {}
     for dname in config.designs:

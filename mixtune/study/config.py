@@ -1,0 +1,313 @@
+"""Study configuration in TOML, validated by pydantic (unknown keys are refused).
+
+:func:`load_config` reads a file and raises :class:`~mixtune.errors.MixtuneError`
+with one line naming the key at fault; :data:`TEMPLATE` is the commented example
+that ``mixtune study template`` prints.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..errors import MixtuneError
+
+__all__ = ["StudyConfig", "load_config", "parse_config", "TEMPLATE", "POLICY_NAMES"]
+
+#: Config names of the policies and the classes they build.
+POLICY_NAMES = {"thesis-integrator": "seed-integrator", "integrator": "integrator", "p": "proportional",
+                "pi": "pi", "pid": "pid"}
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Task(_Section):
+    """Return (5.35): window ``T``, query length ``L``, step reference."""
+
+    T: int = Field(gt=0)
+    L: int = Field(gt=0)
+    reference: float = 1.0
+
+    @model_validator(mode="after")
+    def _window_fits(self):
+        if self.L < self.T:
+            raise ValueError(f"L = {self.L} must be >= T = {self.T}: a query must hold at least one window")
+        return self
+
+
+class Budget(_Section):
+    n_tot: int = Field(gt=0)
+
+
+class PolicySection(_Section):
+    name: Literal["thesis-integrator", "integrator", "p", "pi", "pid"]
+
+
+class ThetaBox(_Section):
+    low: list[float] = Field(min_length=1)
+    high: list[float] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if len(self.low) != len(self.high):
+            raise ValueError(f"low has {len(self.low)} entries but high has {len(self.high)}; give one per parameter")
+        if not all(np.isfinite(self.low + self.high)):
+            raise ValueError("low and high must be finite numbers")
+        bad = [i for i, (a, b) in enumerate(zip(self.low, self.high)) if not a < b]
+        if bad:
+            raise ValueError(f"low must be below high in every entry (entry {bad[0]}: low = {self.low[bad[0]]}, "
+                             f"high = {self.high[bad[0]]}); swap them")
+        return self
+
+
+class StrategySection(_Section):
+    name: Literal["model-based", "mixed", "model-free", "bo"] = "mixed"
+    n_queries: int | None = Field(default=None, ge=1)
+    placement: Literal["uniform"] = "uniform"
+
+    @model_validator(mode="after")
+    def _queries(self):
+        if self.name == "mixed" and self.n_queries is None:
+            raise ValueError("strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)")
+        if self.name != "mixed" and self.n_queries is not None:
+            raise ValueError(f"n_queries applies to strategy 'mixed' only, not {self.name!r}; remove it")
+        return self
+
+
+class ModelSection(_Section):
+    structure: Literal["fir", "arx", "armax", "oe", "bj"] = "arx"
+    kernel: Literal["tc", "dc", "di", "ss", "none"] = "tc"
+    na: int | None = Field(default=10, ge=0)
+    nb: int | None = Field(default=10, ge=1)
+    nk: int = Field(default=1, ge=1)
+    n: int | None = Field(default=None, ge=1)
+    nc: int | None = Field(default=None, ge=0)
+    nd: int | None = Field(default=None, ge=0)
+    nf: int | None = Field(default=None, ge=0)
+    n_mc: int = Field(default=1000, ge=2)
+    grid_points: int = Field(default=6, ge=2)
+    input_std: float = Field(default=1.0, gt=0)
+    mb_noise: Literal["exact", "none"] = "exact"
+
+
+class PrototypePlant(_Section):
+    kind: Literal["prototype"]
+    noise_variance: float = Field(default=0.01, ge=0)
+
+
+class TFPlant(_Section):
+    kind: Literal["tf"]
+    num: list[float] = Field(min_length=2)
+    den: list[float] = Field(min_length=1)
+    noise_variance: float = Field(default=0.0, ge=0)
+
+    @model_validator(mode="after")
+    def _proper(self):
+        if self.den[0] != 1.0:
+            raise ValueError(f"den must be monic (den[0] = 1, got {self.den[0]}); divide num and den by it")
+        if self.num[0] != 0.0:
+            raise ValueError("num[0] must be 0 (a delay of at least one sample) for closed-loop runs")
+        return self
+
+
+class GymPlantSection(_Section):
+    kind: Literal["gym"]
+    id: str
+    output: int = Field(default=0, ge=0)
+
+
+class StudySection(_Section):
+    stale_after_hours: float = Field(default=24.0, gt=0)
+
+
+class StudyConfig(_Section):
+    """A whole study: the task, the budget, the policy and its box, the strategy, the model, the plant."""
+
+    task: Task
+    budget: Budget
+    policy: PolicySection
+    theta: ThetaBox
+    strategy: StrategySection = StrategySection(name="mixed", n_queries=2)
+    model: ModelSection = ModelSection()
+    plant: Annotated[Union[PrototypePlant, TFPlant, GymPlantSection], Field(discriminator="kind")] | None = None
+    study: StudySection = StudySection()
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        from ..policies import get_policy
+
+        d = get_policy(POLICY_NAMES[self.policy.name]).n_params
+        if len(self.theta.low) != d:
+            raise ValueError(f"policy {self.policy.name!r} has {d} parameter(s) but [theta] low/high have "
+                             f"{len(self.theta.low)}; give one bound per parameter")
+        L, n = self.task.L, self.budget.n_tot
+        s = self.strategy
+        k = {"model-based": 0, "mixed": s.n_queries, "model-free": n // L, "bo": n // L}[s.name]
+        n_mb = n - k * L if s.name in ("model-based", "mixed") else 0
+        if s.name in ("model-free", "bo") and k < 1:
+            raise ValueError(f"budget n_tot = {n} is too small for strategy {s.name!r}: one query takes L = {L} "
+                             f"samples; raise n_tot to at least {L}")
+        if s.name in ("model-based", "mixed"):
+            need = self.min_identification_samples()
+            if n_mb < need:
+                raise ValueError(
+                    f"budget n_tot = {n} is too small for strategy {s.name!r}"
+                    + (f" with {k} queries of L = {L}" if k else "")
+                    + f": it leaves {n_mb} identification samples and the model needs at least {need}; "
+                    + "raise n_tot, use fewer queries or lower the model orders")
+        return self
+
+    def min_identification_samples(self) -> int:
+        m = self.model
+        orders = sum(v or 0 for v in (m.na, m.nb, m.nc, m.nd, m.nf, m.n))
+        return max(2, orders + m.nk + 1)
+
+    # ------------------------------------------------------------------ builders
+    def setting(self):
+        """The :class:`~mixtune.strategies.Setting` of this config."""
+        from ..costs import ReturnSpec
+        from ..policies import get_policy
+        from ..strategies import Setting
+        from ..sysid import make_estimator
+
+        m = self.model
+        est_orders = {"fir": ("n", "nk"), "arx": ("na", "nb", "nk"), "armax": ("na", "nb", "nc", "nk"),
+                      "oe": ("nb", "nf", "nk"), "bj": ("nb", "nc", "nd", "nf", "nk")}[m.structure]
+        orders = {k: getattr(m, k) for k in est_orders if getattr(m, k) is not None}
+        kernel = m.kernel if m.structure in ("fir", "arx") else None  # PEM for ARMAX/OE/BJ
+        estimator = make_estimator(m.structure, kernel, **orders)
+        low, high = np.asarray(self.theta.low), np.asarray(self.theta.high)
+        if low.size == 1:
+            grid = np.round(np.linspace(low[0], high[0], m.grid_points), 12)
+        else:
+            from scipy.stats import qmc
+
+            grid = low + qmc.Sobol(low.size, seed=0).random(m.grid_points) * (high - low)
+        return Setting(
+            n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
+            policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),
+            grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.mb_noise, reference=self.task.reference,
+            input_std=m.input_std)
+
+    def strategy_object(self, seed=0):
+        """The sequential strategy of this config."""
+        from ..strategies import BOPlant, FixedSplit
+
+        setting = self.setting()
+        s = self.strategy
+        if s.name == "bo":
+            return BOPlant(setting, seed=seed)
+        k = {"model-based": 0, "mixed": s.n_queries, "model-free": setting.max_queries}[s.name]
+        return FixedSplit(setting, k, seed=seed)
+
+    def make_plant(self, random_state=None):
+        """The simulated plant of ``[plant]`` (for `study simulate` and `mixtune run`)."""
+        from ..plants import LTIPlant, make_plant
+
+        p = self.plant
+        if p is None:
+            raise MixtuneError("the config has no [plant] section; add one (kind = \"prototype\", \"tf\" or \"gym\") "
+                               "to simulate the study")
+        if p.kind == "prototype":
+            return make_plant("prototype", noise_variance=p.noise_variance, random_state=random_state)
+        if p.kind == "tf":
+            return LTIPlant(p.num, p.den, p.noise_variance, random_state=random_state)
+        from ..envs import GymPlant
+
+        seed = None if random_state is None else int(np.random.default_rng(random_state).integers(2**31))
+        try:
+            return GymPlant(p.id, output=p.output, seed=seed)
+        except Exception as exc:  # noqa: BLE001 - gymnasium raises its own error types for unknown ids
+            raise MixtuneError(f"[plant] id = {p.id!r}: Gymnasium cannot make it ({exc})") from None
+
+
+def _where(loc) -> str:
+    parts = [str(x) for x in loc if not isinstance(x, int) and x not in ("prototype", "tf", "gym")]
+    if not parts:
+        return "the config"
+    if len(parts) == 1:
+        return f"[{parts[0]}]"
+    return f"[{parts[0]}] {'.'.join(parts[1:])}"
+
+
+def parse_config(data: dict, source: str = "the config") -> StudyConfig:
+    """Validate a parsed TOML document; one line naming the key at fault on error."""
+    try:
+        return StudyConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where, kind = _where(err["loc"]), err["type"]
+        if kind == "missing":
+            msg = f"{where} is missing; add it (see `mixtune study template`)"
+        elif kind == "extra_forbidden":
+            msg = f"{where} is not a known key; remove it or check its spelling (see `mixtune study template`)"
+        else:
+            text = err["msg"].removeprefix("Value error, ")
+            got = err.get("input")
+            shown = "" if isinstance(got, dict) or got is None else f" (got {got!r})"
+            msg = f"{where}: {text}{shown}"
+        more = len(exc.errors()) - 1
+        raise MixtuneError(f"{source}: {msg}" + (f" (and {more} more problem(s))" if more else "")) from None
+
+
+def load_config(path) -> StudyConfig:
+    """Read and validate a TOML study config."""
+    p = Path(path)
+    if not p.is_file():
+        raise MixtuneError(f"config file {p} does not exist" + (" (it is a folder)" if p.is_dir() else "")
+                           + "; write one with `mixtune study template > study.toml`")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8-sig"))
+    except tomllib.TOMLDecodeError as exc:
+        raise MixtuneError(f"{p} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise MixtuneError(f"{p} is not UTF-8 text; save it as UTF-8") from None
+    return parse_config(data, str(p))
+
+
+TEMPLATE = '''\
+# mixtune study configuration. Create a study with
+#   mixtune study create study.db --config study.toml
+
+[task]                 # the return (5.35) of one closed-loop query
+T = 10                 # window length: each window of T samples is one trajectory
+L = 50                 # samples of one query (the policy runs L steps from rest)
+reference = 1.0        # step reference r_t
+
+[budget]
+n_tot = 200            # plant samples in all: identification N_mb + queries k * L <= n_tot
+
+[policy]
+name = "thesis-integrator"   # u_t = theta (u_{t-1} + r_t - y_t); also "integrator", "p", "pi", "pid"
+
+[theta]                # the box Theta, one entry per policy parameter
+low = [0.0]
+high = [0.5]
+
+[strategy]
+name = "mixed"         # "model-based", "mixed" (with n_queries), "model-free", "bo"
+n_queries = 2          # mixed: identify with n_tot - n_queries * L samples, then query the plant
+placement = "uniform"  # queries uniform in Theta
+
+[model]                # the model identified from the white-noise experiment
+structure = "arx"      # as `mixtune identify`: fir, arx, armax, oe, bj
+kernel = "tc"          # kernel-based PEM (fir/arx): tc, dc, di, ss, or none (least squares)
+na = 10
+nb = 10
+nk = 1
+n_mc = 1000            # sampled models for the model-based cost
+grid_points = 6        # model-based points in Theta
+input_std = 1.0        # standard deviation of the white-noise identification input
+
+[plant]                # only for `mixtune study simulate` and `mixtune run`
+kind = "prototype"     # plant (5.37); or "tf" with num, den (z^-k) and noise_variance; or "gym" with id
+
+[study]
+stale_after_hours = 24.0   # a pending experiment older than this is listed as stale
+'''

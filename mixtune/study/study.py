@@ -1,0 +1,291 @@
+"""The ask/tell study: what to run on the plant next, and what it did.
+
+A :class:`Study` joins a :class:`~mixtune.study.store.Store` (every experiment,
+the budget, the config) and a sequential :class:`~mixtune.strategies.Strategy`.
+``ask`` proposes the next experiment and reserves its budget, ``tell`` records
+the plant's answer and returns the updated ``theta*``, ``cancel`` gives a pending
+experiment's budget back. Nothing else is kept in memory, so a study stopped at
+any moment resumes from its file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import BudgetExhaustedError, MixtuneError, StoreError
+from ..plants import BudgetedPlant, Plant
+from ..strategies import Experiment, Recommendation, Record, Strategy
+from .config import StudyConfig
+from .store import Store, StoredExperiment
+
+__all__ = ["Study", "write_atomic"]
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write ``path`` under a temporary name and rename it into place; an existing file is refused."""
+    path = Path(path)
+    raw = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.link(tmp, path)  # fails if the file exists: never overwrite
+    except FileExistsError:
+        raise MixtuneError(f"{path} already exists; choose another --out (files are never overwritten)") from None
+    finally:
+        os.unlink(tmp)
+
+
+def _finite(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise MixtuneError(f"column {name} has {bad.size} NaN/inf value(s) (first in row {bad[0] + 1}); "
+                           "fix the record before telling it")
+    return a
+
+
+class Study:
+    """A tuning study over a store.
+
+    Use :meth:`create` for a new study file, :meth:`open` to resume one, and
+    :meth:`simulated` for an in-memory study driven by a simulated plant.
+
+    Examples
+    --------
+    >>> from mixtune.strategies import FixedSplit, Setting
+    >>> from mixtune.plants import make_plant
+    >>> study = Study.simulated(FixedSplit(Setting(n_mc=50), n_queries=2, seed=0))
+    >>> exp = study.ask()
+    >>> exp.kind, exp.n_samples
+    ('identify', 100)
+    >>> best = study.optimize(make_plant("prototype", random_state=0), progress=False)
+    >>> study.status()["budget"]
+    {'n_tot': 200, 'used': 200, 'reserved': 0, 'left': 0}
+    """
+
+    def __init__(self, store: Store, strategy: Strategy, config: StudyConfig | None = None):
+        self.store = store
+        self.strategy = strategy
+        self.config = config
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, path, config: StudyConfig, seed: int | None = None) -> "Study":
+        """Create a study file at ``path`` (refused if it exists)."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().entropy % (2**63))
+        strategy = config.strategy_object(seed)  # fails on a bad config before any file is touched
+        meta = {"config": config.model_dump(mode="json"), "seed": int(seed), "n_tot": config.budget.n_tot,
+                "mixtune_version": __version__, "stale_after_s": config.study.stale_after_hours * 3600.0}
+        return cls(Store.create(path, meta), strategy, config)
+
+    @classmethod
+    def open(cls, path, *, timeout: float = 30.0) -> "Study":
+        """Open an existing study file."""
+        store = Store(path, timeout=timeout)
+        meta = store.meta()
+        try:
+            config = StudyConfig.model_validate(meta["config"])
+            seed = int(meta["seed"])
+        except (KeyError, TypeError, ValueError) as exc:
+            store.close()
+            raise StoreError(f"the config stored in {path} is not readable ({type(exc).__name__}); "
+                             "the store is damaged or from another program") from None
+        return cls(store, config.strategy_object(seed), config)
+
+    @classmethod
+    def simulated(cls, strategy: Strategy) -> "Study":
+        """An in-memory study (same engine, nothing on disk)."""
+        return cls(Store.memory({"n_tot": strategy.setting.n_total, "stale_after_s": None}), strategy)
+
+    def close(self):
+        self.store.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ------------------------------------------------------------------ ask / tell
+    @staticmethod
+    def _experiment(row: StoredExperiment) -> Experiment:
+        return Experiment(row.kind, row.n_samples, u=row.u_asked, theta=row.theta, reference=row.reference, id=row.id)
+
+    def history(self) -> tuple[Record, ...]:
+        """The told experiments, in the order they were asked."""
+        return tuple(Record(r.id, r.kind, r.n_samples, r.u, r.y, r.theta, r.reference)
+                     for r in self.store.experiments("told"))
+
+    def ask(self) -> Experiment:
+        """The next experiment: the pending one if there is one, else a new proposal with its budget reserved.
+
+        Raises :class:`~mixtune.errors.BudgetExhaustedError` when the strategy has
+        nothing more to run or the budget cannot pay for it.
+        """
+        for _ in range(10):
+            pending = self.store.experiments("pending")
+            if pending:
+                return self._experiment(pending[0])
+            history, step, budget = self.history(), self.store.n_asked(), self.store.budget()
+            exp = self.strategy.propose(history, step, budget["left"])
+            if exp is None:
+                raise BudgetExhaustedError(
+                    f"the study is complete: its strategy ({self.strategy.name}) has run everything it planned "
+                    f"({budget['used']} of {budget['n_tot']} samples used); see `mixtune study best`")
+            new_id = self.store.add_pending(exp.kind, exp.n_samples, step=step, theta=exp.theta, u_asked=exp.u,
+                                            reference=exp.reference)
+            if new_id >= 0:
+                return replace(exp, id=new_id)
+            # another process asked or told in between: look again
+        raise StoreError(f"the store {self.store.path} keeps changing under this process; is another one asking in a loop?")
+
+    def tell(self, id: int, u, y, *, recommend: bool = True) -> Recommendation | None:
+        """Record what the plant did for pending experiment ``id``; returns the updated ``theta*``.
+
+        ``u`` is the input applied (for an identification experiment: the input
+        that was asked) and ``y`` the measured output, ``n_samples`` of each.
+        """
+        row = self.store.get(int(id))
+        if row is None:
+            raise StoreError(f"there is no experiment {id} in {self.store.path}; see `mixtune study status` for the ids")
+        if row.state != "pending":
+            raise StoreError(f"experiment {id} is already {row.state}; only a pending experiment can be told")
+        u, y = _finite(u, "u"), _finite(y, "y")
+        if u.size != row.n_samples or y.size != row.n_samples:
+            raise MixtuneError(f"experiment {id} asked for {row.n_samples} samples but the record has {u.size} inputs "
+                               f"and {y.size} outputs; tell the whole record of that experiment")
+        if row.kind == "identify":
+            off = np.flatnonzero(~np.isclose(u, row.u_asked, rtol=1e-6, atol=1e-9))
+            if off.size:
+                raise MixtuneError(
+                    f"the input of experiment {id} differs from the one asked in {off.size} sample(s) (first in row "
+                    f"{off[0] + 1}: {u[off[0]]:.9g} instead of {row.u_asked[off[0]]:.9g}); apply exactly the input "
+                    "that `study ask` gave")
+        self.store.record(row.id, u, y)
+        return self.best() if recommend else None
+
+    def cancel(self, id: int) -> None:
+        """Cancel pending experiment ``id`` and release its budget."""
+        self.store.cancel(int(id))
+
+    def best(self) -> Recommendation | None:
+        """``theta*`` with its predicted cost and 95 % band from everything told (``None`` before any data)."""
+        return self.strategy.recommend(self.history())
+
+    def status(self, *, with_best: bool = True, now: float | None = None) -> dict:
+        """Budget, every experiment with its state, the stale pending ones and ``theta*``."""
+        now = time.time() if now is None else now
+        limit = self.store.meta().get("stale_after_s")
+        rows = self.store.experiments()
+        exps = []
+        for r in rows:
+            e = {"id": r.id, "kind": r.kind, "state": r.state, "n_samples": r.n_samples, "asked_at": r.asked_at}
+            if r.theta is not None:
+                e["theta"] = r.theta.tolist()
+            if r.told_at is not None:
+                e["told_at"] = r.told_at
+            exps.append(e)
+        stale = [r.id for r in rows if r.state == "pending" and limit is not None and now - r.asked_at > limit]
+        best = self.best() if with_best else None
+        return {"budget": self.store.budget(), "experiments": exps, "stale": stale,
+                "theta_star": None if best is None else best.theta_star.tolist()}
+
+    # ------------------------------------------------------------------ driving a plant
+    def optimize(self, plant: Plant, *, progress: bool = True) -> Recommendation | None:
+        """Answer every ask with ``plant`` until the strategy is done or the budget is spent."""
+        budget = self.store.budget()
+        oracle = BudgetedPlant(plant, budget["left"] + budget["reserved"])
+        policy = self.strategy.setting.policy
+        bar = _Bar(budget["n_tot"], budget["used"], progress)
+        with bar:
+            while True:
+                try:
+                    exp = self.ask()
+                except BudgetExhaustedError:
+                    break
+                if exp.kind == "identify":
+                    u, y = exp.u, oracle.identify(exp.u)
+                else:
+                    traj = oracle.run(policy, exp.theta, exp.n_samples, exp.reference)
+                    u, y = traj.u, traj.y
+                self.tell(exp.id, u, y, recommend=False)
+                bar.advance(exp.n_samples)
+        return self.best()
+
+    # ------------------------------------------------------------------ getting data out
+    def export(self, out_dir) -> list[Path]:
+        """Write every experiment as ``experiments.csv``, ``samples.csv`` and ``study.json`` in ``out_dir``."""
+        out = Path(out_dir)
+        names = ("experiments.csv", "samples.csv", "study.json")
+        clash = [n for n in names if (out / n).exists()]
+        if clash:
+            raise MixtuneError(f"{out / clash[0]} already exists; choose another --out (exports are never overwritten)")
+        out.mkdir(parents=True, exist_ok=True)
+        rows = self.store.experiments()
+        spec = self.strategy.setting.spec
+        exp_csv, smp_csv = io.StringIO(), io.StringIO()
+        w = csv.writer(exp_csv)
+        d = max([r.theta.size for r in rows if r.theta is not None] or [0])
+        w.writerow(["id", "kind", "state", "n_samples", *[f"theta{i}" for i in range(d)], "J_mf", "asked_at",
+                    "told_at", "cancelled_at"])
+        s = csv.writer(smp_csv)
+        s.writerow(["id", "t", "u", "y", "r"])
+        records = []
+        for r in rows:
+            j = ""
+            if r.state == "told" and r.kind == "query":
+                j = repr(float(spec.returns(spec.stage_costs(r.y, r.u, r.reference))))
+            th = [] if r.theta is None else [repr(float(v)) for v in r.theta]
+            w.writerow([r.id, r.kind, r.state, r.n_samples, *th, *[""] * (d - len(th)), j, r.asked_at,
+                        r.told_at or "", r.cancelled_at or ""])
+            if r.state == "told":
+                ref = r.reference if r.reference is not None else np.full(r.n_samples, np.nan)
+                for t in range(r.n_samples):
+                    s.writerow([r.id, t, repr(float(r.u[t])), repr(float(r.y[t])),
+                                "" if np.isnan(ref[t]) else repr(float(ref[t]))])
+            records.append({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(r).items()})
+        meta = self.store.meta()
+        doc = {"meta": meta, "budget": self.store.budget(), "experiments": records}
+        paths = [out / n for n in names]
+        for p, text in zip(paths, (exp_csv.getvalue(), smp_csv.getvalue(), json.dumps(doc, indent=1))):
+            write_atomic(p, text)
+        return paths
+
+
+class _Bar:
+    """A rich progress bar over the budget (silent when disabled)."""
+
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.enabled = enabled
+        if enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._p = Progress(TextColumn("[bold]plant samples"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+            self._t = self._p.add_task("samples", total=total, completed=done)
+
+    def __enter__(self):
+        if self.enabled:
+            self._p.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._p.stop()
+
+    def advance(self, n: int):
+        if self.enabled:
+            self._p.advance(self._t, n)
