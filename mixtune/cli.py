@@ -325,6 +325,183 @@ def cost(
         console.print(f"theta={t:g}  J={v:.6g}  closed loop {'stable' if s else 'UNSTABLE (finite only over L steps)'}")
 
 
+study_app = typer.Typer(help="Tune a real plant: an ask/tell study on an SQLite store.", no_args_is_help=True)
+app.add_typer(study_app, name="study")
+
+#: Exit code of `study ask` when the budget cannot pay for another experiment.
+EXIT_BUDGET = 3
+
+
+def _echo_json(obj) -> None:
+    typer.echo(json.dumps(obj))
+
+
+def _open_study(store: Path):
+    from .study import Study
+
+    return Study.open(store)
+
+
+def _best_json(rec) -> dict:
+    return {"theta_star": None, "predicted_cost": None, "band": None} if rec is None else rec.to_dict()
+
+
+@study_app.command("template")
+def study_template():
+    """Print a commented example config (redirect it into study.toml)."""
+    from .study import TEMPLATE
+
+    typer.echo(TEMPLATE, nl=False)
+
+
+@study_app.command("create")
+@user_errors
+def study_create(
+    store: Path = typer.Argument(..., help="The study file to create (e.g. study.db); never overwritten."),
+    config: Path = typer.Option(..., "--config", help="TOML config (see `mixtune study template`)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the study's random draws (default: fresh, recorded in the store)."),
+):
+    """Create a study store from a config."""
+    from .study import Study, load_config
+
+    cfg = load_config(config)
+    with Study.create(store, cfg, seed=seed) as study:
+        b = study.store.budget()
+        console.print(f"created {store}: strategy {study.strategy.name}, budget {b['n_tot']} samples, "
+                      f"seed {study.store.meta()['seed']}; next: mixtune study ask {store}", highlight=False)
+
+
+@study_app.command("ask")
+@user_errors
+def study_ask(store: Path = typer.Argument(..., help="The study file.")):
+    """Print the next experiment as JSON (the pending one again until it is told or cancelled)."""
+    from .errors import BudgetExhaustedError
+
+    with _open_study(store) as study:
+        try:
+            exp = study.ask()
+        except BudgetExhaustedError as exc:
+            err_console.print(f"[bold]done:[/] {exc}", highlight=False)
+            raise typer.Exit(code=EXIT_BUDGET) from None
+        _echo_json(exp.to_dict())
+
+
+@study_app.command("tell")
+@user_errors
+def study_tell(
+    store: Path = typer.Argument(..., help="The study file."),
+    id: int = typer.Option(..., "--id", help="Id of the pending experiment (from `study ask`)."),
+    data: Path = typer.Option(..., "--data", help="CSV with header u,y: the applied input and the measured output."),
+):
+    """Record what the plant did; prints the updated theta* as JSON."""
+    from .sysid import read_io_csv
+
+    u, y = read_io_csv(data)
+    with _open_study(store) as study:
+        _echo_json(_best_json(study.tell(id, u, y)))
+
+
+@study_app.command("cancel")
+@user_errors
+def study_cancel(
+    store: Path = typer.Argument(..., help="The study file."),
+    id: int = typer.Option(..., "--id", help="Id of the pending experiment."),
+):
+    """Cancel a pending experiment and give its budget back."""
+    with _open_study(store) as study:
+        study.cancel(id)
+        b = study.store.budget()
+    console.print(f"cancelled experiment {id}; {b['left']} of {b['n_tot']} samples left", highlight=False)
+
+
+@study_app.command("status")
+@user_errors
+def study_status(store: Path = typer.Argument(..., help="The study file.")):
+    """Budget, experiments, stale pending ones and theta* as JSON."""
+    with _open_study(store) as study:
+        _echo_json(study.status())
+
+
+@study_app.command("best")
+@user_errors
+def study_best(store: Path = typer.Argument(..., help="The study file.")):
+    """theta* with its predicted cost and 95 % band as JSON."""
+    with _open_study(store) as study:
+        _echo_json(_best_json(study.best()))
+
+
+@study_app.command("simulate")
+@user_errors
+def study_simulate(
+    store: Path = typer.Argument(..., help="The study file."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulated plant's noise."),
+):
+    """Answer every ask with the config's [plant] until the budget is spent."""
+    from .plants import LTIPlant
+
+    with _open_study(store) as study:
+        plant = study.config.make_plant(random_state=seed)
+        rec = study.optimize(plant, progress=True)
+        out = _best_json(rec)
+        if rec is not None and isinstance(plant, LTIPlant):
+            st = study.strategy.setting
+            out["true_cost"] = float(plant.expected_return(st.policy, rec.theta_star[None, :], st.spec, st.reference)[0])
+        _echo_json(out)
+
+
+@study_app.command("report")
+@user_errors
+def study_report(
+    store: Path = typer.Argument(..., help="The study file."),
+    out: Path = typer.Option(..., "--out", help="Folder for study.png (created if missing)."),
+):
+    """PNG of the fusion GP with its points, the budget and theta*."""
+    from .study.report import study_figure
+
+    out.mkdir(parents=True, exist_ok=True)
+    with _open_study(store) as study:
+        path = study_figure(study, out / "study.png")
+    console.print(f"wrote {path}", highlight=False)
+
+
+@study_app.command("export")
+@user_errors
+def study_export(
+    store: Path = typer.Argument(..., help="The study file."),
+    out: Path = typer.Option(..., "--out", help="Folder for experiments.csv, samples.csv and study.json."),
+):
+    """Write every experiment (inputs, outputs, theta, costs, timestamps) as CSV and JSON."""
+    with _open_study(store) as study:
+        paths = study.export(out)
+    console.print("wrote " + ", ".join(str(p) for p in paths), highlight=False)
+
+
+@app.command("run")
+@user_errors
+def run_cmd(
+    config: Path = typer.Argument(..., help="TOML study config with a [plant] section."),
+    runs: int = typer.Option(20, "--runs", help="Independent simulated studies."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
+    workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/run[-N]."),
+):
+    """Run R independent simulated studies of a config: results.json (theta*, true cost) + PNG."""
+    from .experiments.run import run_config
+    from .study import load_config
+
+    _at_least(("--runs", runs, 1), ("--workers", workers, 1))
+    cfg = load_config(config)
+    out = _fresh_dir(out, "out/run")
+    res = run_config(cfg, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler)
+    s = res.get("true_cost_summary")
+    if s:
+        console.print(f"true cost of theta* over {runs} studies: median {s['median']:.5g}, IQR {s['iqr']:.3g}, "
+                      f"p90 {s['p90']:.5g}, max {s['max']:.5g}", highlight=False)
+    console.print(f"wall time {res['wall_time_s']:.1f} s; wrote {out / 'results.json'} and {out / 'fig_run.png'}",
+                  highlight=False)
+
+
 def main(argv=None):  # pragma: no cover - thin entry point
     """Entry point of the ``mixtune`` script."""
     try:

@@ -1,0 +1,61 @@
+"""The figure of a study: the fusion GP's predicted cost with its points, the budget and theta*."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from ..experiments.figures import pyplot
+from .study import Study, write_atomic
+
+__all__ = ["study_figure"]
+
+
+def study_figure(study: Study, path) -> Path:
+    """One panel per parameter: the predicted cost along that axis through ``theta*`` (others at ``theta*``)."""
+    plt = pyplot()
+    rec = study.best()
+    budget = study.store.budget()
+    if rec is None:
+        raise ValueError("the study has no told experiment yet, so there is nothing to plot; tell one first")
+    setting = study.strategy.setting
+    box, names = setting.box, setting.policy.param_names
+    d = box.shape[0]
+    fig, axes = plt.subplots(1, d, figsize=(6.5 * d, 4.2), squeeze=False)
+    for k, ax in enumerate(axes[0]):
+        grid = np.linspace(box[k, 0], box[k, 1], 301)
+        pts = np.tile(rec.theta_star, (grid.size, 1))
+        pts[:, k] = grid
+        m, v = rec.gp.predict(pts, warped=True)
+        sd = np.sqrt(np.maximum(v, 0))
+        back = np.exp if rec.gp.design.warp == "log" else (lambda z: z)
+        ax.plot(grid, back(m), "k-", lw=1.5, label="fusion GP (median)")
+        ax.fill_between(grid, back(m - 1.96 * sd), back(m + 1.96 * sd), color="k", alpha=0.15, label="95 % band")
+        mb = rec.data.mb
+        if mb is not None:
+            ax.errorbar(mb.theta[:, k], mb.mean, yerr=np.sqrt(mb.var), fmt="s", color="tab:blue", ms=5, capsize=3,
+                        label=f"model-based ({rec.data.n_mb} samples, {mb.returns.shape[0]} models)")
+        if rec.data.mf:
+            th = np.array([e.theta[k] for e in rec.data.mf])
+            jm = np.array([e.mean for e in rec.data.mf])
+            sm = np.sqrt([e.var_mean for e in rec.data.mf])
+            ax.errorbar(th, jm, yerr=sm, fmt="o", color="tab:red", ms=6, capsize=3, label=f"plant queries ({th.size})")
+            for i, (a, b) in enumerate(zip(th, jm), start=1):
+                ax.annotate(str(i), (a, b), textcoords="offset points", xytext=(4, 4), fontsize=8, color="tab:red")
+        ax.axvline(rec.theta_star[k], color="tab:green", ls="--", lw=1.2,
+                   label=f"theta* = {np.round(rec.theta_star, 4).tolist()}")
+        positive = rec.gp.design.warp == "log"
+        ax.set(xlabel=names[k], ylabel="return J", yscale="log" if positive else "linear")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{study.strategy.name}: {budget['used']} of {budget['n_tot']} samples used, "
+                 f"predicted J(theta*) = {rec.predicted_cost:.4g} [{rec.band[0]:.4g}, {rec.band[1]:.4g}]")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    path = Path(path)
+    write_atomic(path, buf.getvalue())
+    return path
