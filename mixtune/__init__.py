@@ -3,7 +3,17 @@ model-based and model-free reinforcement learning."""
 
 __version__ = "0.1.0"
 
-from . import sysid  # noqa: E402
-from .study import Study  # noqa: E402
-
 __all__ = ["__version__", "sysid", "Study"]
+
+
+def __getattr__(name):
+    # lazy: `import mixtune` (and the CLI's start) stays cheap
+    if name == "sysid":
+        from . import sysid
+
+        return sysid
+    if name == "Study":
+        from .study import Study
+
+        return Study
+    raise AttributeError(f"module 'mixtune' has no attribute {name!r}")

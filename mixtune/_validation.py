@@ -10,6 +10,8 @@ import numbers
 
 import numpy as np
 
+from .errors import MixtuneError
+
 __all__ = [
     "check_random_state",
     "check_signal",
@@ -52,21 +54,21 @@ def check_signal(x, name: str, *, min_length: int = 1) -> np.ndarray:
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.ravel()
     if arr.ndim != 1:
-        raise ValueError(
+        raise MixtuneError(
             f"`{name}` must be a 1-D signal, got an array of shape {arr.shape}; "
             "pass one channel as a 1-D sequence"
         )
     if arr.size == 0:
-        raise ValueError(f"`{name}` is empty; pass at least {min_length} samples")
+        raise MixtuneError(f"`{name}` is empty; pass at least {min_length} samples")
     if arr.size < min_length:
-        raise ValueError(
+        raise MixtuneError(
             f"`{name}` has {arr.size} samples but at least {min_length} are needed; "
             "collect more data or lower the model orders"
         )
     bad = ~np.isfinite(arr)
     if bad.any():
         idx = np.flatnonzero(bad)
-        raise ValueError(
+        raise MixtuneError(
             f"`{name}` contains {idx.size} NaN/inf value(s) (first at index {idx[0]}); "
             "remove or interpolate them before identification"
         )
@@ -78,11 +80,11 @@ def check_io(u, y, *, min_length: int = 1) -> tuple[np.ndarray, np.ndarray]:
     u = check_signal(u, "u")
     y = check_signal(y, "y")
     if u.size != y.size:
-        raise ValueError(
+        raise MixtuneError(
             f"`u` has {u.size} samples but `y` has {y.size}; pass signals of equal length"
         )
     if u.size < min_length:
-        raise ValueError(
+        raise MixtuneError(
             f"the data have {u.size} samples but this model needs at least {min_length}; "
             "collect more data or lower the model orders"
         )
@@ -94,7 +96,7 @@ def check_order(value, name: str, *, minimum: int = 0) -> int:
     if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)):
         raise TypeError(f"`{name}`={value!r} must be an integer")
     if value < minimum:
-        raise ValueError(f"`{name}`={value} must be >= {minimum}")
+        raise MixtuneError(f"`{name}`={value} must be >= {minimum}")
     return int(value)
 
 
@@ -105,7 +107,7 @@ def check_positive(value, name: str) -> float:
     except (TypeError, ValueError):
         raise TypeError(f"`{name}`={value!r} must be a positive number") from None
     if not np.isfinite(v) or v <= 0:
-        raise ValueError(f"`{name}`={value!r} must be a positive finite number")
+        raise MixtuneError(f"`{name}`={value!r} must be a positive finite number")
     return v
 
 

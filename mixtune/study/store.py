@@ -160,6 +160,9 @@ class Store:
             raise StoreError(f"the folder {p.parent} does not exist; create it first")
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
         os.close(fd)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 would keep a lab's group out
         try:
             conn = sqlite3.connect(tmp, isolation_level=None)
             cls._init_schema(conn, meta)

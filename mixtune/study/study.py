@@ -31,11 +31,18 @@ from .store import Store, StoredExperiment
 __all__ = ["Study", "write_atomic"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_atomic(path: Path, data: bytes | str) -> None:
     """Write ``path`` under a temporary name and rename it into place; an existing file is refused."""
     path = Path(path)
     raw = data.encode() if isinstance(data, str) else data
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.chmod(tmp, 0o666 & ~_umask())
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(raw)
@@ -46,6 +53,18 @@ def write_atomic(path: Path, data: bytes | str) -> None:
         raise MixtuneError(f"{path} already exists; choose another --out (files are never overwritten)") from None
     finally:
         os.unlink(tmp)
+
+
+def _seed_to_json(seed):
+    if isinstance(seed, np.random.SeedSequence):
+        return {"entropy": int(seed.entropy), "spawn_key": [int(k) for k in seed.spawn_key]}
+    return int(seed)
+
+
+def _seed_from_json(value):
+    if isinstance(value, dict):
+        return np.random.SeedSequence(int(value["entropy"]), spawn_key=tuple(value["spawn_key"]))
+    return int(value)
 
 
 def _finite(x, name: str) -> np.ndarray:
@@ -83,12 +102,16 @@ class Study:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def create(cls, path, config: StudyConfig, seed: int | None = None) -> "Study":
-        """Create a study file at ``path`` (refused if it exists)."""
+    def create(cls, path, config: StudyConfig, seed=None) -> "Study":
+        """Create a study file at ``path`` (refused if it exists).
+
+        ``seed``: an int or a :class:`numpy.random.SeedSequence` (default: fresh
+        entropy); it is recorded in the store, so the study is reproducible.
+        """
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % (2**63))
         strategy = config.strategy_object(seed)  # fails on a bad config before any file is touched
-        meta = {"config": config.model_dump(mode="json"), "seed": int(seed), "n_tot": config.budget.n_tot,
+        meta = {"config": config.model_dump(mode="json"), "seed": _seed_to_json(seed), "n_tot": config.budget.n_tot,
                 "mixtune_version": __version__, "stale_after_s": config.study.stale_after_hours * 3600.0}
         return cls(Store.create(path, meta), strategy, config)
 
@@ -99,7 +122,7 @@ class Study:
         meta = store.meta()
         try:
             config = StudyConfig.model_validate(meta["config"])
-            seed = int(meta["seed"])
+            seed = _seed_from_json(meta["seed"])
         except (KeyError, TypeError, ValueError) as exc:
             store.close()
             raise StoreError(f"the config stored in {path} is not readable ({type(exc).__name__}); "

@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from mixtune.errors import MixtuneError
+from mixtune.policies import SeedIntegrator
+from mixtune.study import TEMPLATE, load_config, parse_config
+from mixtune.strategies import FixedSplit, Setting
+
+from .conftest import config_dict
+
+
+def test_the_template_is_the_prototype(tmp_path):
+    p = tmp_path / "study.toml"
+    p.write_text(TEMPLATE)
+    cfg = load_config(p)
+    st, ref = cfg.setting(), Setting()
+    assert isinstance(st.policy, SeedIntegrator) and st.n_total == 200 and st.spec == ref.spec
+    np.testing.assert_allclose(st.grid, ref.grid)
+    np.testing.assert_array_equal(st.box, [[0.0, 0.5]])
+    assert st.estimator.get_params() == ref.estimator.get_params()
+    strat = cfg.strategy_object(0)
+    assert isinstance(strat, FixedSplit) and strat.name == "mixed-2" and strat.n_mb == 100
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({("budget", "n_tot"): None}, r"\[budget\] n_tot is missing"),
+    ({("strategy", "foo"): 1}, r"\[strategy\] foo is not a known key"),
+    ({("task", "T"): "ten"}, r"\[task\] T: Input should be a valid integer"),
+    ({("theta", "low"): [0.5], ("theta", "high"): [0.0]}, r"\[theta\]: low must be below high"),
+    ({("budget", "n_tot"): 120}, r"too small for strategy 'mixed' with 2 queries"),
+    ({("strategy", "name"): "model-free", ("strategy", "n_queries"): None, ("budget", "n_tot"): 40}, "raise n_tot to at least 50"),
+    ({("strategy", "n_queries"): None}, "needs n_queries"),
+    ({("policy", "name"): "pid"}, r"has 3 parameter\(s\) but \[theta\] low/high have 1"),
+    ({("strategy", "name"): "auto"}, r"\[strategy\] name: Input should be"),
+    ({("plant", "kind"): "tf", ("plant", "num"): [1.0, 0.5], ("plant", "den"): [1.0, -0.5]}, r"\[plant\]: num\[0\] must be 0"),
+    ({("task", "L"): 5}, "must be >= T"),
+])
+def test_a_bad_config_is_one_line_naming_the_key(changes, message):
+    with pytest.raises(MixtuneError, match=message) as exc:
+        parse_config(config_dict(changes), "study.toml")
+    assert "\n" not in str(exc.value) and str(exc.value).startswith("study.toml: ")
+
+
+def test_files_that_are_not_configs(tmp_path):
+    with pytest.raises(MixtuneError, match="does not exist"):
+        load_config(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[task\nT = 1")
+    with pytest.raises(MixtuneError, match="not valid TOML"):
+        load_config(bad)
+    with pytest.raises(MixtuneError, match="is a folder"):
+        load_config(tmp_path)
+
+
+def test_a_transfer_function_plant_and_a_bo_strategy():
+    cfg = parse_config(config_dict({("strategy", "name"): "bo", ("strategy", "n_queries"): None,
+                                      ("plant", "kind"): "tf", ("plant", "num"): [0.0, 0.5], ("plant", "den"): [1.0, -0.5],
+                                      ("plant", "noise_variance"): 0.01}))
+    plant = cfg.make_plant(random_state=0)
+    np.testing.assert_array_equal(plant.num, [0.0, 0.5])
+    assert cfg.strategy_object(0).name == "bo-plant"

@@ -1,0 +1,144 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from mixtune.errors import BudgetExceededError, MixtuneError
+from mixtune.experiments.prototype import PrototypeConfig, _one_run
+from mixtune.plants import BudgetedPlant, CallablePlant, LTIPlant, ManualPlant, Plant, make_plant
+from mixtune.policies import SeedIntegrator
+from mixtune.strategies import make_strategy
+from mixtune.study import Study, parse_config
+
+from .conftest import config_dict
+
+
+def _answer(study, exp, plant):
+    if exp.kind == "identify":
+        return exp.u, plant.identify(exp.u)
+    traj = plant.run(study.strategy.setting.policy, exp.theta, exp.n_samples, exp.reference)
+    return traj.u, traj.y
+
+
+def test_a_file_study_gives_the_theta_star_of_the_matching_reproduce_run(tmp_path):
+    """The strategy logic exists once: a study on disk == the run of `reproduce prototype` with the same seeds."""
+    pc = PrototypeConfig(runs=1, seed=3, n_mc=40, designs={"log": PrototypeConfig().designs["log"]})
+    ref = _one_run((pc, 0, np.random.SeedSequence(3).spawn(1)[0], False))
+    config = parse_config(config_dict({("model", "n_mc"): 40}))
+    children = np.random.SeedSequence(3).spawn(1)[0].spawn(5)  # model-based, mixed-1, mixed-2, ...
+    plant_ss, strat_ss = children[2].spawn(2)
+    plant = make_plant("prototype", random_state=np.random.default_rng(plant_ss))
+    with Study.create(tmp_path / "s.db", config, seed=strat_ss) as study:
+        while True:
+            try:
+                exp = study.ask()
+            except BudgetExceededError:
+                break
+            best = study.tell(exp.id, *_answer(study, exp, plant))
+    assert best.theta_star[0] == ref["theta_star"]["log"]["mixed-2"]
+
+
+def test_stopping_and_resuming_changes_nothing(tmp_path, small_config):
+    """Close the store after every ask and every tell: the same experiments and theta* as in one go."""
+    plant_a, plant_b = (make_plant("prototype", random_state=5) for _ in range(2))
+    with Study.create(tmp_path / "a.db", small_config, seed=9) as a:
+        best_a = a.optimize(plant_a, progress=False)
+    Study.create(tmp_path / "b.db", small_config, seed=9).close()
+    while True:
+        with Study.open(tmp_path / "b.db") as b:
+            try:
+                exp = b.ask()
+            except BudgetExceededError:
+                break
+        with Study.open(tmp_path / "b.db") as b:
+            b.tell(exp.id, *_answer(b, exp, plant_b), recommend=False)
+    with Study.open(tmp_path / "a.db") as a, Study.open(tmp_path / "b.db") as b:
+        ha, hb = a.history(), b.history()
+        assert len(ha) == len(hb) == 3
+        for ra, rb in zip(ha, hb):
+            np.testing.assert_array_equal(ra.u, rb.u)
+            np.testing.assert_array_equal(ra.y, rb.y)
+        assert b.best().theta_star == best_a.theta_star
+
+
+def test_stale_pending_experiments_are_listed(tmp_path, small_config):
+    with Study.create(tmp_path / "s.db", small_config, seed=0) as study:
+        e = study.ask()
+        assert study.status(with_best=False, now=e_time(study) + 3600)["stale"] == []
+        assert study.status(with_best=False, now=e_time(study) + 25 * 3600)["stale"] == [e.id]
+
+
+def e_time(study):
+    return study.store.experiments("pending")[0].asked_at
+
+
+def test_export_holds_every_sample(tmp_path, small_config):
+    with Study.create(tmp_path / "s.db", small_config, seed=1) as study:
+        study.optimize(make_plant("prototype", random_state=2), progress=False)
+        paths = study.export(tmp_path / "ex")
+        hist = study.history()
+        with pytest.raises(MixtuneError, match="already exists"):
+            study.export(tmp_path / "ex")
+    rows = list(csv.DictReader(open(paths[1])))
+    assert len(rows) == 200
+    for rec in hist:
+        mine = [r for r in rows if int(r["id"]) == rec.id]
+        np.testing.assert_array_equal([float(r["y"]) for r in mine], rec.y)
+        np.testing.assert_array_equal([float(r["u"]) for r in mine], rec.u)
+    doc = json.loads(paths[2].read_text())
+    assert doc["budget"]["used"] == 200 and len(doc["experiments"]) == 3
+    exps = list(csv.DictReader(open(paths[0])))
+    q = [e for e in exps if e["kind"] == "query"]
+    assert all(float(e["J_mf"]) > 0 for e in q)
+
+
+def test_every_kind_of_plant_fits_the_protocol_and_the_oracle():
+    lti = make_plant("prototype", noise_variance=0.0)
+    state = {"y": 0.0, "hist": []}
+
+    def reset():
+        state["hist"] = []
+        return 0.0
+
+    def step(u):  # the same plant, one sample at a time
+        state["hist"].append(u)
+        return float(lti.model.simulate(np.r_[state["hist"], 0.0])[-1])
+
+    stepped = CallablePlant(step, reset)
+    manual = ManualPlant(lambda req: (req["u"], lti.identify(req["u"])) if req["kind"] == "identify"
+                         else (lambda t: (t.u, t.y))(lti.run(SeedIntegrator(), req["theta"], req["n_samples"], req["reference"])))
+    u = np.random.default_rng(0).standard_normal(30)
+    for plant in (lti, stepped, manual):
+        assert isinstance(plant, Plant)
+        oracle = BudgetedPlant(plant, 80)
+        np.testing.assert_allclose(oracle.identify(u), lti.identify(u), atol=1e-12)
+        traj = oracle.run(SeedIntegrator(), 0.12, 50)
+        ref = lti.run(SeedIntegrator(), 0.12, 50)
+        np.testing.assert_allclose(traj.y, ref.y, atol=1e-12)
+        np.testing.assert_allclose(traj.u, ref.u, atol=1e-12)
+        assert oracle.remaining == 0
+
+
+def test_the_oracle_validates_before_it_charges():
+    oracle = BudgetedPlant(make_plant("prototype", random_state=0), 200)
+    for bad in (lambda: oracle.run(SeedIntegrator(), [0.1, 0.2], 50), lambda: oracle.run(SeedIntegrator(), 0.1, 50, np.ones(49)),
+                lambda: oracle.identify([0.0, np.nan])):
+        with pytest.raises(MixtuneError):
+            bad()
+    assert oracle.remaining == 200 and oracle.records == ()
+    with pytest.raises(AttributeError):
+        oracle.used = -1000  # the ledger is append-only
+    for n in (float("nan"), -1, 2.5, "many"):
+        with pytest.raises(MixtuneError, match="n_tot"):
+            BudgetedPlant(make_plant("prototype"), n)
+
+
+def test_tf_plants_take_num_then_den_everywhere():
+    import control
+
+    sys = control.tf([0.0, 0.5], [1.0, -0.5], dt=1)
+    p = LTIPlant.from_transfer_function(sys)
+    q = LTIPlant([0.0, 0.5], [1.0, -0.5])
+    np.testing.assert_allclose(p.identify(np.ones(5)), q.identify(np.ones(5)))
+    np.testing.assert_allclose(q.identify(np.ones(4)), [0.0, 0.5, 0.75, 0.875])  # y_t = 0.5 y_{t-1} + 0.5 u_{t-1}
