@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .._validation import check_io, check_signal
 
@@ -84,6 +83,13 @@ def batched_polymul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     for k in range(q.shape[-1]):
         out[..., k : k + p.shape[-1]] += p * q[..., k : k + 1]
     return out
+
+
+def lfilter(b, a, x):
+    """:func:`scipy.signal.lfilter`, imported on first use (scipy.signal takes a second to import)."""
+    from scipy.signal import lfilter as _lfilter
+
+    return _lfilter(b, a, x)
 
 
 def batched_lfilter(num: np.ndarray, den: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import lfilter
 
 from .._validation import check_io, check_order, check_random_state
-from ._polynomial import Orders
+from ._polynomial import Orders, lfilter
 from .base import PolynomialEstimator
 from .linear import regressors
 
