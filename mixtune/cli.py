@@ -12,6 +12,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from . import __version__
 
@@ -40,7 +41,7 @@ def user_errors(func):
             return func(*args, **kwargs)
         except (UserError, ValueError, TypeError, FileNotFoundError, FileExistsError, KeyError) as exc:
             msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-            err_console.print(f"[bold red]error:[/] {msg}", highlight=False)
+            err_console.print(f"[bold red]error:[/] {escape(str(msg))}", highlight=False)
             raise typer.Exit(code=2) from None
 
     return wrapper
@@ -381,7 +382,7 @@ def study_ask(store: Path = typer.Argument(..., help="The study file.")):
         try:
             exp = study.ask()
         except BudgetExhaustedError as exc:
-            err_console.print(f"[bold]done:[/] {exc}", highlight=False)
+            err_console.print(f"[bold]done:[/] {escape(str(exc))}", highlight=False)
             raise typer.Exit(code=EXIT_BUDGET) from None
         _echo_json(exp.to_dict())
 
