@@ -269,10 +269,12 @@ class Strategy:
         if data.mb is None and not data.mf:
             return None
         design = self.design if design is None else design
-        key = ("gp", design) + tuple(r.id for r in history)
+        ids = tuple(r.id for r in history)
+        key = ("gp", design) + ids
         if key not in self._cache:
-            self._cache = {k: v for k, v in self._cache.items() if k[0] != "gp"} | {
-                key: choose_theta(data, self.setting, design)}
+            # keep the fits of other designs on the same history; drop those of older histories
+            self._cache = {k: v for k, v in self._cache.items() if k[0] != "gp" or k[2:] == ids}
+            self._cache[key] = choose_theta(data, self.setting, design)
         gp = self._cache[key]
         return _recommendation(gp, data)
 
