@@ -11,7 +11,7 @@ import numpy as np
 
 from ..plants import LTIPlant
 from ..study import Study, StudyConfig
-from ..study.study import write_atomic
+from .._files import write_atomic
 from .figures import pyplot
 from .sweep import run_sweep
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from ..experiments.figures import pyplot
-from .study import Study, write_atomic
+from .._files import write_atomic
+from .study import Study
 
 __all__ = ["study_figure"]
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import umask
 from ..errors import BudgetExhaustedError, StoreError
 
 __all__ = ["Store", "StoredExperiment", "SCHEMA_VERSION", "APPLICATION_ID"]
@@ -160,9 +161,7 @@ class Store:
             raise StoreError(f"the folder {p.parent} does not exist; create it first")
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
         os.close(fd)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 would keep a lab's group out
+        os.chmod(tmp, 0o666 & ~umask())  # mkstemp's 0600 would keep a lab's group out
         try:
             conn = sqlite3.connect(tmp, isolation_level=None)
             cls._init_schema(conn, meta)

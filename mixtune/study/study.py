@@ -13,8 +13,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -26,33 +24,10 @@ from ..errors import BudgetExhaustedError, MixtuneError, StoreError
 from ..plants import BudgetedPlant, Plant
 from ..strategies import Experiment, Recommendation, Record, Strategy
 from .config import StudyConfig
+from .._files import write_atomic
 from .store import Store, StoredExperiment
 
-__all__ = ["Study", "write_atomic"]
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``path`` under a temporary name and rename it into place; an existing file is refused."""
-    path = Path(path)
-    raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.chmod(tmp, 0o666 & ~_umask())
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.link(tmp, path)  # fails if the file exists: never overwrite
-    except FileExistsError:
-        raise MixtuneError(f"{path} already exists; choose another --out (files are never overwritten)") from None
-    finally:
-        os.unlink(tmp)
+__all__ = ["Study"]
 
 
 def _seed_to_json(seed):
