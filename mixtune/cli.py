@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 from enum import Enum
 from importlib import resources
@@ -15,6 +16,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from . import __version__
+from .errors import MixtuneError
 
 __all__ = ["app", "main"]
 
@@ -23,26 +25,38 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)
 
 
-class UserError(Exception):
-    """An error caused by the user's input: reported without a traceback."""
+class UserError(MixtuneError):
+    """An error caused by the user's input at the command line: reported without a traceback."""
 
 
 def user_errors(func):
-    """Turn bad-input exceptions into a clear message and exit code 2."""
+    """Bad input (:class:`~mixtune.errors.MixtuneError`) and OS errors at the edge: one line, exit 2.
+
+    Ctrl-C: one line saying what was left, exit 130. Anything else is a bug and keeps its traceback.
+    """
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         try:
             return func(*args, **kwargs)
-        except (UserError, ValueError, TypeError, FileNotFoundError, FileExistsError, KeyError) as exc:
-            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-            err_console.print(f"[bold red]error:[/] {escape(str(msg))}", highlight=False)
+        except (UserError, MixtuneError) as exc:
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
             raise typer.Exit(code=2) from None
+        except OSError as exc:
+            where = f" ({exc.filename})" if exc.filename else ""
+            err_console.print(f"[bold red]error:[/] {escape(exc.strerror or str(exc))}{escape(where)}; check the path "
+                              "and its permissions", highlight=False)
+            raise typer.Exit(code=2) from None
+        except KeyboardInterrupt as exc:
+            notes = " ".join(getattr(exc, "__notes__", []))
+            err_console.print(f"[bold]interrupted[/]{': ' + escape(notes) if notes else ''}", highlight=False)
+            raise typer.Exit(code=130) from None
 
     return wrapper
 
@@ -60,18 +74,6 @@ def _root(
     """mixtune: mix model-based and model-free RL to tune a controller on a budget."""
 
 
-def _fresh_dir(out: Optional[Path], default: str) -> Path:
-    """``out`` as given, or a new folder ``default``, ``default-2``, ... that does not exist yet."""
-    if out is not None:
-        return out
-    base = Path(default)
-    cand, i = base, 1
-    while cand.exists():
-        i += 1
-        cand = base.with_name(f"{base.name}-{i}")
-    return cand
-
-
 def _at_least(*checks: tuple[str, int, int]) -> None:
     """Refuse each ``(option, value, minimum)`` with ``value < minimum``."""
     for name, val, lo in checks:
@@ -80,9 +82,14 @@ def _at_least(*checks: tuple[str, int, int]) -> None:
 
 
 def _check_out(path: Path, force: bool) -> Path:
+    if path.is_dir():
+        raise UserError(f"--out {path} is a folder; give the path of the model file to write (e.g. {path / 'model.json'})")
     if path.exists() and not force:
-        raise FileExistsError(f"{path} already exists; choose another --out or pass --force to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
+        raise UserError(f"--out {path} already exists; choose another --out or pass --force to overwrite it")
+    if not path.parent.is_dir():
+        raise UserError(f"the folder of --out {path} does not exist; create {path.parent} first")
+    if not os.access(path.parent, os.W_OK):
+        raise UserError(f"cannot write --out {path}: the folder {path.parent} is not writable; choose another --out")
     return path
 
 
@@ -122,13 +129,17 @@ def identify(
     u_col: str = typer.Option("u", "--u-col", help="Name of the input column."),
     y_col: str = typer.Option("y", "--y-col", help="Name of the output column."),
     out: Path = typer.Option(Path("model.json"), "--out", help="Where to write the model JSON."),
-    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
+    force: bool = typer.Option(False, "--force/--no-force", help="Overwrite --out if it exists."),
 ):
     """Identify a model (with its posterior covariance) from input/output data."""
+    from ._files import replace_atomic, write_atomic
     from .sysid import make_estimator, read_io_csv
 
     if data is None:
         data = Path(str(resources.files("mixtune") / "data" / "prototype_id.csv"))
+    if u_col == y_col:
+        raise UserError(f"--u-col and --y-col are both {u_col!r}; name two different columns")
+    _check_out(out, force)
     u, y = read_io_csv(data, u_col, y_col)
     orders = dict(n=n, na=na, nb=nb, nc=nc, nd=nd, nf=nf, nk=nk)
     if model == ModelName.fir and n is None:
@@ -138,10 +149,13 @@ def identify(
         orders["nb"] = 10 if nb is None else nb
     est = make_estimator(model.value, None if kernel is None else kernel.value, **orders)
     est.fit(u, y)
-    _check_out(out, force)
     summary = est.to_dict()
     summary["data"] = str(data)
-    out.write_text(json.dumps(summary, indent=2))
+    text = json.dumps(summary, indent=2)
+    if force:
+        replace_atomic(out, text)
+    else:
+        write_atomic(out, text)
     hyp = ", ".join(f"{k}={v:.4g}" for k, v in est.hyperparameters_.items()) or "none"
     lml = "n/a" if est.log_marginal_likelihood_ is None else f"{est.log_marginal_likelihood_:.2f}"
     console.print(
@@ -196,7 +210,6 @@ def reproduce_prototype(
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder (must not hold results yet). Default: a new out/prototype[-N]."),
 ):
     """Reproduce the prototypical example (Sec. 5.3.1): every strategy, exact true cost of theta*."""
-    out = _fresh_dir(out, "out/prototype")
     from .experiments.prototype import PrototypeConfig, run_prototype
 
     if mb_noise not in ("none", "exact"):
@@ -205,7 +218,8 @@ def reproduce_prototype(
     config = PrototypeConfig(runs=runs, seed=seed, n_mc=mc, grid_points=grid_points, na=na, nb=nb, mb_noise=mb_noise)
     results = run_prototype(config, out, workers=workers, scheduler=scheduler)
     _print_prototype_table(results)
-    console.print(f"wall time {results['settings']['wall_time_s']:.1f} s; wrote {out / 'results.json'} and figures to {out}")
+    console.print(f"wall time {results['settings']['wall_time_s']:.1f} s; wrote {results['out_dir']}/results.json and figures",
+                  highlight=False)
 
 
 @reproduce_app.command("moments")
@@ -216,7 +230,6 @@ def reproduce_moments(
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder (must not hold results yet). Default: a new out/moments[-N]."),
 ):
     """Reproduce Sec. 5.2.1: propagated moments of the return vs Monte Carlo (Figs. 5.1, 5.2)."""
-    out = _fresh_dir(out, "out/moments")
     from rich.table import Table
 
     from .experiments.moments import MomentsConfig, run_moments
@@ -235,7 +248,7 @@ def reproduce_moments(
         dist.add_row(f"{th:g}", *(f"{res[k]['ks'][i]:.3f} / {res[k]['w1'][i]:.3f}"
                                   for k in ("gaussian", "chi2", "second_order", "second_order_chi2")))
     console.print(dist)
-    console.print(f"wrote {out / 'results.json'} and figures to {out}")
+    console.print(f"wrote {res['out_dir']}/results.json and figures", highlight=False)
 
 
 @reproduce_app.command("baselines")
@@ -257,7 +270,6 @@ def reproduce_baselines(
     from .experiments.baselines import BaselinesConfig, run_baselines
 
     _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1), ("--curve-runs", curve_runs, 0))
-    out = _fresh_dir(out, "out/baselines")
     res = run_baselines(BaselinesConfig(runs=runs, seed=seed, budget=budget, n_mc=mc, curve_runs=curve_runs,
                                         curve_budget=curve_budget), out, workers=workers, scheduler=scheduler)
     table = Table(title=f"true expected cost of theta* over {runs} runs, N_tot = {budget} (J_opt = {res['j_opt']:.4f})")
@@ -272,7 +284,8 @@ def reproduce_baselines(
     if curve:
         console.print(f"REINFORCE with N_tot = {curve_budget}: median true cost of the search mean after "
                       f"1, 10, {len(curve)} queries: {curve[0]:.3f}, {curve[min(9, len(curve) - 1)]:.3f}, {curve[-1]:.3f}")
-    console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {out / 'results.json'} and figures to {out}")
+    console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json and figures",
+                  highlight=False)
 
 
 @reproduce_app.command("pilco-pendulum")
@@ -288,13 +301,12 @@ def reproduce_pilco_pendulum(
     from .experiments.baselines import run_pilco_pendulum
 
     _at_least(("--workers", workers, 1))
-    out = _fresh_dir(out, "out/pilco-pendulum")
     res = run_pilco_pendulum(seeds, out, trials=trials, workers=workers, scheduler=scheduler)
     for r in res["runs"]:
         console.print(f"seed {r['seed']}: first success at learned trial {r['first_success']}, "
                       f"trial costs {[round(c, 1) for c in r['trial_cost']]}")
     console.print(f"success rate {res['success_rate']:.0%} over {seeds} seeds; wall time {res['wall_time_s']:.0f} s; "
-                  f"wrote {out / 'results.json'} and {out / 'fig_pilco_pendulum.png'}")
+                  f"wrote {res['out_dir']}/results.json and fig_pilco_pendulum.png", highlight=False)
 
 
 @app.command()
@@ -493,13 +505,12 @@ def run_cmd(
 
     _at_least(("--runs", runs, 1), ("--workers", workers, 1))
     cfg = load_config(config)
-    out = _fresh_dir(out, "out/run")
     res = run_config(cfg, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler)
     s = res.get("true_cost_summary")
     if s:
         console.print(f"true cost of theta* over {runs} studies: median {s['median']:.5g}, IQR {s['iqr']:.3g}, "
                       f"p90 {s['p90']:.5g}, max {s['max']:.5g}", highlight=False)
-    console.print(f"wall time {res['wall_time_s']:.1f} s; wrote {out / 'results.json'} and {out / 'fig_run.png'}",
+    console.print(f"wall time {res['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json and fig_run.png",
                   highlight=False)
 
 

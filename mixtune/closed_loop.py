@@ -47,12 +47,12 @@ def _check_polys(num, den):
     num = np.asarray(num, dtype=float)
     den = np.asarray(den, dtype=float)
     if np.any(num[..., 0] != 0):
-        raise ValueError(
+        raise MixtuneError(
             "the plant has direct feedthrough (b_0 != 0), which makes the loop algebraic; "
             "closed-loop simulation needs a delay of at least one sample (nk >= 1)"
         )
     if not np.allclose(den[..., 0], 1.0):
-        raise ValueError("the plant denominator must be monic (a_0 = 1)")
+        raise MixtuneError("the plant denominator must be monic (a_0 = 1)")
     return num, den
 
 
@@ -113,7 +113,7 @@ def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance
     deterministic error plus ``sigma2 * sum_{j<=t} h_j^2``.
     """
     if not policy.linear:
-        raise ValueError(
+        raise MixtuneError(
             f"{type(policy).__name__} is not linear, so its expected cost has no closed form; "
             "estimate it by Monte Carlo (many noisy runs) instead"
         )

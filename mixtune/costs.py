@@ -7,6 +7,7 @@ from typing import Callable
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+from .errors import MixtuneError
 
 __all__ = ["quadratic_cost", "ReturnSpec"]
 
@@ -38,11 +39,11 @@ class ReturnSpec:
 
     def __post_init__(self):
         if int(self.T) != self.T or self.T < 1:
-            raise ValueError(f"T={self.T} must be a positive integer (the window length)")
+            raise MixtuneError(f"T={self.T} must be a positive integer (the window length)")
         if int(self.L) != self.L or self.L < self.T:
-            raise ValueError(f"L={self.L} must be an integer >= T={self.T}: a query must hold at least one window")
+            raise MixtuneError(f"L={self.L} must be an integer >= T={self.T}: a query must hold at least one window")
         if not 0 < self.discount <= 1:
-            raise ValueError(f"discount={self.discount} must lie in (0, 1]")
+            raise MixtuneError(f"discount={self.discount} must lie in (0, 1]")
 
     @property
     def n_windows(self) -> int:

@@ -11,6 +11,7 @@ from .closed_loop import closed_loop_stable, expected_stage_costs, simulate
 from .costs import ReturnSpec
 from .policies import Policy
 from .sysid import ModelSamples
+from .errors import MixtuneError
 
 __all__ = ["ModelBasedCost", "ModelFreeEstimate", "model_based_cost", "model_free_estimate"]
 
@@ -68,11 +69,11 @@ def model_based_cost(
             costs = spec.stage_costs(traj.y, traj.u, traj.r)
     elif noise == "exact":
         if spec.cost.__name__ != "quadratic_cost":
-            raise ValueError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
+            raise MixtuneError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
         nv = samples.noise_variance if noise_variance is None else float(noise_variance)
         costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference)
     else:
-        raise ValueError(f"noise={noise!r} is not valid; use 'none' or 'exact'")
+        raise MixtuneError(f"noise={noise!r} is not valid; use 'none' or 'exact'")
     with np.errstate(over="ignore", invalid="ignore"):
         returns = spec.returns(costs)
     # Overflow of strongly unstable sampled loops: keep them, at the largest finite value.
@@ -125,7 +126,7 @@ def model_free_estimate(costs, spec: ReturnSpec, theta=None) -> ModelFreeEstimat
     """Model-free estimate of the return from the stage costs of one query."""
     costs = np.asarray(costs, dtype=float)
     if costs.shape != (spec.L,):
-        raise ValueError(f"expected {spec.L} stage costs (one query of L steps), got shape {costs.shape}")
+        raise MixtuneError(f"expected {spec.L} stage costs (one query of L steps), got shape {costs.shape}")
     s = spec.window_sums(costs)
     n = s.size
     mean = float(s.mean())

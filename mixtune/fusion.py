@@ -14,6 +14,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from .errors import MixtuneError
 
 __all__ = ["FusionGP", "GPDesign", "SEED_DESIGN"]
 
@@ -48,11 +49,11 @@ class GPDesign:
 
     def __post_init__(self):
         if self.warp not in ("none", "log"):
-            raise ValueError(f"warp={self.warp!r} must be 'none' or 'log'")
+            raise MixtuneError(f"warp={self.warp!r} must be 'none' or 'log'")
         if self.mf_variance not in ("mean", "seed"):
-            raise ValueError(f"mf_variance={self.mf_variance!r} must be 'mean' or 'seed'")
+            raise MixtuneError(f"mf_variance={self.mf_variance!r} must be 'mean' or 'seed'")
         if not (self.prior_mean in ("high", "model") or isinstance(self.prior_mean, (int, float))):
-            raise ValueError(f"prior_mean={self.prior_mean!r} must be 'high', 'model' or a number")
+            raise MixtuneError(f"prior_mean={self.prior_mean!r} must be 'high', 'model' or a number")
 
 
 #: The seed's plain design and the project's default.
@@ -84,13 +85,13 @@ class FusionGP:
     def _bounds(self):
         b = np.atleast_2d(np.asarray(self.bounds, dtype=float))
         if b.shape[-1] != 2 or np.any(b[:, 1] <= b[:, 0]) or not np.all(np.isfinite(b)):
-            raise ValueError(f"bounds={self.bounds!r} must be (lo, hi) pairs with lo < hi")
+            raise MixtuneError(f"bounds={self.bounds!r} must be (lo, hi) pairs with lo < hi")
         return b
 
     def _warp(self, y, var):
         if self.design.warp == "log":
             if np.any(y <= 0):
-                raise ValueError("the log-warped fit needs positive costs; use warp='none' for signed costs")
+                raise MixtuneError("the log-warped fit needs positive costs; use warp='none' for signed costs")
             return np.log(y), var / y**2
         return y, var
 
@@ -112,11 +113,11 @@ class FusionGP:
         y = np.asarray(y, dtype=float).ravel()
         var = np.asarray(var, dtype=float).ravel()
         if not (theta.shape[0] == y.size == var.size) or y.size == 0:
-            raise ValueError(f"theta, y and var must have the same non-zero length, got {theta.shape[0]}, {y.size}, {var.size}")
+            raise MixtuneError(f"theta, y and var must have the same non-zero length, got {theta.shape[0]}, {y.size}, {var.size}")
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(var)) and np.all(np.isfinite(theta))):
-            raise ValueError("the GP training points contain NaN/inf; drop or fix them first")
+            raise MixtuneError("the GP training points contain NaN/inf; drop or fix them first")
         if np.any(var < 0):
-            raise ValueError("noise variances must be >= 0")
+            raise MixtuneError("noise variances must be >= 0")
         yf, vf = self._warp(y, var)
         d = self.design
         self._prior = self._prior_function(yf, prior_points)
@@ -156,7 +157,7 @@ class FusionGP:
             return lambda th: np.full(np.shape(th)[0], c)
         if pm == "model":
             if prior_points is None:
-                raise ValueError("prior_mean='model' needs the model-based curve: pass prior_points=(theta, J_mb)")
+                raise MixtuneError("prior_mean='model' needs the model-based curve: pass prior_points=(theta, J_mb)")
             gx = np.asarray(prior_points[0], dtype=float).ravel()
             gy, _ = self._warp(np.asarray(prior_points[1], dtype=float).ravel(), np.zeros(gx.size))
             order = np.argsort(gx)

@@ -29,6 +29,7 @@ from ._validation import check_random_state
 from .closed_loop import simulate
 from .policies import Policy
 from .sysid import sample_gaussian
+from .errors import MixtuneError
 
 __all__ = [
     "FIRPosterior",
@@ -53,7 +54,7 @@ class FIRPosterior:
     def from_estimator(cls, est, noise_variance: float | None = None) -> "FIRPosterior":
         """From a fitted :class:`mixtune.sysid.FIR` with ``nk = 1``."""
         if getattr(est, "model_name", None) != "fir" or est.orders_.nk != 1:
-            raise ValueError("moment propagation needs a FIR estimate with nk = 1 (y_t = sum_k h_k u_{t-k} + e_t)")
+            raise MixtuneError("moment propagation needs a FIR estimate with nk = 1 (y_t = sum_k h_k u_{t-k} + e_t)")
         nv = est.noise_variance_ if noise_variance is None else float(noise_variance)
         return cls(est.parameters_.copy(), est.covariance_.copy(), nv)
 
@@ -182,7 +183,7 @@ def chi2_from_moments(mean: float, var: float, dof: int):
     Returns a frozen SciPy distribution.
     """
     if mean <= 0 or var <= 0:
-        raise ValueError(f"a chi-square fit needs a positive mean and variance, got {mean}, {var}")
+        raise MixtuneError(f"a chi-square fit needs a positive mean and variance, got {mean}, {var}")
     disc = mean**2 - dof * var / 2.0
     if disc >= 0:
         a = (mean - np.sqrt(disc)) / dof

@@ -122,7 +122,7 @@ class LTIPlant:
     def expected_return(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
         """Exact expected window-averaged return of each theta (expectation over the noise)."""
         if spec.cost.__name__ != "quadratic_cost":
-            raise ValueError("the exact expected cost is available for the quadratic cost (y - r)^2 only")
+            raise MixtuneError("the exact expected cost is available for the quadratic cost (y - r)^2 only")
         c = expected_stage_costs(self.num, self.den, policy, theta, spec.L, self.noise_variance, reference)
         return spec.returns(c)
 

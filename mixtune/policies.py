@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+from .errors import MixtuneError
 
 __all__ = [
     "Policy",
@@ -43,12 +44,12 @@ class Policy:
         elif th.ndim == 1:
             th = th.reshape(-1, 1) if self.n_params == 1 else th.reshape(1, -1)
         if th.ndim != 2 or th.shape[1] != self.n_params:
-            raise ValueError(
+            raise MixtuneError(
                 f"{type(self).__name__} takes theta of dimension {self.n_params} "
                 f"({', '.join(self.param_names)}), got an array of shape {np.shape(theta)}"
             )
         if not np.all(np.isfinite(th)):
-            raise ValueError("theta contains NaN/inf; pass finite policy parameters")
+            raise MixtuneError("theta contains NaN/inf; pass finite policy parameters")
         return th
 
     def initial_state(self, shape) -> dict:
@@ -196,4 +197,4 @@ def get_policy(policy) -> Policy:
         return policy
     if isinstance(policy, str) and policy.lower() in POLICIES:
         return POLICIES[policy.lower()]()
-    raise ValueError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)} or pass a Policy")
+    raise MixtuneError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)} or pass a Policy")

@@ -84,6 +84,13 @@ class Setting:
         if g.size == 0 or np.any(g < box[:, 0]) or np.any(g > box[:, 1]):
             raise MixtuneError(f"the model-based grid must be non-empty and inside Theta = {box.tolist()}")
 
+    def _check(self) -> "Setting":
+        """Validate what ``__post_init__`` cannot see cheaply: the estimator's orders."""
+        o = self.estimator._validated_orders()
+        if o.nb == 0 and getattr(self.estimator, "n", 0) in (0, None):
+            raise MixtuneError("the model has no input parameters (nb = 0); set nb (or n for FIR) >= 1")
+        return self
+
     @property
     def box(self) -> np.ndarray:
         """``Theta`` as a ``d x 2`` array of ``(low, high)`` rows."""

@@ -5,6 +5,8 @@ import sys
 import numpy as np
 import pytest
 
+from mixtune.errors import MixtuneError
+
 from mixtune.experiments.prototype import PrototypeConfig, run_prototype, true_optimum
 from mixtune.strategies import Setting, make_strategy, split_of, strategy_names
 from mixtune.study import Study
@@ -43,12 +45,13 @@ def test_same_seed_gives_the_same_results(tmp_path):
     b = run_prototype(cfg, tmp_path / "b")
     for r in (a, b):
         r["settings"].pop("wall_time_s")
+        r.pop("out_dir")
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     c = run_prototype(PrototypeConfig(runs=2, seed=6, n_mc=30), tmp_path / "c")
     assert c["strategies"]["mixed-3"]["theta_star"] != a["strategies"]["mixed-3"]["theta_star"]
     for name in ("fig_5_3_true_cost.png", "fig_5_4_reconstructions.png", "fig_5_5_boxplot.png"):
         assert (tmp_path / "a" / name).stat().st_size > 10_000
-    with pytest.raises(FileExistsError):
+    with pytest.raises(MixtuneError, match="already holds the complete results"):
         run_prototype(cfg, tmp_path / "a")
 
 

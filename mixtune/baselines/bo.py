@@ -18,6 +18,7 @@ from ..fusion import GPDesign
 from ..plants import BudgetedPlant
 from ..strategies import DEFAULT_DESIGN, BOPlant, Setting
 from .base import TuneResult
+from ..errors import MixtuneError
 
 __all__ = ["BOConfig", "bo_on_plant"]
 
@@ -35,7 +36,7 @@ def bo_on_plant(oracle: BudgetedPlant, setting: Setting, config: BOConfig | None
 
     config = BOConfig() if config is None else config
     if oracle.remaining < setting.spec.L:
-        raise ValueError(f"the budget ({oracle.remaining} samples left) does not allow one query of L={setting.spec.L}")
+        raise MixtuneError(f"the budget ({oracle.remaining} samples left) does not allow one query of L={setting.spec.L}")
     seed = np.random.SeedSequence(int(check_random_state(random_state).integers(2**63)))
     strategy = BOPlant(replace(setting, n_total=oracle.remaining), config.design, seed, config.n_grid)
     with Study.simulated(strategy) as study:

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from .base import TuneResult
+from ..errors import MixtuneError
 
 __all__ = [
     "SEGPModel",
@@ -449,13 +450,13 @@ def pilco_narx(oracle, setting, config: PilcoNarxConfig | None = None, random_st
 
     cfg = PilcoNarxConfig() if config is None else config
     if not isinstance(setting.policy, SeedIntegrator) or np.ndim(setting.reference) != 0:
-        raise ValueError("PILCO's NARX propagation is written for policy (5.38) with a step reference")
+        raise MixtuneError("PILCO's NARX propagation is written for policy (5.38) with a step reference")
     spec, reference = setting.spec, float(setting.reference)
     rng = np.random.default_rng(random_state)
     lo, hi = map(float, setting.box[0])
     n_init = min(cfg.n_init, oracle.remaining)
     if n_init < 2:
-        raise ValueError(f"PILCO needs at least 2 samples for its random first experiment; {oracle.remaining} remain")
+        raise MixtuneError(f"PILCO needs at least 2 samples for its random first experiment; {oracle.remaining} remain")
     u0 = rng.standard_normal(n_init)
     y0 = oracle.identify(u0)
     X, Y = narx_rows(u0, y0, cfg.ny, cfg.nu)

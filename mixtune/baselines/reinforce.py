@@ -19,6 +19,7 @@ from ..estimate import model_free_estimate
 from ..plants import BudgetedPlant
 from ..strategies import Setting
 from .base import TuneResult
+from ..errors import MixtuneError
 
 __all__ = ["ReinforceConfig", "score_function_gradient", "reinforce"]
 
@@ -61,7 +62,7 @@ def reinforce(oracle: BudgetedPlant, setting: Setting, config: ReinforceConfig |
     rng = check_random_state(random_state)
     policy, spec = setting.policy, setting.spec
     if setting.box.shape[0] != 1:
-        raise ValueError("this REINFORCE searches a scalar theta; use a policy with one parameter")
+        raise MixtuneError("this REINFORCE searches a scalar theta; use a policy with one parameter")
     lo, hi = map(float, setting.box[0])
     width = hi - lo
     mu = 0.5 * (lo + hi) if config.mu0 is None else float(config.mu0)

@@ -23,7 +23,9 @@ from ..strategies import Setting, make_strategy
 from ..study import Study
 from .prototype import seed_claims, summarise, true_optimum
 from .figures import pyplot
-from .sweep import new_results_path, run_sweep
+from .._files import claimed
+from .sweep import run_sweep
+from ..errors import MixtuneError
 
 __all__ = ["BaselinesConfig", "run_baselines", "run_pilco_pendulum"]
 
@@ -75,12 +77,21 @@ def _curve_run(task):
     return truth.expected_return(setting.policy, mus, setting.spec).tolist()
 
 
-def run_baselines(config: BaselinesConfig, out_dir: Path, *, workers: int = 1, scheduler: str | None = None) -> dict:
-    out_dir = Path(out_dir)
+def run_baselines(config: BaselinesConfig, out_dir=None, *, workers: int = 1, scheduler: str | None = None) -> dict:
+    """Run the baselines; ``out_dir`` as in :func:`~mixtune.experiments.prototype.run_prototype`."""
     setting = Setting(n_total=config.budget, n_mc=config.n_mc)  # validates the budget
     if setting.max_queries < 1:
-        raise ValueError(f"--budget {config.budget} allows no query of L={setting.spec.L}; use at least {setting.spec.L}")
-    path = new_results_path(out_dir)
+        raise MixtuneError(f"--budget {config.budget} allows no query of L={setting.spec.L}; use at least {setting.spec.L}")
+    if config.curve_runs and config.curve_budget < setting.spec.L:
+        raise MixtuneError(f"--curve-budget {config.curve_budget} allows no query of L={setting.spec.L}; use at least "
+                           f"{setting.spec.L}, or --curve-runs 0 to skip the learning curve")
+    if config.runs < 1:
+        raise MixtuneError(f"--runs {config.runs} must be >= 1")
+    with claimed(out_dir, "out/baselines") as out:
+        return _run_baselines(config, setting, out, workers, scheduler)
+
+
+def _run_baselines(config, setting, out, workers, scheduler):
     ss_runs, ss_curve = np.random.SeedSequence(config.seed).spawn(2)
     t0 = time.perf_counter()
     runs = run_sweep(_one_run, [(config, s) for s in ss_runs.spawn(config.runs)], workers=workers,
@@ -105,9 +116,9 @@ def run_baselines(config: BaselinesConfig, out_dir: Path, *, workers: int = 1, s
                                      "q25": np.percentile(curves, 25, axis=0).tolist() if curves else [],
                                      "q75": np.percentile(curves, 75, axis=0).tolist() if curves else []},
     }
-    path.write_text(json.dumps(results, indent=1))
-    _figures(results, out_dir)
-    return results
+    out.write("results.json", json.dumps(results, indent=1))
+    _figures(results, out)
+    return results | {"out_dir": str(out.path)}
 
 
 def _mixed_vs_each(tc):
@@ -116,7 +127,7 @@ def _mixed_vs_each(tc):
     return {n: float(stats.mannwhitneyu(tc["mixed-best"], tc[n], alternative="less").pvalue) for n in tc if n != "mixed-best"}
 
 
-def _figures(results, out_dir):
+def _figures(results, out):
     plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
@@ -138,16 +149,19 @@ def _figures(results, out_dir):
         axes[1].legend()
         axes[1].grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(out_dir / "fig_baselines_boxplot.png", dpi=120)
+    out.figure(fig, "fig_baselines_boxplot.png", dpi=120)
     plt.close(fig)
 
 
-def run_pilco_pendulum(seeds: int, out_dir: Path, *, trials: int = 10, workers: int = 1, scheduler=None) -> dict:
+def run_pilco_pendulum(seeds: int, out_dir=None, *, trials: int = 10, workers: int = 1, scheduler=None) -> dict:
     """PILCO swing-up over ``seeds`` seeds: learning curves (PNG) and the success rate."""
-    out_dir = Path(out_dir)
     if seeds < 1 or trials < 1:
-        raise ValueError("--seeds and --trials must be >= 1")
-    path = new_results_path(out_dir)
+        raise MixtuneError("--seeds and --trials must be >= 1")
+    with claimed(out_dir, "out/pilco-pendulum") as out:
+        return _run_pilco_pendulum(seeds, out, trials, workers, scheduler)
+
+
+def _run_pilco_pendulum(seeds, out, trials, workers, scheduler):
     cfg = PilcoPendulumConfig(n_trials=trials)
     t0 = time.perf_counter()
     res = run_sweep(_pendulum_task, [(cfg, s) for s in range(seeds)], workers=workers, scheduler=scheduler,
@@ -156,7 +170,7 @@ def run_pilco_pendulum(seeds: int, out_dir: Path, *, trials: int = 10, workers: 
     results = {"experiment": "pilco-pendulum", "settings": vars(cfg) | {"seeds": seeds},
                "success_rate": float(np.mean(ever)), "final_trial_success_rate": float(np.mean([r["success"][-1] for r in res])),
                "first_success": [r["first_success"] for r in res], "runs": res, "wall_time_s": time.perf_counter() - t0}
-    path.write_text(json.dumps(results, indent=1))
+    out.write("results.json", json.dumps(results, indent=1))
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -167,9 +181,9 @@ def run_pilco_pendulum(seeds: int, out_dir: Path, *, trials: int = 10, workers: 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out_dir / "fig_pilco_pendulum.png", dpi=120)
+    out.figure(fig, "fig_pilco_pendulum.png", dpi=120)
     plt.close(fig)
-    return results
+    return results | {"out_dir": str(out.path)}
 
 
 def _pendulum_task(task):

@@ -19,10 +19,9 @@ def pyplot():
     return plt
 
 
-def prototype_figures(results: dict, out_dir: Path) -> list[Path]:
+def prototype_figures(results: dict, out) -> list[Path]:
     """Figs. 5.3 (true cost), 5.4 (reconstructions of one run), 5.5 (boxplot)."""
     plt = pyplot()
-    out_dir = Path(out_dir)
     paths = []
     # Fig 5.3
     th = np.array(results["true_cost_curve"]["theta"])
@@ -37,8 +36,7 @@ def prototype_figures(results: dict, out_dir: Path) -> list[Path]:
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    paths.append(out_dir / "fig_5_3_true_cost.png")
-    fig.savefig(paths[-1], dpi=120)
+    paths.append(out.figure(fig, "fig_5_3_true_cost.png", dpi=120))
     plt.close(fig)
     # Fig 5.4
     design = results["settings"]["design"]
@@ -70,8 +68,7 @@ def prototype_figures(results: dict, out_dir: Path) -> list[Path]:
         axes[0].legend(fontsize=7)
         fig.suptitle(f"Reconstructions of one run (design '{design}')")
         fig.tight_layout()
-        paths.append(out_dir / "fig_5_4_reconstructions.png")
-        fig.savefig(paths[-1], dpi=120)
+        paths.append(out.figure(fig, "fig_5_4_reconstructions.png", dpi=120))
         plt.close(fig)
     # Fig 5.5: true cost of theta* (top) and its regret J - J_opt (bottom), per design
     designs = results["designs"]
@@ -98,7 +95,6 @@ def prototype_figures(results: dict, out_dir: Path) -> list[Path]:
     fig.suptitle(f"{results['settings']['runs']} runs, N_tot={results['settings']['N_tot']}, grid of "
                  f"{len(results['settings']['grid'])} points, {results['settings']['model']}")
     fig.tight_layout()
-    paths.append(out_dir / "fig_5_5_boxplot.png")
-    fig.savefig(paths[-1], dpi=110)
+    paths.append(out.figure(fig, "fig_5_5_boxplot.png", dpi=110))
     plt.close(fig)
     return paths

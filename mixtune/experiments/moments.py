@@ -21,7 +21,8 @@ from ..plants import make_plant
 from ..policies import Proportional
 from ..sysid import FIR
 from .figures import pyplot
-from .sweep import new_results_path
+from .._files import claimed
+from ..errors import MixtuneError
 
 __all__ = ["MomentsConfig", "run_moments"]
 
@@ -43,12 +44,15 @@ def _dist_or_none(mean, var, kind, T):
     return stats.norm(mean, np.sqrt(var)) if kind == "gauss" else chi2_from_moments(mean, var, T)
 
 
-def run_moments(config: MomentsConfig, out_dir: Path) -> dict:
+def run_moments(config: MomentsConfig, out_dir=None) -> dict:
     """Identify the FIR posterior, propagate, run Monte Carlo, write results.json and the figures."""
     if config.n_mc < 10:
-        raise ValueError(f"n_mc={config.n_mc} is too small for a distribution comparison; use at least 10")
-    out_dir = Path(out_dir)
-    path = new_results_path(out_dir)
+        raise MixtuneError(f"--mc {config.n_mc} is too small for a distribution comparison (n_mc); use at least 10")
+    with claimed(out_dir, "out/moments") as out:
+        return _run_moments(config, out)
+
+
+def _run_moments(config, out):
     ss_id, ss_plant, ss_mc = np.random.SeedSequence(config.seed).spawn(3)
     plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(ss_plant))
     u = np.random.default_rng(ss_id).standard_normal(config.n_samples)
@@ -84,12 +88,12 @@ def run_moments(config: MomentsConfig, out_dir: Path) -> dict:
         "theta": [float(t) for t in config.thetas],
         **res,
     }
-    path.write_text(json.dumps(results, indent=1))
-    _figures(results, samples, config, out_dir)
-    return results
+    out.write("results.json", json.dumps(results, indent=1))
+    _figures(results, samples, config, out)
+    return results | {"out_dir": str(out.path)}
 
 
-def _figures(results, samples, config, out_dir):
+def _figures(results, samples, config, out):
     plt = pyplot()
 
     for fname, kinds in (("fig_5_1_gaussian.png", ("best", "gaussian", "second_order")), ("fig_5_2_chi2.png", ("chi2", "second_order_chi2"))):
@@ -119,5 +123,5 @@ def _figures(results, samples, config, out_dir):
             ax.legend(fontsize=7)
         fig.suptitle("Distribution of the return J over the FIR posterior and the noise (T=10, P control)")
         fig.tight_layout()
-        fig.savefig(out_dir / fname, dpi=110)
+        out.figure(fig, fname, dpi=110)
         plt.close(fig)

@@ -21,7 +21,9 @@ from ..plants import make_plant
 from ..strategies import Setting, make_strategy, split_of, strategy_names
 from ..study import Study
 from ..sysid import ARX
-from .sweep import new_results_path, run_sweep
+from .._files import claimed
+from .sweep import run_sweep
+from ..errors import MixtuneError
 
 __all__ = ["PrototypeConfig", "DESIGNS", "run_prototype", "true_optimum", "summarise"]
 
@@ -48,9 +50,9 @@ class PrototypeConfig:
 
     def setting(self) -> Setting:
         if self.grid_points < 2:
-            raise ValueError(f"grid_points={self.grid_points} must be >= 2")
+            raise MixtuneError(f"grid_points={self.grid_points} must be >= 2")
         if self.runs < 1:
-            raise ValueError(f"runs={self.runs} must be >= 1")
+            raise MixtuneError(f"runs={self.runs} must be >= 1")
         return Setting(
             n_mc=self.n_mc,
             grid=np.round(np.linspace(0.0, 0.5, self.grid_points), 10),
@@ -149,11 +151,19 @@ def seed_claims(true_cost: dict) -> dict:
     return {"model_free_larger_spread_p": spread, "best_mixed": best, "best_mixed_beats_p": beats}
 
 
-def run_prototype(config: PrototypeConfig, out_dir: Path, *, workers: int = 1, scheduler: str | None = None) -> dict:
-    """Run the sweep, write ``results.json`` and the figures to ``out_dir``; return the results."""
+def run_prototype(config: PrototypeConfig, out_dir=None, *, workers: int = 1, scheduler: str | None = None) -> dict:
+    """Run the sweep, write ``results.json`` and the figures to ``out_dir``; return the results.
+
+    ``out_dir``: a folder, an entered :class:`~mixtune._files.OutputDir`, or None for a new
+    ``out/prototype[-N]``. The config is validated before the folder is claimed.
+    """
+    config.setting()._check()
+    with claimed(out_dir, "out/prototype") as out:
+        return _run_prototype(config, out, workers, scheduler)
+
+
+def _run_prototype(config, out, workers, scheduler):
     setting = config.setting()
-    out_dir = Path(out_dir)
-    results_path = new_results_path(out_dir)
     seqs = np.random.SeedSequence(config.seed).spawn(config.runs)
     tasks = [(config, i, s, i == 0) for i, s in enumerate(seqs)]
     t0 = time.perf_counter()
@@ -196,8 +206,8 @@ def run_prototype(config: PrototypeConfig, out_dir: Path, *, workers: int = 1, s
         "designs": by_design,
         "example_run": runs[0]["curves"],
     }
-    results_path.write_text(json.dumps(results, indent=1))
+    out.write("results.json", json.dumps(results, indent=1))
     from .figures import prototype_figures
 
-    prototype_figures(results, out_dir)
-    return results
+    prototype_figures(results, out)
+    return results | {"out_dir": str(out.path)}

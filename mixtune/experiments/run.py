@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import io
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
 from ..plants import LTIPlant
 from ..study import Study, StudyConfig
-from .._files import write_atomic
+from .._files import claimed
 from .figures import pyplot
 from .sweep import run_sweep
+from ..errors import MixtuneError
 
 __all__ = ["run_config"]
 
@@ -34,18 +33,19 @@ def _one_study(task):
     return out
 
 
-def run_config(config: StudyConfig, out_dir: Path, *, runs: int = 20, seed: int = 0, workers: int = 1,
+def run_config(config: StudyConfig, out_dir=None, *, runs: int = 20, seed: int = 0, workers: int = 1,
                scheduler: str | None = None) -> dict:
     """Run ``runs`` simulated studies; write ``results.json`` and ``fig_run.png`` to ``out_dir``."""
     if runs < 1:
-        raise ValueError(f"--runs {runs} must be >= 1")
+        raise MixtuneError(f"--runs {runs} must be >= 1")
     if config.plant is None:
-        raise ValueError("the config has no [plant] section; `mixtune run` simulates the plant, so add one")
-    config.setting()  # fail on a bad config before any work
-    out_dir = Path(out_dir)
-    if (out_dir / "results.json").exists():
-        raise FileExistsError(f"{out_dir / 'results.json'} already exists; choose another --out")
-    out_dir.mkdir(parents=True, exist_ok=True)
+        raise MixtuneError("the config has no [plant] section; `mixtune run` simulates the plant, so add one")
+    config.setting()._check()  # fail on a bad config before any work
+    with claimed(out_dir, "out/run") as out:
+        return _run_config(config, out, runs, seed, workers, scheduler)
+
+
+def _run_config(config, out, runs, seed, workers, scheduler):
     t0 = time.perf_counter()
     tasks = [(config.model_dump_json(), s) for s in np.random.SeedSequence(seed).spawn(runs)]
     res = run_sweep(_one_study, tasks, workers=workers, scheduler=scheduler, description="simulated studies")
@@ -55,12 +55,12 @@ def run_config(config: StudyConfig, out_dir: Path, *, runs: int = 20, seed: int 
         tc = np.array([r["true_cost"] for r in res])
         q25, q50, q75, q90 = np.percentile(tc, [25, 50, 75, 90])
         results["true_cost_summary"] = {"median": q50, "iqr": q75 - q25, "p90": q90, "max": float(tc.max())}
-    write_atomic(out_dir / "results.json", json.dumps(results, indent=1))
-    _figure(results, out_dir / "fig_run.png")
-    return results
+    out.write("results.json", json.dumps(results, indent=1))
+    _figure(results, out)
+    return results | {"out_dir": str(out.path)}
 
 
-def _figure(results, path):
+def _figure(results, out):
     plt = pyplot()
     studies = results["studies"]
     th = np.array([s["theta_star"] for s in studies])
@@ -79,7 +79,5 @@ def _figure(results, path):
                title=f"median {results['true_cost_summary']['median']:.4g}, p90 {results['true_cost_summary']['p90']:.4g}")
         ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    out.figure(fig, "fig_run.png", dpi=110)
     plt.close(fig)
-    write_atomic(path, buf.getvalue())

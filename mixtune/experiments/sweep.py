@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from ..errors import MixtuneError
 
 __all__ = ["run_sweep", "limited_threads", "new_results_path"]
 
@@ -64,7 +65,7 @@ def run_sweep(fn: Callable, tasks: Sequence, *, workers: int = 1, scheduler: str
         try:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
-            raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r} ({exc}); check the address") from None
+            raise MixtuneError(f"cannot reach the Dask scheduler at {scheduler!r} ({exc}); check the address") from None
         cluster = None
     else:
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0")

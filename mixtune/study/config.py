@@ -37,7 +37,7 @@ class Task(_Section):
     @model_validator(mode="after")
     def _window_fits(self):
         if self.L < self.T:
-            raise ValueError(f"L = {self.L} must be >= T = {self.T}: a query must hold at least one window")
+            raise MixtuneError(f"L = {self.L} must be >= T = {self.T}: a query must hold at least one window")
         return self
 
 
@@ -56,12 +56,12 @@ class ThetaBox(_Section):
     @model_validator(mode="after")
     def _ordered(self):
         if len(self.low) != len(self.high):
-            raise ValueError(f"low has {len(self.low)} entries but high has {len(self.high)}; give one per parameter")
+            raise MixtuneError(f"low has {len(self.low)} entries but high has {len(self.high)}; give one per parameter")
         if not all(np.isfinite(self.low + self.high)):
-            raise ValueError("low and high must be finite numbers")
+            raise MixtuneError("low and high must be finite numbers")
         bad = [i for i, (a, b) in enumerate(zip(self.low, self.high)) if not a < b]
         if bad:
-            raise ValueError(f"low must be below high in every entry (entry {bad[0]}: low = {self.low[bad[0]]}, "
+            raise MixtuneError(f"low must be below high in every entry (entry {bad[0]}: low = {self.low[bad[0]]}, "
                              f"high = {self.high[bad[0]]}); swap them")
         return self
 
@@ -74,9 +74,9 @@ class StrategySection(_Section):
     @model_validator(mode="after")
     def _queries(self):
         if self.name == "mixed" and self.n_queries is None:
-            raise ValueError("strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)")
+            raise MixtuneError("strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)")
         if self.name != "mixed" and self.n_queries is not None:
-            raise ValueError(f"n_queries applies to strategy 'mixed' only, not {self.name!r}; remove it")
+            raise MixtuneError(f"n_queries applies to strategy 'mixed' only, not {self.name!r}; remove it")
         return self
 
 
@@ -110,9 +110,9 @@ class TFPlant(_Section):
     @model_validator(mode="after")
     def _proper(self):
         if self.den[0] != 1.0:
-            raise ValueError(f"den must be monic (den[0] = 1, got {self.den[0]}); divide num and den by it")
+            raise MixtuneError(f"den must be monic (den[0] = 1, got {self.den[0]}); divide num and den by it")
         if self.num[0] != 0.0:
-            raise ValueError("num[0] must be 0 (a delay of at least one sample) for closed-loop runs")
+            raise MixtuneError("num[0] must be 0 (a delay of at least one sample) for closed-loop runs")
         return self
 
 
@@ -144,19 +144,19 @@ class StudyConfig(_Section):
 
         d = get_policy(POLICY_NAMES[self.policy.name]).n_params
         if len(self.theta.low) != d:
-            raise ValueError(f"policy {self.policy.name!r} has {d} parameter(s) but [theta] low/high have "
+            raise MixtuneError(f"policy {self.policy.name!r} has {d} parameter(s) but [theta] low/high have "
                              f"{len(self.theta.low)}; give one bound per parameter")
         L, n = self.task.L, self.budget.n_tot
         s = self.strategy
         k = {"model-based": 0, "mixed": s.n_queries, "model-free": n // L, "bo": n // L}[s.name]
         n_mb = n - k * L if s.name in ("model-based", "mixed") else 0
         if s.name in ("model-free", "bo") and k < 1:
-            raise ValueError(f"budget n_tot = {n} is too small for strategy {s.name!r}: one query takes L = {L} "
+            raise MixtuneError(f"budget n_tot = {n} is too small for strategy {s.name!r}: one query takes L = {L} "
                              f"samples; raise n_tot to at least {L}")
         if s.name in ("model-based", "mixed"):
             need = self.min_identification_samples()
             if n_mb < need:
-                raise ValueError(
+                raise MixtuneError(
                     f"budget n_tot = {n} is too small for strategy {s.name!r}"
                     + (f" with {k} queries of L = {L}" if k else "")
                     + f": it leaves {n_mb} identification samples and the model needs at least {need}; "

@@ -10,6 +10,7 @@ import numpy as np
 from ..experiments.figures import pyplot
 from .._files import write_atomic
 from .study import Study
+from ..errors import MixtuneError
 
 __all__ = ["study_figure"]
 
@@ -20,7 +21,7 @@ def study_figure(study: Study, path) -> Path:
     rec = study.best()
     budget = study.store.budget()
     if rec is None:
-        raise ValueError("the study has no told experiment yet, so there is nothing to plot; tell one first")
+        raise MixtuneError("the study has no told experiment yet, so there is nothing to plot; tell one first")
     setting = study.strategy.setting
     box, names = setting.box, setting.policy.param_names
     d = box.shape[0]

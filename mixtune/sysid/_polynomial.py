@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import check_io, check_signal
+from ..errors import MixtuneError
 
 __all__ = [
     "Orders",
@@ -236,13 +237,13 @@ class PolynomialModel(_LinearModelMixin):
         for name in ("a", "c", "d", "f"):
             p = getattr(self, name)
             if not np.all(np.isfinite(p)) or p[0] == 0:
-                raise ValueError(f"`{name}` must be finite with a non-zero leading coefficient")
+                raise MixtuneError(f"`{name}` must be finite with a non-zero leading coefficient")
             setattr(self, name, p / p[0])
         if not np.all(np.isfinite(self.b)):
-            raise ValueError("`b` must be finite")
+            raise MixtuneError("`b` must be finite")
         self.noise_variance = float(noise_variance)
         if not np.isfinite(self.noise_variance) or self.noise_variance < 0:
-            raise ValueError(f"noise_variance={noise_variance!r} must be a finite number >= 0")
+            raise MixtuneError(f"noise_variance={noise_variance!r} must be a finite number >= 0")
         self.dt = dt
 
     def _polynomials(self):
@@ -271,12 +272,12 @@ def from_transfer_function(sys, noise_variance: float = 0.0) -> PolynomialModel:
     if not isinstance(sys, control.TransferFunction):
         raise TypeError(f"expected a control.TransferFunction, got {type(sys).__name__}")
     if sys.ninputs != 1 or sys.noutputs != 1:
-        raise ValueError(
+        raise MixtuneError(
             f"only SISO transfer functions can be converted, got {sys.noutputs}x{sys.ninputs}; "
             "convert each channel separately"
         )
     if not sys.isdtime(strict=True):
-        raise ValueError(
+        raise MixtuneError(
             "the transfer function is continuous-time; discretise it first "
             "(e.g. `sys.sample(dt)`)"
         )
@@ -285,7 +286,7 @@ def from_transfer_function(sys, noise_variance: float = 0.0) -> PolynomialModel:
     if num.size == 0:
         num = np.zeros(1)
     if num.size > den.size:
-        raise ValueError("the transfer function is improper (more zeros than poles); it cannot be simulated")
+        raise MixtuneError("the transfer function is improper (more zeros than poles); it cannot be simulated")
     b = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
     a = den / den[0]
     dt = sys.dt if sys.dt is not True else 1.0

@@ -9,6 +9,7 @@ import numpy as np
 
 from .linear import ARX, FIR
 from .pem import ARMAX, BJ, OE
+from ..errors import MixtuneError
 
 __all__ = ["ESTIMATORS", "make_estimator", "read_io_csv"]
 
@@ -30,19 +31,19 @@ def make_estimator(model: str, kernel=None, **orders):
     """
     key = str(model).lower()
     if key not in ESTIMATORS:
-        raise ValueError(f"unknown model {model!r}; choose one of {', '.join(ESTIMATORS)}")
+        raise MixtuneError(f"unknown model {model!r}; choose one of {', '.join(ESTIMATORS)}")
     allowed = _ORDER_KEYS[key]
     given = {k: v for k, v in orders.items() if v is not None}
     extra = sorted(set(given) - set(allowed))
     if extra:
-        raise ValueError(
+        raise MixtuneError(
             f"{key.upper()} has no order(s) {', '.join(extra)}; its orders are {', '.join(allowed)}"
         )
     kw = dict(given)
     if key in ("fir", "arx"):
         kw["kernel"] = "tc" if kernel is None else kernel
     elif kernel not in (None, "none"):
-        raise ValueError(
+        raise MixtuneError(
             f"kernel-based PEM is available for FIR and ARX only, not {key.upper()}; "
             "use --kernel none or --model fir/arx"
         )
@@ -57,17 +58,17 @@ def read_io_csv(path, u_col: str = "u", y_col: str = "y") -> tuple[np.ndarray, n
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
         if reader.fieldnames is None:
-            raise ValueError(f"{path} is empty; it needs a header row naming the columns (e.g. u,y)")
+            raise MixtuneError(f"{path} is empty; it needs a header row naming the columns (e.g. u,y)")
         names = [n.strip() for n in reader.fieldnames]
         for col, opt in ((u_col, "--u-col"), (y_col, "--y-col")):
             if col not in names:
-                raise ValueError(
+                raise MixtuneError(
                     f"{path} has no column {col!r} (columns: {', '.join(names)}); "
                     f"name the right one with {opt}"
                 )
         rows = list(reader)
     if not rows:
-        raise ValueError(f"{path} has a header but no data rows")
+        raise MixtuneError(f"{path} has a header but no data rows")
     out = []
     for col in (u_col, y_col):
         vals = []
@@ -76,6 +77,6 @@ def read_io_csv(path, u_col: str = "u", y_col: str = "y") -> tuple[np.ndarray, n
             try:
                 vals.append(float(raw))
             except (TypeError, ValueError):
-                raise ValueError(f"{path}, line {i}: column {col!r} has {raw!r}, which is not a number") from None
+                raise MixtuneError(f"{path}, line {i}: column {col!r} has {raw!r}, which is not a number") from None
         out.append(np.array(vals))
     return out[0], out[1]

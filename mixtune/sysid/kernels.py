@@ -11,6 +11,7 @@ import numpy as np
 from scipy.special import expit, logit
 
 from .._validation import check_positive
+from ..errors import MixtuneError
 
 __all__ = ["Kernel", "TC", "DC", "DI", "SS", "get_kernel", "KERNELS"]
 
@@ -30,16 +31,16 @@ class Kernel:
         """Check that ``params`` holds valid hyperparameters; return them as floats."""
         missing = [p for p in self.param_names if p not in params]
         if missing:
-            raise ValueError(f"{self.name.upper()} kernel needs hyperparameters {missing}")
+            raise MixtuneError(f"{self.name.upper()} kernel needs hyperparameters {missing}")
         out = {"lambda": check_positive(params["lambda"], "lambda")}
         beta = check_positive(params["beta"], "beta")
         if beta >= 1:
-            raise ValueError(f"`beta`={beta} must lie in (0, 1): it is the decay rate of the impulse response")
+            raise MixtuneError(f"`beta`={beta} must lie in (0, 1): it is the decay rate of the impulse response")
         out["beta"] = beta
         if "rho" in self.param_names:
             rho = float(params["rho"])
             if not -1 < rho < 1:
-                raise ValueError(f"`rho`={rho} must lie in (-1, 1)")
+                raise MixtuneError(f"`rho`={rho} must lie in (-1, 1)")
             out["rho"] = rho
         return out
 
@@ -142,6 +143,6 @@ def get_kernel(kernel) -> Kernel | None:
             return None
         if key in KERNELS:
             return KERNELS[key]()
-    raise ValueError(
+    raise MixtuneError(
         f"unknown kernel {kernel!r}; choose one of 'tc', 'dc', 'di', 'ss' or 'none' (plain least squares)"
     )

@@ -18,6 +18,7 @@ from .._validation import check_io, check_order, check_positive
 from ._polynomial import Orders
 from .base import PolynomialEstimator, psd_factor
 from .kernels import Kernel, get_kernel
+from ..errors import MixtuneError
 
 __all__ = ["FIR", "ARX", "regressors", "MarginalLikelihood", "kernel_factor"]
 
@@ -113,11 +114,11 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         kernel = get_kernel(self.kernel)
         n = orders.n_params
         if n == 0:
-            raise ValueError("the model has no parameters; set a positive order (n or nb)")
+            raise MixtuneError("the model has no parameters; set a positive order (n or nb)")
         u, y = check_io(u, y, min_length=2)
         phi = regressors(u, y, orders.na, orders.nb, orders.nk)
         if not np.any(phi):
-            raise ValueError(
+            raise MixtuneError(
                 f"all regressors are zero: the delay nk={orders.nk} is not shorter than the "
                 f"{u.size} samples, or the input is identically zero; use a smaller nk or more data"
             )
@@ -129,7 +130,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
     def _ls_noise_variance(self, phi, y, n):
         nn = y.size
         if nn <= n:
-            raise ValueError(
+            raise MixtuneError(
                 f"the least-squares noise variance needs more than {n} samples (one per parameter) "
                 f"but the data have {nn}; pass noise_variance='ml' to estimate it with the "
                 "hyperparameters, give its value, or lower the orders"
@@ -140,14 +141,14 @@ class _LinearRegressionEstimator(PolynomialEstimator):
     def _fit_ls(self, orders, phi, u, y, nv):
         n = orders.n_params
         if y.size <= n:
-            raise ValueError(
+            raise MixtuneError(
                 f"{self.model_name.upper()} with {n} parameters needs more than {n} samples for least "
                 f"squares but the data have {y.size}; lower the orders or use a kernel (kernel='tc')"
             )
         self.kernel_name_ = "none"
         theta, _, rank, _ = np.linalg.lstsq(phi, y, rcond=None)
         if rank < n:
-            raise ValueError(
+            raise MixtuneError(
                 f"the regressors are rank deficient (rank {rank} < {n} parameters): the input is not "
                 "persistently exciting for these orders; use a richer input, lower orders or a kernel"
             )
@@ -168,7 +169,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         else:
             sigma2 = check_positive(nv, "noise_variance")
         if sigma2 is not None and sigma2 <= 0:
-            raise ValueError("the least-squares fit is exact (zero residual); pass noise_variance explicitly")
+            raise MixtuneError("the least-squares fit is exact (zero residual); pass noise_variance explicitly")
         n_hyp = len(kernel.param_names)
 
         def unpack(z):
@@ -198,7 +199,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         if fixed is not None:
             params = [kernel.validate(fixed)] * len(blocks) if isinstance(fixed, dict) else [kernel.validate(p) for p in fixed]
             if len(params) != len(blocks):
-                raise ValueError(f"expected {len(blocks)} hyperparameter sets (one per block), got {len(params)}")
+                raise MixtuneError(f"expected {len(blocks)} hyperparameter sets (one per block), got {len(params)}")
             z_best = np.concatenate([kernel.to_unconstrained(p) for p in params] + ([np.log([0.1 * var_y])] if joint else []))
             if joint:
                 res = minimize(lambda s: objective(np.concatenate([z_best[:-1], s])), z_best[-1:], method="L-BFGS-B")

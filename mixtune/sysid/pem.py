@@ -20,6 +20,7 @@ from .._validation import check_io, check_order, check_random_state
 from ._polynomial import Orders, lfilter
 from .base import PolynomialEstimator
 from .linear import regressors
+from ..errors import MixtuneError
 
 __all__ = ["ARMAX", "OE", "BJ", "prediction_errors", "stabilize"]
 
@@ -69,12 +70,12 @@ class _PEMEstimator(PolynomialEstimator):
         """Estimate the model by PEM from ``u`` and ``y``; returns ``self``."""
         orders = self._validated_orders()
         if orders.nb == 0:
-            raise ValueError("nb must be >= 1: a model without input coefficients cannot be identified")
+            raise MixtuneError("nb must be >= 1: a model without input coefficients cannot be identified")
         n = orders.n_params
         n_starts = check_order(self.n_starts, "n_starts", minimum=1)
         u, y = check_io(u, y)
         if u.size <= 2 * n + orders.nk:
-            raise ValueError(
+            raise MixtuneError(
                 f"{self.model_name.upper()} with {n} parameters needs more than {2 * n + orders.nk} samples "
                 f"but the data have {u.size}; collect more data or lower the orders"
             )
