@@ -118,6 +118,10 @@ class OutputDir:
             pass
         elif state == "incomplete":
             self.replaced_incomplete = True
+            for name in os.listdir(p):  # temporaries of the interrupted run
+                if name.startswith(".") and name.endswith(".tmp"):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(p / name)
         else:
             lock.release()
             if not explicit:

@@ -130,8 +130,11 @@ def identify(
     y_col: str = typer.Option("y", "--y-col", help="Name of the output column."),
     out: Path = typer.Option(Path("model.json"), "--out", help="Where to write the model JSON."),
     force: bool = typer.Option(False, "--force/--no-force", help="Overwrite --out if it exists."),
+    noise_variance: str = typer.Option("ls", "--noise-variance", help="FIR/ARX noise variance: 'ls' (least squares of the same orders), 'ml' (with the hyperparameters) or a value."),
 ):
     """Identify a model (with its posterior covariance) from input/output data."""
+    import numpy as np
+
     from ._files import replace_atomic, write_atomic
     from .sysid import make_estimator, read_io_csv
 
@@ -148,9 +151,25 @@ def identify(
         orders["na"] = 10 if na is None else na
         orders["nb"] = 10 if nb is None else nb
     est = make_estimator(model.value, None if kernel is None else kernel.value, **orders)
+    if noise_variance not in ("ls", "ml"):
+        try:
+            nv = float(noise_variance)
+        except ValueError:
+            nv = float("nan")
+        if not (np.isfinite(nv) and nv > 0):
+            raise UserError(f"--noise-variance {noise_variance!r} must be 'ls', 'ml' or a positive number")
+        noise_variance = nv
+    if hasattr(est, "noise_variance"):
+        est.noise_variance = noise_variance
+    elif noise_variance != "ls":
+        raise UserError(f"--noise-variance applies to FIR/ARX only, not {model.value.upper()}")
     est.fit(u, y)
     summary = est.to_dict()
     summary["data"] = str(data)
+    unstable = est.unstable_fraction(1000, random_state=0)
+    if unstable > 0.5:
+        summary["warnings"].append(f"{unstable:.0%} of the posterior samples are unstable: the data say little about "
+                                   "the dynamics; check the input's excitation and the orders")
     text = json.dumps(summary, indent=2)
     if force:
         replace_atomic(out, text)
@@ -162,9 +181,11 @@ def identify(
         f"[bold]{model.value.upper()}[/] kernel={summary['kernel']} orders={summary['orders']} on {u.size} samples\n"
         f"noise variance {est.noise_variance_:.4g} (simulation residual {est.output_noise_variance_:.4g}), "
         f"hyperparameters: {hyp}, log marginal likelihood: {lml}\n"
-        f"unstable fraction of 1000 posterior samples: {est.unstable_fraction(1000, random_state=0):.3f}\n"
-        f"wrote {out}"
+        f"unstable fraction of 1000 posterior samples: {unstable:.3f}\n"
+        f"wrote {out}", highlight=False
     )
+    for w in summary["warnings"]:
+        err_console.print(f"[bold yellow]warning:[/] {escape(w)}", highlight=False)
 
 
 reproduce_app = typer.Typer(help="Reproduce the seed's experiments (JSON + PNG).", no_args_is_help=True)
@@ -269,7 +290,8 @@ def reproduce_baselines(
 
     from .experiments.baselines import BaselinesConfig, run_baselines
 
-    _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1), ("--curve-runs", curve_runs, 0))
+    _at_least(("--runs", runs, 1), ("--budget", budget, 1), ("--mc", mc, 2), ("--workers", workers, 1),
+              ("--curve-runs", curve_runs, 0))
     res = run_baselines(BaselinesConfig(runs=runs, seed=seed, budget=budget, n_mc=mc, curve_runs=curve_runs,
                                         curve_budget=curve_budget), out, workers=workers, scheduler=scheduler)
     table = Table(title=f"true expected cost of theta* over {runs} runs, N_tot = {budget} (J_opt = {res['j_opt']:.4f})")
@@ -330,12 +352,20 @@ def cost(
     pol = get_policy(policy)
     if pol.n_params != 1:
         raise UserError(f"--policy {policy} takes a vector theta; `mixtune cost` handles scalar policies only")
-    p = make_plant(plant, noise_variance=sigma2)
+    if not (np.isfinite(sigma2) and sigma2 >= 0):
+        raise UserError(f"--sigma2 {sigma2} must be a finite output-noise variance >= 0")
     th = np.asarray(theta, dtype=float)
+    if not np.all(np.isfinite(th)):
+        raise UserError("--theta must be finite numbers")
+    p = make_plant(plant, noise_variance=sigma2)
     j = p.expected_return(pol, th, ReturnSpec(T=T, L=L))
     stable = closed_loop_stable(p.num, p.den, pol, th)
     for t, v, s in zip(th, j, stable):
-        console.print(f"theta={t:g}  J={v:.6g}  closed loop {'stable' if s else 'UNSTABLE (finite only over L steps)'}")
+        if not np.isfinite(v) or v > 1e300:
+            console.print(f"theta={t:g}  the closed loop diverges: the cost overflows within L={L} steps", highlight=False)
+            continue
+        console.print(f"theta={t:g}  J={v:.6g}  closed loop {'stable' if s else 'UNSTABLE (finite only over L steps)'}",
+                      highlight=False)
 
 
 study_app = typer.Typer(help="Tune a real plant: an ask/tell study on an SQLite store.", no_args_is_help=True)

@@ -115,6 +115,7 @@ class PolynomialEstimator(_LinearModelMixin):
             "parameters": self.parameters_.tolist(),
             "covariance": self.covariance_.tolist(),
             "dt": self.dt,
+            "warnings": list(getattr(self, "warnings_", [])),
         }
         for key in ("a", "b", "c", "d", "f"):
             if key == "b" or getattr(o, "n" + key) > 0:

@@ -40,6 +40,29 @@ def regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> np.nd
     return phi
 
 
+def check_identifiable(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> None:
+    """Refuse data that cannot identify ``nb`` input taps: a delay as long as the data,
+    values whose squares overflow, an input that is not persistently exciting of order ``nb``."""
+    n = u.size
+    if nk >= n:
+        raise MixtuneError(f"the input delay nk = {nk} is not shorter than the data ({n} samples); "
+                           "use a smaller delay (--nk) or more data")
+    for name, x in (("u", u), ("y", y)):
+        i = int(np.argmax(np.abs(x)))
+        if abs(x[i]) > 1e100:
+            raise MixtuneError(f"`{name}` holds {x[i]:.3g} (sample {i}), whose square overflows the regressors; "
+                               "remove the outlier or rescale the signal")
+    first = nk + nb - 1  # first sample with every input lag inside the data
+    if nb > 1 and n - first >= nb:
+        block = np.column_stack([u[first - nk - j : n - nk - j] for j in range(nb)])
+        sv = np.linalg.svd(block, compute_uv=False)
+        rank = int(np.sum(sv > 1e-8 * sv[0])) if sv[0] > 0 else 0
+        if rank < nb:
+            raise MixtuneError(
+                f"the input is not persistently exciting of order {nb}: its {nb} lagged copies span only {rank} "
+                "dimension(s) (a constant or too regular input); use white noise or a PRBS, or lower nb/n")
+
+
 #: ``L`` with ``L L^T = K``; the kernel may be singular (``beta`` near 1), no jitter needed.
 kernel_factor = psd_factor
 
@@ -116,6 +139,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         if n == 0:
             raise MixtuneError("the model has no parameters; set a positive order (n or nb)")
         u, y = check_io(u, y, min_length=2)
+        check_identifiable(u, y, orders.na, orders.nb, orders.nk)
         phi = regressors(u, y, orders.na, orders.nb, orders.nk)
         if not np.any(phi):
             raise MixtuneError(
@@ -123,6 +147,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                 f"{u.size} samples, or the input is identically zero; use a smaller nk or more data"
             )
         nv = self.noise_variance
+        self.warnings_ = []
         if kernel is None:
             return self._fit_ls(orders, phi, u, y, nv)
         return self._fit_kernel(orders, kernel, phi, u, y, nv)
@@ -132,8 +157,8 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         if nn <= n:
             raise MixtuneError(
                 f"the least-squares noise variance needs more than {n} samples (one per parameter) "
-                f"but the data have {nn}; pass noise_variance='ml' to estimate it with the "
-                "hyperparameters, give its value, or lower the orders"
+                f"but the data have {nn}; estimate it with the hyperparameters (noise_variance='ml', "
+                "CLI --noise-variance ml), give its value, or lower the orders"
             )
         theta, *_ = np.linalg.lstsq(phi, y, rcond=None)
         return float(np.sum((y - phi @ theta) ** 2) / (nn - n))
@@ -222,6 +247,13 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                 if res.fun < f_best:
                     z_best, f_best = res.x, res.fun
         params, s2 = unpack(z_best)
+        if fixed is None:
+            at = [i for i, (z, (lo, hi)) in enumerate(zip(z_best, bounds)) if min(z - lo, hi - z) < 1e-3]
+            if at:
+                self.warnings_.append(
+                    "a kernel hyperparameter ended on the bound of its search range: the marginal likelihood "
+                    "found no regularisation the data support (the estimate is close to least squares); "
+                    "check the data and the orders")
         lf = factor(params)
         theta, cov = ml.posterior(lf, s2)
         lml = -0.5 * ml.neg2loglik(lf, s2)
