@@ -20,17 +20,27 @@ def umask() -> int:
     return mask
 
 
-def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``path`` under a temporary name and rename it into place; an existing file is refused."""
-    path = Path(path)
+def _temporary(path: Path, data: bytes | str) -> str:
+    """``data`` written and synced under a temporary name beside ``path``; returns that name."""
     raw = data.encode() if isinstance(data, str) else data
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.chmod(tmp, 0o666 & ~umask())
     try:
+        os.chmod(tmp, 0o666 & ~umask())
         with os.fdopen(fd, "wb") as fh:
             fh.write(raw)
             fh.flush()
             os.fsync(fh.fileno())
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return tmp
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write ``path`` under a temporary name and link it into place; an existing file is refused."""
+    path = Path(path)
+    tmp = _temporary(path, data)
+    try:
         os.link(tmp, path)  # fails if the file exists: never overwrite
     except FileExistsError:
         raise MixtuneError(f"{path} already exists; choose another --out (files are never overwritten)") from None
@@ -41,14 +51,8 @@ def write_atomic(path: Path, data: bytes | str) -> None:
 def replace_atomic(path: Path, data: bytes | str) -> None:
     """Write ``path`` under a temporary name in its folder, then rename it into place (a reader never sees half a file)."""
     path = Path(path)
-    raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.chmod(tmp, 0o666 & ~umask())
+    tmp = _temporary(path, data)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-            fh.flush()
-            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -56,3 +56,67 @@ def test_kernel_fit_with_fewer_samples_than_taps_needs_a_noise_variance(rng):
     assert m.parameters_.shape == (50,)
     assert np.all(np.isfinite(m.covariance_))
     assert isinstance(OE().get_params(), dict)
+
+
+@pytest.mark.parametrize("content, match", [
+    (b"u,y,u\n1,2,3\n4,5,6\n", "appears twice"),
+    (b"u,y\n1,2\n3,4,5\n", "line 3 has 3 field"),
+    (b"u,y\n1,2\n3\n", "line 3 has 1 field"),
+    (b"u,y\n1,abc\n", "not a number"),
+    (b"\xff\xd8\xff\xe0binary", "not UTF-8"),
+    (b"", "is empty"),
+])
+def test_csv_files_that_are_refused(tmp_path, content, match):
+    from mixtune.sysid import read_io_csv
+
+    p = tmp_path / "d.csv"
+    p.write_bytes(content)
+    with pytest.raises(ValueError, match=match):
+        read_io_csv(p)
+
+
+@pytest.mark.parametrize("content", [
+    "\ufeffu,y\n1,2\n3,4\n".encode(),            # a UTF-8 byte-order mark (Excel)
+    b"u;y\n1;2\n3;4\n",                          # semicolons (a decimal-comma locale)
+    "u,y\n1,2\n3,4\n".encode("utf-16"),          # UTF-16 with its BOM
+    b"y\tu\n2\t1\n4\t3\n",                       # tabs, columns in another order
+])
+def test_csv_dialects_that_are_read(tmp_path, content):
+    from mixtune.sysid import read_io_csv
+
+    p = tmp_path / "d.csv"
+    p.write_bytes(content)
+    u, y = read_io_csv(p)
+    np.testing.assert_array_equal(u, [1, 3])
+    np.testing.assert_array_equal(y, [2, 4])
+
+
+def test_data_that_cannot_identify_anything_is_refused(rng):
+    u = rng.standard_normal(200)
+    y = rng.standard_normal(200)
+    with pytest.raises(ValueError, match="not persistently exciting of order 10"):
+        ARX(na=10, nb=10).fit(np.ones(200), y)
+    with pytest.raises(ValueError, match="not persistently exciting"):
+        FIR(n=20).fit(np.sin(0.3 * np.arange(200)), y)  # one sinusoid excites order 2 only
+    FIR(n=2).fit(np.sin(0.3 * np.arange(200)), y)  # ...which is enough for two taps
+    big = u.copy()
+    big[50] = 1e150
+    with pytest.raises(ValueError, match="overflows"):
+        ARX(na=2, nb=2).fit(big, y)
+    with pytest.raises(ValueError, match="nk = 500 is not shorter"):
+        ARX(na=2, nb=2, nk=500).fit(u, y)
+
+
+def test_a_fit_that_ends_on_a_bound_is_flagged(rng):
+    """tests/sysid/data/tc_boundary.csv (a random 30th-order system, N = 500, SNR 10): the TC search
+    ends at beta = 1e-6, its lower bound, with a huge lambda (plain least squares); the fit says so."""
+    from pathlib import Path
+
+    from mixtune.sysid import read_io_csv
+
+    u, y = read_io_csv(Path(__file__).parent / "data" / "tc_boundary.csv")
+    m = FIR(n=100).fit(u, y)
+    assert m.warnings_ and "bound" in m.warnings_[0] and m.to_dict()["warnings"] == m.warnings_
+    v = rng.standard_normal(400)
+    good = FIR(n=30).fit(v, np.convolve(v, 0.8 ** np.arange(30))[:400] + 0.1 * rng.standard_normal(400))
+    assert good.warnings_ == [] and good.to_dict()["warnings"] == []
