@@ -63,6 +63,11 @@ def check_identifiable(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) 
                 "dimension(s) (a constant or too regular input); use white noise or a PRBS, or lower nb/n")
 
 
+#: Multipliers of the ridge-based lambda scale on the coarse start grid of the likelihood search.
+_LAMBDA_MULTIPLIERS = 10.0 ** np.arange(-4.0, 9.0)
+#: Best grid points refined by L-BFGS-B.
+_N_REFINED = 3
+
 #: ``L`` with ``L L^T = K``; the kernel may be singular (``beta`` near 1), no jitter needed.
 kernel_factor = psd_factor
 
@@ -230,30 +235,37 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                 res = minimize(lambda s: objective(np.concatenate([z_best[:-1], s])), z_best[-1:], method="L-BFGS-B")
                 z_best = np.concatenate([z_best[:-1], res.x])
         else:
-            z_best, f_best = None, np.inf
+            bounds = []
+            for sc in scales:
+                bounds += [(np.log(sc) - 30, np.log(sc) + 30), (-14.0, 20.0)] + ([(-4.0, 4.0)] if n_hyp == 3 else [])
+            if joint:
+                bounds.append((np.log(var_y) - 35, np.log(var_y) + 5))
+            # A coarse grid first: from a poor start, L-BFGS-B's first step can jump to a corner of the
+            # box where the likelihood is flat and stop there (beta -> 0, lambda huge: least squares).
+            grid = []
             for start in kernel.starts(1.0):
-                z0 = []
-                for sc in scales:
-                    z0.append(kernel.to_unconstrained({**start, "lambda": sc}))
-                if joint:
-                    z0.append(np.log([0.1 * var_y]))
-                z0 = np.concatenate(z0)
-                bounds = []
-                for sc in scales:
-                    bounds += [(np.log(sc) - 30, np.log(sc) + 30), (-14.0, 20.0)] + ([(-4.0, 4.0)] if n_hyp == 3 else [])
-                if joint:
-                    bounds.append((np.log(var_y) - 35, np.log(var_y) + 5))
-                res = minimize(objective, z0, method="L-BFGS-B", bounds=bounds)
-                if res.fun < f_best:
-                    z_best, f_best = res.x, res.fun
+                for mult in _LAMBDA_MULTIPLIERS:
+                    z0 = [kernel.to_unconstrained({**start, "lambda": sc * mult}) for sc in scales]
+                    if joint:
+                        z0.append(np.log([0.1 * var_y]))
+                    z0 = np.concatenate(z0)
+                    grid.append((objective(z0), z0))
+            grid.sort(key=lambda t: t[0])
+            z_best, f_best = grid[0][1], grid[0][0]
+            scale = max(abs(f_best), 1.0)  # a unit-sized objective keeps the first quasi-Newton step short
+            for _, z0 in grid[:_N_REFINED]:
+                res = minimize(lambda z: objective(z) / scale, z0, method="L-BFGS-B", bounds=bounds)
+                if res.fun * scale < f_best:
+                    z_best, f_best = res.x, res.fun * scale
         params, s2 = unpack(z_best)
         if fixed is None:
-            at = [i for i, (z, (lo, hi)) in enumerate(zip(z_best, bounds)) if min(z - lo, hi - z) < 1e-3]
-            if at:
+            at_box = any(min(z - lo, hi - z) < 1e-3 for z, (lo, hi) in zip(z_best, bounds))
+            betas = [p["beta"] for p in params]
+            if at_box or any(not 2e-6 < b < 1 - 1e-6 for b in betas):
                 self.warnings_.append(
-                    "a kernel hyperparameter ended on the bound of its search range: the marginal likelihood "
-                    "found no regularisation the data support (the estimate is close to least squares); "
-                    "check the data and the orders")
+                    f"a kernel hyperparameter ended on the bound of its search range (beta = "
+                    f"{', '.join(f'{b:.3g}' for b in betas)}): the marginal likelihood is maximised at the edge, "
+                    "which happens for a very short impulse response or unsuitable orders; check the data and the orders")
         lf = factor(params)
         theta, cov = ml.posterior(lf, s2)
         lml = -0.5 * ml.neg2loglik(lf, s2)

@@ -107,16 +107,26 @@ def test_data_that_cannot_identify_anything_is_refused(rng):
         ARX(na=2, nb=2, nk=500).fit(u, y)
 
 
-def test_a_fit_that_ends_on_a_bound_is_flagged(rng):
-    """tests/sysid/data/tc_boundary.csv (a random 30th-order system, N = 500, SNR 10): the TC search
-    ends at beta = 1e-6, its lower bound, with a huge lambda (plain least squares); the fit says so."""
+def test_the_tc_boundary_case_reaches_the_likelihood_optimum():
+    """tests/sysid/data/tc_boundary.csv (a copy of ../shared/cases: a random 30th-order system, N = 500,
+    SNR 10): the search used to stop at beta = 1e-6, lambda = 2.9e12 (log ML -1210.25) where
+    lambda ~ 92, beta ~ 0.51 gives -1002.2 with the same noise variance."""
     from pathlib import Path
 
     from mixtune.sysid import read_io_csv
 
     u, y = read_io_csv(Path(__file__).parent / "data" / "tc_boundary.csv")
     m = FIR(n=100).fit(u, y)
-    assert m.warnings_ and "bound" in m.warnings_[0] and m.to_dict()["warnings"] == m.warnings_
-    v = rng.standard_normal(400)
-    good = FIR(n=30).fit(v, np.convolve(v, 0.8 ** np.arange(30))[:400] + 0.1 * rng.standard_normal(400))
+    assert m.noise_variance_ == pytest.approx(2.955, abs=1e-3)
+    assert m.log_marginal_likelihood_ >= -1002.2 and m.warnings_ == []
+    assert m.hyperparameters_["beta"] == pytest.approx(0.51, abs=0.02)
+    assert m.hyperparameters_["lambda"] == pytest.approx(92, rel=0.05)
+
+
+def test_a_fit_that_ends_on_a_bound_is_flagged(rng):
+    u = rng.standard_normal(400)
+    one_tap = FIR(n=30).fit(u, np.r_[0.0, u[:-1]] + 0.05 * rng.standard_normal(400))  # g = (1, 0, 0, ...)
+    assert one_tap.hyperparameters_["beta"] <= 2e-6
+    assert one_tap.warnings_ and "bound" in one_tap.warnings_[0] and one_tap.to_dict()["warnings"] == one_tap.warnings_
+    good = FIR(n=30).fit(u, np.convolve(u, 0.8 ** np.arange(30))[:400] + 0.1 * rng.standard_normal(400))
     assert good.warnings_ == [] and good.to_dict()["warnings"] == []
