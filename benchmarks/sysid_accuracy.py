@@ -50,6 +50,7 @@ def main():
     p.add_argument("--n-samples", type=int, default=500)
     p.add_argument("--taps", type=int, default=100)
     p.add_argument("--snr", type=float, default=10.0)
+    p.add_argument("--r-min", type=float, default=0.3, help="smallest pole modulus (0 = poles spread over the disk)")
     p.add_argument("--slow-pole", type=float, default=None, help="modulus of one pole pair near the unit circle (e.g. 0.98)")
     p.add_argument("--grid", type=int, default=50, help="points per axis of the TC likelihood grid check (0 = skip)")
     args = p.parse_args()
@@ -61,7 +62,7 @@ def main():
     imp = np.eye(1, args.taps)[0]
     with threadpool_limits(1):
         for _ in range(args.systems):
-            num, den = random_system(30, rng, slow=args.slow_pole)
+            num, den = random_system(30, rng, r_min=args.r_min, slow=args.slow_pole)
             g = lfilter(num, den, imp)
             u = rng.standard_normal(args.n_samples)
             y0 = lfilter(num, den, u)
