@@ -2,7 +2,8 @@
 
 After the identification experiment the tell refits the model, samples 1000 models, computes the
 cost curve and fits the fusion GP; after a query it refits the GP. The peer is the same work done
-directly by the strategy on an in-memory history (no store), so the ratio is the store's overhead.
+directly by a fresh strategy on the same history (no store; for a query, with the model already
+fitted, as the study has it from the earlier tell), so the ratio is the store's overhead.
 
     python benchmarks/study_answer_time.py [--repeats 3]
 """
@@ -20,6 +21,7 @@ from threadpoolctl import threadpool_limits
 
 from mixtune.plants import make_plant
 from mixtune.study import TEMPLATE, Study, parse_config
+from mixtune.study.study import answer
 
 
 def one_study(path, seed):
@@ -32,11 +34,7 @@ def one_study(path, seed):
                 exp = study.ask()
             except ValueError:
                 break
-            if exp.kind == "identify":
-                u, y = exp.u, plant.identify(exp.u)
-            else:
-                tr = plant.run(study.strategy.setting.policy, exp.theta, exp.n_samples, exp.reference)
-                u, y = tr.u, tr.y
+            u, y = answer(exp, plant, study.strategy.setting.policy)
             t0 = time.perf_counter()
             study.tell(exp.id, u, y)
             try:
@@ -47,6 +45,8 @@ def one_study(path, seed):
             # peer: the same fits from the same history, without the store, on a fresh strategy
             history = study.history()
             fresh = config.strategy_object(seed)
+            if exp.kind == "query":
+                fresh.model_based(history)  # the model was fitted at an earlier tell, as in the study
             t0 = time.perf_counter()
             fresh.recommend(history)
             fresh.propose(history, len(history), 0)

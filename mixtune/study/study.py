@@ -27,7 +27,7 @@ from .config import StudyConfig
 from .._files import write_atomic
 from .store import Store, StoredExperiment
 
-__all__ = ["Study"]
+__all__ = ["Study", "answer"]
 
 
 def _seed_to_json(seed):
@@ -215,12 +215,7 @@ class Study:
                     exp = self.ask()
                 except BudgetExhaustedError:
                     break
-                if exp.kind == "identify":
-                    u, y = exp.u, oracle.identify(exp.u)
-                else:
-                    traj = oracle.run(policy, exp.theta, exp.n_samples, exp.reference)
-                    u, y = traj.u, traj.y
-                self.tell(exp.id, u, y, recommend=False)
+                self.tell(exp.id, *answer(exp, oracle, policy), recommend=False)
                 bar.advance(exp.n_samples)
         return self.best()
 
@@ -262,6 +257,14 @@ class Study:
         for p, text in zip(paths, (exp_csv.getvalue(), smp_csv.getvalue(), json.dumps(doc, indent=1))):
             write_atomic(p, text)
         return paths
+
+
+def answer(exp: Experiment, plant: Plant, policy) -> tuple[np.ndarray, np.ndarray]:
+    """Run experiment ``exp`` on ``plant``: the applied input and the measured output."""
+    if exp.kind == "identify":
+        return exp.u, plant.identify(exp.u)
+    traj = plant.run(policy, exp.theta, exp.n_samples, exp.reference)
+    return traj.u, traj.y
 
 
 class _Bar:

@@ -10,15 +10,13 @@ from mixtune.plants import BudgetedPlant, CallablePlant, LTIPlant, ManualPlant, 
 from mixtune.policies import SeedIntegrator
 from mixtune.strategies import make_strategy
 from mixtune.study import Study, parse_config
+from mixtune.study.study import answer
 
 from .conftest import config_dict
 
 
 def _answer(study, exp, plant):
-    if exp.kind == "identify":
-        return exp.u, plant.identify(exp.u)
-    traj = plant.run(study.strategy.setting.policy, exp.theta, exp.n_samples, exp.reference)
-    return traj.u, traj.y
+    return answer(exp, plant, study.strategy.setting.policy)
 
 
 def test_a_file_study_gives_the_theta_star_of_the_matching_reproduce_run(tmp_path):
