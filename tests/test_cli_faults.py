@@ -162,3 +162,43 @@ def test_a_bug_keeps_its_traceback(tmp_path):
             "sys.argv = ['mixtune', 'cost', '--theta', '0.1']; cli.main()")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 1 and "Traceback" in r.stderr and "KeyError" in r.stderr
+
+
+@pytest.mark.slow
+def test_real_cli_runs_race_for_one_folder_20_times(tmp_path):
+    """The same race through the real command (slow: two full CLI processes a round)."""
+    for i in range(20):
+        d = tmp_path / f"m{i}"
+        procs = [subprocess.Popen([sys.executable, "-m", "mixtune", "reproduce", "moments", "--mc", "10", "--seed", str(s),
+                                   "--out", str(d)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for s in (1, 2)]
+        outs = [p.communicate(timeout=300) for p in procs]
+        assert sorted(p.returncode for p in procs) == [0, 2], outs
+        winner = 1 if procs[0].returncode == 0 else 2
+        assert json.loads((d / "results.json").read_text())["settings"]["seed"] == winner
+        assert _marker(d)["state"] == "complete"
+        assert (d / "fig_5_1_gaussian.png").exists() and (d / "fig_5_2_chi2.png").exists()
+
+
+@pytest.mark.slow
+def test_real_cli_interrupted_at_random_moments_20_times(tmp_path):
+    rng = np.random.default_rng(1)
+    for i in range(20):
+        d = tmp_path / f"r{i}"
+        p = subprocess.Popen([sys.executable, "-m", "mixtune", "reproduce", "moments", "--mc", "3000", "--out", str(d)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(1200):  # from the claim of the folder on, at a random moment
+            if (d / ".mixtune-output.json").exists() or p.poll() is not None:
+                break
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 4.0))
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=300)
+        assert p.returncode in (0, 130) and "Traceback" not in err, err
+        state = _marker(d)["state"]
+        assert (state == "complete") == (p.returncode == 0)
+        if state != "complete":
+            assert "is incomplete" in err
+            r = mt("reproduce", "moments", "--mc", "20", "--out", d)
+            assert r.returncode == 0, r.stderr
+            assert _marker(d)["state"] == "complete" and (d / "results.json").exists()
