@@ -3,24 +3,15 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 from typing import Callable, Sequence
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
 from ..errors import MixtuneError
 
-__all__ = ["run_sweep", "limited_threads", "new_results_path"]
+__all__ = ["run_sweep", "limited_threads"]
 
 log = logging.getLogger(__name__)
-
-
-def new_results_path(out_dir) -> Path:
-    """``out_dir/results.json``, refusing a folder that already holds results (they are never overwritten)."""
-    path = Path(out_dir) / "results.json"
-    if path.exists():
-        raise FileExistsError(f"{path} already exists; choose another --out (results are never overwritten)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def limited_threads(fn: Callable, *args):
