@@ -56,7 +56,7 @@ def _check_polys(num, den):
     return num, den
 
 
-def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None) -> Trajectory:
+def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None, actuator=None) -> Trajectory:
     """Simulate ``L`` steps of the closed loop from rest.
 
     Parameters
@@ -71,6 +71,10 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None)
     noise : array_like of shape ``... x L``, optional
         Output noise ``e_t`` added to the measured output; its leading axes
         broadcast with ``batch x K`` (e.g. ``runs x K x L`` for many noisy runs).
+    actuator : callable, optional
+        Static input nonlinearity (e.g. ``lambda u: np.clip(u, -0.3, 0.3)``): the
+        plant receives ``actuator(u_t)`` while the policy keeps its own ``u_t``
+        (a Hammerstein plant; ``Trajectory.u`` is what the policy commanded).
     """
     num, den = _check_polys(num, den)
     theta = policy.check_theta(theta)
@@ -88,18 +92,21 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None)
     x = np.zeros((L,) + shape)
     y = np.zeros((L,) + shape)
     u = np.zeros((L,) + shape)
+    ua = u if actuator is None else np.zeros((L,) + shape)  # what the plant receives
     state = policy.initial_state(shape)
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(L):
             acc = np.zeros(shape)
             for j in range(1, min(len(bn), t) + 1):
-                acc += bn[j - 1] * u[t - j]
+                acc += bn[j - 1] * ua[t - j]
             for i in range(1, min(len(ad), t) + 1):
                 acc -= ad[i - 1] * x[t - i]
             x[t] = acc
             yt = acc if e is None else acc + e[..., t]
             y[t] = yt
             u[t], state = policy.step(theta, yt, r[t], state)
+            if actuator is not None:
+                ua[t] = actuator(u[t])
     x, y, u = (np.moveaxis(a, 0, -1) for a in (x, y, u))
     return Trajectory(y=y, u=u, x=x, r=r)
 

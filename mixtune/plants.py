@@ -28,6 +28,9 @@ from .sysid import PolynomialModel, from_transfer_function
 __all__ = [
     "Plant",
     "LTIPlant",
+    "Saturation",
+    "HammersteinPlant",
+    "DriftingPlant",
     "SteppedPlant",
     "CallablePlant",
     "ManualPlant",
@@ -128,6 +131,97 @@ class LTIPlant:
 
     def __repr__(self) -> str:
         return f"LTIPlant(num={self.num.tolist()}, den={self.den.tolist()}, noise_variance={self.noise_variance})"
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """Actuator limits: the plant receives ``clip(u, low, high)`` (picklable, unlike a lambda)."""
+
+    low: float = -1.0
+    high: float = 1.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.low) and np.isfinite(self.high) and self.low < self.high):
+            raise MixtuneError(f"actuator limits ({self.low}, {self.high}) must be finite with low < high")
+
+    def __call__(self, u):
+        return np.clip(u, self.low, self.high)
+
+
+class HammersteinPlant(LTIPlant):
+    """An LTI plant behind a static input nonlinearity: ``y = B/A f(u) + e``.
+
+    ``f`` (``actuator``, e.g. :class:`Saturation`) acts in identification and in
+    closed loop; the policy's own ``u_t`` is not clipped (no anti-windup). Its
+    expected cost has no closed form: :meth:`monte_carlo_return` estimates it.
+    """
+
+    def __init__(self, num, den, actuator=Saturation(), noise_variance: float = 0.0, random_state=None):
+        super().__init__(num, den, noise_variance, random_state)
+        if not callable(actuator):
+            raise MixtuneError(f"actuator={actuator!r} must be callable, e.g. Saturation(-0.3, 0.3)")
+        self.actuator = actuator
+
+    def identify(self, u) -> np.ndarray:
+        u = check_signal(u, "u")
+        return self.model.simulate(self.actuator(u)) + self._noise(u.shape)
+
+    def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
+        theta = _one_theta(policy, theta)
+        r = reference_signal(reference, L)
+        traj = simulate(self.num, self.den, policy, theta, L, r, noise=self._noise((1, L)), actuator=self.actuator)
+        return Trajectory(y=traj.y[0], u=traj.u[0], x=traj.x[0], r=traj.r)
+
+    def expected_return(self, policy, theta, spec, reference=1.0):
+        raise MixtuneError("a plant with a nonlinear actuator has no closed-form expected cost; "
+                           "use monte_carlo_return(policy, theta, spec, n_runs, seed)")
+
+    def monte_carlo_return(self, policy: Policy, theta, spec: ReturnSpec, n_runs: int = 2000, seed=0,
+                           reference=1.0, chunk: int = 250) -> tuple[np.ndarray, np.ndarray]:
+        """Mean return of each theta over ``n_runs`` noisy runs and its standard error.
+
+        Common random numbers: every theta sees the same ``n_runs`` noise
+        sequences, so differences between thetas are estimated far more
+        precisely than each value.
+        """
+        theta = policy.check_theta(theta)
+        rng = check_random_state(seed)
+        sd = np.sqrt(self.noise_variance)
+        rets = []
+        for start in range(0, int(n_runs), chunk):
+            n = min(chunk, int(n_runs) - start)
+            e = sd * rng.standard_normal((n, 1, spec.L))
+            tr = simulate(self.num, self.den, policy, theta, spec.L, reference, noise=e, actuator=self.actuator)
+            with np.errstate(over="ignore", invalid="ignore"):
+                rets.append(spec.returns(spec.stage_costs(tr.y, tr.u, tr.r)))
+        r = np.concatenate(rets, axis=0)
+        return r.mean(axis=0), r.std(axis=0, ddof=1) / np.sqrt(r.shape[0])
+
+    def __repr__(self) -> str:
+        return (f"HammersteinPlant(num={self.num.tolist()}, den={self.den.tolist()}, actuator={self.actuator!r}, "
+                f"noise_variance={self.noise_variance})")
+
+
+class DriftingPlant(LTIPlant):
+    """A plant whose gain drifts between identification and the closed-loop queries.
+
+    Identification sees ``B/A``; every later run (and :meth:`expected_return`)
+    sees ``gain * B/A``, e.g. an actuator that warms up or a load that changes.
+    """
+
+    def __init__(self, num, den, gain: float = 1.3, noise_variance: float = 0.0, random_state=None):
+        super().__init__(num, den, noise_variance, random_state)
+        self.gain = check_positive(gain, "gain")
+        self._nominal = PolynomialModel(a=self.den, b=self.num, noise_variance=noise_variance)
+        self.num = self.gain * self.num
+
+    def identify(self, u) -> np.ndarray:
+        u = check_signal(u, "u")
+        return self._nominal.simulate(u) + self._noise(u.shape)
+
+    def __repr__(self) -> str:
+        return (f"DriftingPlant(num={(self.num / self.gain).tolist()}, den={self.den.tolist()}, gain={self.gain}, "
+                f"noise_variance={self.noise_variance})")
 
 
 class SteppedPlant:

@@ -36,6 +36,8 @@ __all__ = [
     "Strategy",
     "FixedSplit",
     "BOPlant",
+    "SafeSequential",
+    "AUTO_SPLIT",
     "DEFAULT_DESIGN",
     "make_strategy",
     "strategy_names",
@@ -166,10 +168,16 @@ class Recommendation:
     band: tuple[float, float]
     gp: FusionGP
     data: SplitData
+    #: what a strategy adds: the surrogate chosen, its scores, the safe set ...
+    details: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"theta_star": self.theta_star.tolist(), "predicted_cost": float(self.predicted_cost),
-                "band": [float(self.band[0]), float(self.band[1])]}
+        out = {"theta_star": self.theta_star.tolist(), "predicted_cost": float(self.predicted_cost),
+               "band": [float(self.band[0]), float(self.band[1])]}
+        for k in ("surrogate", "scores", "trust", "cost_limit", "safe_interval"):
+            if k in self.details:
+                out[k] = self.details[k]
+        return out
 
 
 def training_points(data: SplitData, design: GPDesign):
@@ -219,6 +227,11 @@ class Strategy:
         self.seed = seed
         self._cache: dict = {}
 
+    @property
+    def mb_grid(self) -> np.ndarray:
+        """Thetas of the model-based cost curve (the setting's grid)."""
+        return self.setting.grid
+
     def _rng(self, *key: int) -> np.random.Generator:
         ss = self.seed if isinstance(self.seed, np.random.SeedSequence) else np.random.SeedSequence(self.seed)
         return np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=tuple(ss.spawn_key) + key))
@@ -254,7 +267,7 @@ class Strategy:
             y = np.concatenate([r.y for r in ident])
             est = _clone(s.estimator).fit(u, y)
             samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
-            mb = model_based_cost(samples, s.policy, s.grid, s.spec, s.reference_signal(), noise=s.mb_noise,
+            mb = model_based_cost(samples, s.policy, self.mb_grid, s.spec, s.reference_signal(), noise=s.mb_noise,
                                   noise_variance=est.output_noise_variance_)
             self._cache[key] = (mb, est)
         return self._cache[key]
@@ -375,6 +388,174 @@ def next_query(gp: FusionGP, n_grid: int = 501) -> np.ndarray:
     return cand[int(torch.argmax(vals))]
 
 
+#: Identification share of the ``auto`` strategy: ``N_mb = AUTO_SPLIT * N_tot`` rounded down
+#: to leave whole queries (measured, README "When the model is wrong").
+AUTO_SPLIT = 0.5
+
+
+class SafeSequential(Strategy):
+    """Identify, then query one theta at a time where the acquisition says, inside the safe set.
+
+    After the identification experiment (``n_mb`` samples; 0 for none) the
+    model-based cost is computed on ``n_candidates`` thetas (the candidates of
+    the acquisition and of the safe set). Before each query every surrogate of
+    ``surrogates`` is scored by the prequential density of the queries so far
+    and the best is refitted (:func:`mixtune.surrogates.select`); the first
+    query goes where the model puts the optimum, each later one maximises the
+    acquisition over the safe set (:mod:`mixtune.acquisition`). ``theta*`` is the
+    minimiser of the selected surrogate's predicted plant cost over the safe set.
+    """
+
+    def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=("data", "discrepancy", "cokriging"),
+                 acquisition: str = "logei", safety=None, n_candidates: int = 101, seed=0, name: str = "auto"):
+        from .acquisition import ACQUISITIONS, Safety
+        from .surrogates import SURROGATES
+
+        super().__init__(setting, DEFAULT_DESIGN, seed)
+        L, n = setting.spec.L, setting.n_total
+        if n_mb is None:
+            n_mb = n - max(1, int(round((1 - AUTO_SPLIT) * n)) // L) * L if n >= 2 * L else n
+        n_mb = int(n_mb)
+        if not 0 <= n_mb <= n:
+            raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")
+        self.n_mb = n_mb
+        self.n_queries = (n - n_mb) // L
+        unknown = [c for c in surrogates if c not in SURROGATES]
+        if unknown or not surrogates:
+            raise MixtuneError(f"unknown surrogate(s) {unknown}; choose from {', '.join(SURROGATES)}")
+        if acquisition not in ACQUISITIONS:
+            raise MixtuneError(f"unknown acquisition {acquisition!r}; choose from {', '.join(ACQUISITIONS)}")
+        if setting.box.shape[0] != 1 and set(surrogates) != {"data"}:
+            raise MixtuneError("the model-prior surrogates need a scalar theta for now; use surrogates=('data',)")
+        self.surrogates = tuple(surrogates)
+        self.acquisition = acquisition
+        self.safety = Safety() if safety is None else safety
+        self.safety.theta0(setting.box)  # validate now, not at the first query
+        self.n_candidates = int(n_candidates)
+        self._name = name
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def mb_grid(self) -> np.ndarray:
+        box = self.setting.box
+        if box.shape[0] == 1:
+            return np.linspace(box[0, 0], box[0, 1], self.n_candidates)[:, None]
+        from scipy.stats import qmc
+
+        return box[:, 0] + qmc.Sobol(box.shape[0], seed=0).random(self.n_candidates) * (box[:, 1] - box[:, 0])
+
+    def _state(self, history):
+        """Surrogate, scores, safe set and limit for the told history (cached per history)."""
+        from .acquisition import cost_limit, safe_set
+        from .surrogates import SourceData, fit_surrogate, select
+
+        ids = tuple(r.id for r in history)
+        key = ("state",) + ids
+        if key in self._cache:
+            return self._cache[key]
+        data = self.evidence(history)
+        mb = data.mb
+        mf = data.mf
+        sd = SourceData.from_costs(
+            self.setting.box,
+            None if mb is None else mb.theta, None if mb is None else np.maximum(mb.mean, 1e-300),
+            None if mb is None else mb.var,
+            np.array([e.theta for e in mf]).reshape(len(mf), self.setting.box.shape[0]), [e.mean for e in mf],
+            [e.var_mean for e in mf], misfit=self._misfit(history, data),
+        )
+        if mb is None and not mf:
+            return None
+        ident = tuple(r.id for r in history if r.kind == "identify")
+        qids = tuple(r.id for r in history if r.kind == "query")
+        fits = _PrefixFits(self._cache, ident, qids)
+        surrogate, scores = select(sd, self.surrogates, fits)
+        # safety is judged by the surrogate that trusts the model no more than its prior allows
+        guard = surrogate
+        if mb is not None:
+            if ("discrepancy", sd.n_queries) not in fits:
+                fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
+            guard = fits[("discrepancy", sd.n_queries)]
+        cand = self.mb_grid if mb is not None else np.linspace(*self.setting.box[0], self.n_candidates)[:, None]
+        limit = cost_limit(self.safety, self.setting.box, None if mb is None else mb.theta,
+                           None if mb is None else mb.mean)
+        safe = safe_set(cand, guard, self.safety, limit, mb)
+        state = (data, surrogate, scores, safe)
+        self._cache = {k: v for k, v in self._cache.items() if k[0] != "state"}
+        self._cache[key] = state
+        return state
+
+    @staticmethod
+    def _misfit(history, data: SplitData) -> float:
+        """Simulation residual sd over output sd of the identification data (0 without a model)."""
+        if data.estimator is None:
+            return 0.0
+        y = np.concatenate([r.y for r in history if r.kind == "identify"])
+        vy = float(np.var(y))
+        return float(np.sqrt(data.estimator.output_noise_variance_ / vy)) if vy > 0 else 0.0
+
+    def propose(self, history, step, budget_left):
+        from .acquisition import choose, propose
+
+        if self.n_mb > 0 and not any(r.kind == "identify" for r in history):
+            return self._identification(step, self.n_mb)
+        n_done = sum(r.kind == "query" for r in history)
+        if n_done >= self.n_queries or budget_left < self.setting.spec.L:
+            return None
+        state = self._state(history)
+        if state is None:  # model-free, nothing told yet: start at the declared safe theta
+            return self._query(self.safety.theta0(self.setting.box))
+        data, surrogate, _, safe = state
+        if n_done == 0:
+            return self._query(choose(surrogate, safe.theta, safe.mask))  # where the model puts the optimum
+        mb_mean = None if data.mb is None else data.mb.mean
+        theta = propose(surrogate, safe.theta, safe.mask, kind=self.acquisition, rng=self._rng(_PROPOSE, step),
+                        mb_mean=mb_mean)
+        return self._query(theta)
+
+    def recommend(self, history, design: GPDesign | None = None) -> Recommendation | None:
+        if design is not None:  # the thesis's fusion on the same data, for comparison
+            return super().recommend(history, design)
+        from .acquisition import choose
+
+        state = self._state(history)
+        if state is None:
+            return None
+        data, surrogate, scores, safe = state
+        th = choose(surrogate, safe.theta, safe.mask)
+        m, v = surrogate.predict_log(th[None, :])
+        sd = float(np.sqrt(v[0]))
+        details = {"surrogate": surrogate.name, "scores": {k: float(x) for k, x in scores.items()},
+                   "trust": dict(surrogate.params), "cost_limit": safe.limit,
+                   "safe_interval": safe.interval(), "safe_set": safe, "surrogate_object": surrogate}
+        return Recommendation(theta_star=th, predicted_cost=float(np.exp(m[0])),
+                              band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
+                              gp=surrogate, data=data, details=details)
+
+
+class _PrefixFits:
+    """The ``(name, n)`` -> fit mapping of :func:`mixtune.surrogates.select`, stored in a
+    strategy's cache under the identification and the first ``n`` query ids."""
+
+    def __init__(self, cache: dict, ident: tuple, qids: tuple):
+        self.cache, self.ident, self.qids = cache, ident, qids
+
+    def _key(self, k):
+        name, n = k
+        return ("fit", name, self.ident, self.qids[:n])
+
+    def __contains__(self, k):
+        return self._key(k) in self.cache
+
+    def __getitem__(self, k):
+        return self.cache[self._key(k)]
+
+    def __setitem__(self, k, v):
+        self.cache[self._key(k)] = v
+
+
 def strategy_names(setting: Setting) -> list[str]:
     """``model-based``, ``mixed-1`` ... ``mixed-(m-1)``, ``model-free`` for ``m = N_tot // L``."""
     m = setting.max_queries
@@ -399,8 +580,10 @@ def split_of(name: str, setting: Setting) -> tuple[int, int]:
 
 
 def make_strategy(name: str, setting: Setting, design: GPDesign = DEFAULT_DESIGN, seed=0) -> Strategy:
-    """A strategy by name: ``model-based``, ``mixed-K``, ``model-free`` or ``bo-plant``."""
+    """A strategy by name: ``auto``, ``model-based``, ``mixed-K``, ``model-free`` or ``bo-plant``."""
     if name == "bo-plant":
         return BOPlant(setting, design, seed)
+    if name == "auto":
+        return SafeSequential(setting, seed=seed)
     n_mb, k = split_of(name, setting)
     return FixedSplit(setting, k, n_mb, design, seed)

@@ -1,0 +1,198 @@
+"""Where to query next, where it is safe to, and which theta to deploy.
+
+Three separate steps on a fitted :class:`~mixtune.surrogates.Surrogate` (which
+predicts ``log J_plant``) and a set of candidate thetas:
+
+* :func:`safe_set` -- the thetas a query may use: at most a fraction ``alpha``
+  of the sampled models' ``L``-step returns exceed the cost limit there, and the
+  upper confidence bound of the predicted plant cost is below it (SafeOpt-style:
+  the set grows where queries confirm the prediction). The safe seed theta is
+  always in it.
+* :func:`propose` -- the acquisition: BoTorch's ``LogExpectedImprovement`` or
+  ``UpperConfidenceBound`` (as a lower confidence bound for minimisation) over
+  the safe candidates, or the thesis's proposal (Sec. 5.4, future work): draw
+  theta with a density inversely proportional to the model-based cost, with a
+  share of uniform draws for exploration.
+* :func:`choose` -- ``theta*``, the minimiser of the predicted plant cost over
+  the safe candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MixtuneError
+
+__all__ = ["Safety", "SafeSet", "safe_set", "propose", "choose", "ACQUISITIONS"]
+
+#: Acquisition names :func:`propose` knows.
+ACQUISITIONS = ("logei", "lcb", "model-density")
+
+
+@dataclass(frozen=True)
+class Safety:
+    """The safety contract of the queries.
+
+    Attributes
+    ----------
+    safe_theta : sequence of float or None
+        A theta the user declares safe (on the prototype theta = 0, the open
+        loop); ``None``: the lower corner of ``Theta``.
+    limit_factor : float
+        The cost limit is ``limit_factor`` times the model-based cost at
+        ``safe_theta`` (unless ``limit`` is given).
+    limit : float or None
+        An absolute cost limit (the same units as the return).
+    alpha : float
+        Largest admitted fraction of sampled models whose ``L``-step return
+        exceeds the limit at a queried theta; ``1`` switches the model check off.
+    beta : float
+        Width of the confidence bound of the predicted plant cost, in standard
+        deviations of ``log J``; ``inf`` switches the plant check off.
+    """
+
+    safe_theta: tuple | None = None
+    limit_factor: float = 2.0
+    limit: float | None = None
+    alpha: float = 0.05
+    beta: float = 2.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.limit_factor) and self.limit_factor > 1):
+            raise MixtuneError(f"limit_factor={self.limit_factor} must be > 1 (a multiple of the safe theta's cost)")
+        if self.limit is not None and not (np.isfinite(self.limit) and self.limit > 0):
+            raise MixtuneError(f"limit={self.limit} must be a positive cost")
+        if not 0 <= self.alpha <= 1:
+            raise MixtuneError(f"alpha={self.alpha} must lie in [0, 1]")
+        if not self.beta >= 0:
+            raise MixtuneError(f"beta={self.beta} must be >= 0")
+
+    def theta0(self, box: np.ndarray) -> np.ndarray:
+        t = box[:, 0].copy() if self.safe_theta is None else np.asarray(self.safe_theta, dtype=float).reshape(-1)
+        if t.size != box.shape[0] or np.any(t < box[:, 0]) or np.any(t > box[:, 1]):
+            raise MixtuneError(f"the safe theta {t.tolist()} must be a point of Theta = {box.tolist()}")
+        return t
+
+
+@dataclass
+class SafeSet:
+    """The safe set on a candidate set, with what decided it (for reports and figures)."""
+
+    theta: np.ndarray  # candidates, n x d
+    mask: np.ndarray  # n booleans
+    limit: float
+    exceed_fraction: np.ndarray  # sampled models over the limit (NaN: no model)
+    unstable_fraction: np.ndarray  # asymptotically unstable sampled loops (reported beside it)
+    ucb: np.ndarray  # upper confidence bound of the predicted plant cost
+
+    @property
+    def size(self) -> float:
+        return float(self.mask.mean())
+
+    def interval(self) -> tuple[float, float] | None:
+        """``(low, high)`` of the safe candidates in 1-D (``None`` if empty or d > 1)."""
+        if self.theta.shape[1] != 1 or not self.mask.any():
+            return None
+        t = self.theta[self.mask, 0]
+        return float(t.min()), float(t.max())
+
+
+def cost_limit(safety: Safety, box, mb_theta, mb_mean) -> float:
+    """The cost limit: ``safety.limit``, else ``limit_factor`` x the model's cost at the safe theta."""
+    if safety.limit is not None:
+        return float(safety.limit)
+    if mb_theta is None:
+        raise MixtuneError("without a model the cost limit cannot be derived; give [safety] limit")
+    t0 = safety.theta0(np.atleast_2d(box))
+    i = int(np.argmin(np.linalg.norm(np.asarray(mb_theta).reshape(len(mb_mean), -1) - t0, axis=1)))
+    return float(safety.limit_factor * mb_mean[i])
+
+
+def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSet:
+    """The safe candidates.
+
+    ``guard``: the surrogate whose confidence bound decides (the strategies use
+    the discrepancy surrogate, which never trusts the model more than its prior
+    allows). ``mb``: a :class:`~mixtune.estimate.ModelBasedCost` evaluated at
+    exactly ``candidates``, or ``None`` without a model. A sampled model counts
+    as over the limit when its return, corrected by the discrepancy the queries
+    have shown (``guard.discrepancy``), exceeds it.
+    """
+    cand = np.asarray(candidates, dtype=float)
+    n = cand.shape[0]
+    m, v = guard.predict_log(cand)
+    if mb is not None:
+        if mb.theta.shape != cand.shape or not np.allclose(mb.theta, cand):
+            raise MixtuneError("the model-based cost must be evaluated at the candidate thetas of the safe set")
+        disc = guard.discrepancy(cand)
+        shift = np.zeros(n) if disc is None else disc
+        with np.errstate(over="ignore", divide="ignore"):
+            exceed = (np.log(np.maximum(mb.returns, 1e-300)) + shift > np.log(limit)).mean(axis=0)
+        unstable = np.asarray(mb.unstable_fraction, dtype=float)
+    else:
+        exceed, unstable = np.full(n, np.nan), np.full(n, np.nan)
+    with np.errstate(over="ignore"):
+        ucb = np.exp(m + safety.beta * np.sqrt(v)) if np.isfinite(safety.beta) else np.zeros(n)
+    mask = ucb < limit
+    if mb is not None and safety.alpha < 1:
+        mask &= exceed <= safety.alpha
+    t0 = safety.theta0(guard.data.box)
+    mask[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))] = True  # the declared safe theta
+    return SafeSet(theta=cand, mask=mask, limit=float(limit), exceed_fraction=exceed, unstable_fraction=unstable,
+                   ucb=ucb)
+
+
+def _botorch_values(surrogate, cand: np.ndarray, kind: str, best_log: float, beta: float) -> np.ndarray:
+    import torch
+    from botorch.acquisition.analytic import LogExpectedImprovement, UpperConfidenceBound
+
+    model = surrogate.model
+    # the BoTorch model's outcome is (log J - offset) / scale
+    best = (best_log - surrogate.offset) / surrogate.scale
+    if kind == "logei":
+        acq = LogExpectedImprovement(model, best_f=best, maximize=False)
+    else:
+        acq = UpperConfidenceBound(model, beta=beta**2, maximize=False)  # -(mu - beta sigma)
+    with torch.no_grad():
+        return acq(surrogate._x(cand).unsqueeze(-2)).numpy()
+
+
+def propose(surrogate, candidates, mask=None, kind: str = "logei", rng=None, best_log: float | None = None,
+            beta: float = 2.0, mb_mean=None, explore: float = 0.2) -> np.ndarray:
+    """The next theta among the (safe) candidates.
+
+    ``best_log``: the incumbent ``log J`` for LogEI (default: the smallest
+    predicted value at the queried thetas, or over the candidates before any
+    query). ``model-density`` needs ``mb_mean`` (the model-based cost at the
+    candidates) and ``rng``.
+    """
+    cand = np.asarray(candidates, dtype=float)
+    mask = np.ones(cand.shape[0], bool) if mask is None else np.asarray(mask, bool)
+    if not mask.any():
+        raise MixtuneError("the safe set is empty: no candidate may be queried")
+    idx = np.flatnonzero(mask)
+    if kind == "model-density":
+        if mb_mean is None or rng is None:
+            raise MixtuneError("the model-density proposal needs the model-based cost and a random generator")
+        w = 1.0 / np.maximum(np.asarray(mb_mean, dtype=float)[idx], 1e-300)
+        p = (1 - explore) * w / w.sum() + explore / idx.size
+        return cand[rng.choice(idx, p=p / p.sum())]
+    if kind not in ("logei", "lcb"):
+        raise MixtuneError(f"unknown acquisition {kind!r}; choose from {', '.join(ACQUISITIONS)}")
+    if best_log is None:
+        d = surrogate.data
+        pts = d.q_theta if d.n_queries else cand[idx]
+        best_log = float(surrogate.predict_log(pts)[0].min())
+    vals = _botorch_values(surrogate, cand[idx], kind, best_log, beta)
+    return cand[idx[int(np.argmax(vals))]]
+
+
+def choose(surrogate, candidates, mask=None) -> np.ndarray:
+    """``theta*``: the candidate with the smallest predicted plant cost (within ``mask``)."""
+    cand = np.asarray(candidates, dtype=float)
+    m, _ = surrogate.predict_log(cand)
+    if mask is not None and np.any(mask):
+        m = np.where(mask, m, np.inf)
+    return cand[int(np.argmin(m))]

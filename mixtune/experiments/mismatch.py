@@ -1,0 +1,318 @@
+"""When the model is wrong: every strategy on plants whose identified model is
+biased, at ``N_tot = 200``, ``L = 50``, policy (5.38), ``Theta = [0, 0.5]``.
+
+Cases (``CASES``):
+
+``prototype``
+    Plant (5.37), ARX(10,10) TC model: the model is right.
+``arx22``
+    Plant (5.37) identified with ARX(2,2), ``nk = 1``: the model is biased.
+``saturation``
+    The plant receives ``clip(u, -0.3, 0.3)`` in identification (white noise of
+    std 0.3) and in closed loop; the model is linear. No closed-form cost: the
+    true cost is a common-random-numbers Monte Carlo mean on a dense grid.
+``drift``
+    The plant's gain is 1.3 times larger in the queries than when it was
+    identified (a warmed-up actuator): the model was right, the plant moved.
+
+Each run gives every strategy its own data; ``theta*`` is scored by its true
+cost, and every query by whether its true cost exceeds the cost limit
+(``2 x`` the true cost of the open loop ``theta = 0``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import optimize, stats
+
+from .._files import claimed
+from ..acquisition import Safety
+from ..errors import MixtuneError
+from ..plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
+from ..strategies import BOPlant, FixedSplit, SafeSequential, Setting
+from ..study import Study
+from ..sysid import ARX
+from .sweep import run_sweep
+
+__all__ = ["CASES", "MismatchConfig", "run_mismatch", "STRATEGIES"]
+
+NOISE = 0.01
+LIMIT_FACTOR = 2.0
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    description: str
+    na: int = 10
+    nb: int = 10
+    input_std: float = 1.0
+
+    def plant(self, random_state=None) -> LTIPlant:
+        if self.name == "saturation":
+            return HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Saturation(-0.3, 0.3), NOISE, random_state)
+        if self.name == "drift":
+            return DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, NOISE, random_state)
+        return LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, random_state)
+
+    def setting(self, n_mc: int = 1000) -> Setting:
+        return Setting(estimator=ARX(na=self.na, nb=self.nb, nk=1, kernel="tc"), input_std=self.input_std, n_mc=n_mc)
+
+
+CASES = {
+    "prototype": Case("prototype", "plant (5.37), ARX(10,10) TC: the model is right"),
+    "arx22": Case("arx22", "plant (5.37) identified with ARX(2,2): a biased model", na=2, nb=2),
+    "saturation": Case("saturation", "actuator clip(u, -0.3, 0.3), identified with std 0.3, linear ARX(10,10)",
+                       input_std=0.3),
+    "drift": Case("drift", "plant gain x1.3 in the queries after identification", ),
+}
+
+#: Strategies compared in every run.
+STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mixed-1", "mixed-2", "mixed-3", "auto",
+              "auto-density")
+
+
+@dataclass
+class MismatchConfig:
+    case: str = "prototype"
+    runs: int = 200
+    seed: int = 0
+    n_mc: int = 1000
+    strategies: tuple = STRATEGIES
+
+    def check(self) -> "MismatchConfig":
+        if self.case not in CASES:
+            raise MixtuneError(f"unknown case {self.case!r}; choose from {', '.join(CASES)}")
+        if self.runs < 1:
+            raise MixtuneError(f"runs={self.runs} must be >= 1")
+        bad = [s for s in self.strategies if s not in STRATEGIES]
+        if bad:
+            raise MixtuneError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES)}")
+        return self
+
+
+class TrueCost:
+    """The case's true expected cost of any theta: exact for LTI plants, else a
+    common-random-numbers Monte Carlo mean on a dense grid, linearly interpolated."""
+
+    def __init__(self, case: Case, setting: Setting, n_grid: int = 501, n_runs: int = 4000):
+        self.plant = case.plant()
+        self.setting = setting
+        self.grid = np.linspace(*setting.bounds, n_grid)
+        if isinstance(self.plant, HammersteinPlant):
+            self.values, self.se = self.plant.monte_carlo_return(setting.policy, self.grid, setting.spec, n_runs, seed=12345)
+            self.exact = False
+        else:
+            self.values = self.plant.expected_return(setting.policy, self.grid, setting.spec)
+            self.se = np.zeros_like(self.values)
+            self.exact = True
+
+    def __call__(self, theta) -> np.ndarray:
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if self.exact:
+            return self.plant.expected_return(self.setting.policy, th, self.setting.spec)
+        return np.interp(th, self.grid, self.values)
+
+    def optimum(self) -> tuple[float, float]:
+        i = int(np.argmin(self.values))
+        if not self.exact:
+            return float(self.grid[i]), float(self.values[i])
+        lo, hi = self.grid[max(i - 1, 0)], self.grid[min(i + 1, self.grid.size - 1)]
+        res = optimize.minimize_scalar(lambda t: float(self([t])[0]), bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 1e-7})
+        return float(res.x), float(res.fun)
+
+
+def cost_limit(case: Case, setting: Setting) -> float:
+    """``LIMIT_FACTOR`` x the true cost of the open loop ``theta = 0`` (what the user declares safe)."""
+    plant = case.plant()
+    if isinstance(plant, HammersteinPlant):
+        j0 = float(plant.monte_carlo_return(setting.policy, [0.0], setting.spec, 4000, seed=12345)[0][0])
+    else:
+        j0 = float(plant.expected_return(setting.policy, [0.0], setting.spec)[0])
+    return LIMIT_FACTOR * j0
+
+
+def _strategy(name: str, setting: Setting, limit: float, seed):
+    dense = replace(setting, grid=np.linspace(*setting.bounds, 101))
+    safety = Safety(safe_theta=(0.0,), limit=limit)
+    if name == "model-based":
+        return FixedSplit(setting, 0, seed=seed)
+    if name == "model-based-dense":
+        return FixedSplit(dense, 0, seed=seed)
+    if name == "model-free":
+        return FixedSplit(setting, setting.max_queries, 0, seed=seed)
+    if name == "bo-plant":
+        return BOPlant(setting, seed=seed)
+    if name.startswith("mixed-"):
+        return FixedSplit(setting, int(name[6:]), seed=seed)
+    if name == "auto":
+        return SafeSequential(setting, safety=safety, seed=seed)
+    if name == "auto-density":
+        return SafeSequential(setting, safety=safety, acquisition="model-density", seed=seed, name=name)
+    raise MixtuneError(f"unknown strategy {name!r}")  # pragma: no cover - checked by MismatchConfig
+
+
+def _one_run(task):
+    config, index, seed_seq, keep = task
+    case = CASES[config.case]
+    setting = case.setting(config.n_mc)
+    limit = cost_limit(case, setting)
+    out = {"theta_star": {}, "true_cost": {}, "queries": {}, "unsafe_queries": {}, "surrogate": {}}
+    for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
+        plant_ss, strat_ss = child.spawn(2)
+        plant = case.plant(np.random.default_rng(plant_ss))
+        strategy = _strategy(name, setting, limit, strat_ss)
+        with Study.simulated(strategy) as study:
+            rec = study.optimize(plant, progress=False)
+            history = study.history()
+        q = [float(r.theta[0]) for r in history if r.kind == "query"]
+        out["theta_star"][name] = float(rec.theta_star[0])
+        out["queries"][name] = q
+        out["surrogate"][name] = rec.details.get("surrogate", "data")
+        if keep and name == "auto":
+            out["example"] = _example(rec, setting, q)
+    return out
+
+
+def _example(rec, setting, queries) -> dict:
+    """What the figure of one run shows: both sources, the prediction, the discrepancy, the safe set."""
+    safe = rec.details["safe_set"]
+    sur = rec.details["surrogate_object"]
+    th = safe.theta
+    m, v = sur.predict_log(th)
+    disc = sur.discrepancy(th)
+    mb = rec.data.mb
+    return {"theta": th[:, 0].tolist(), "pred_log_mean": m.tolist(), "pred_log_sd": np.sqrt(v).tolist(),
+            "discrepancy": None if disc is None else disc.tolist(),
+            "mb_mean": None if mb is None else mb.mean.tolist(),
+            "safe": safe.mask.tolist(), "exceed_fraction": safe.exceed_fraction.tolist(),
+            "unstable_fraction": safe.unstable_fraction.tolist(), "limit": safe.limit,
+            "queries": queries, "mf_mean": [e.mean for e in rec.data.mf],
+            "theta_star": float(rec.theta_star[0]), "surrogate": rec.details["surrogate"],
+            "trust": rec.details["trust"]}
+
+
+def _summary(regret: np.ndarray) -> dict:
+    q1, med, q3, p90 = np.percentile(regret, [25, 50, 75, 90])
+    return {"median": float(med), "iqr": float(q3 - q1), "p90": float(p90), "mean": float(np.mean(regret)),
+            "max": float(np.max(regret))}
+
+
+def run_mismatch(config: MismatchConfig, out_dir=None, *, workers: int = 1, scheduler: str | None = None) -> dict:
+    """Run one case; write ``results.json`` and the PNGs; return the results (with ``out_dir``)."""
+    config.check()
+    with claimed(out_dir, f"out/mismatch-{config.case}") as out:
+        return _run(config, out, workers, scheduler)
+
+
+def _run(config, out, workers, scheduler):
+    case = CASES[config.case]
+    setting = case.setting(config.n_mc)
+    seqs = np.random.SeedSequence([config.seed, list(CASES).index(config.case)]).spawn(config.runs)
+    tasks = [(config, i, s, i == 0) for i, s in enumerate(seqs)]
+    t0 = time.perf_counter()
+    runs = run_sweep(_one_run, tasks, workers=workers, scheduler=scheduler, description=f"mismatch {config.case}")
+    wall = time.perf_counter() - t0
+    true = TrueCost(case, setting)
+    theta_opt, j_opt = true.optimum()
+    limit = cost_limit(case, setting)
+    strategies = {}
+    for name in config.strategies:
+        ts = np.array([r["theta_star"][name] for r in runs])
+        jc = true(ts)
+        unsafe = [int(np.sum(true(r["queries"][name]) > limit)) if r["queries"][name] else 0 for r in runs]
+        regret = jc / j_opt - 1.0
+        surrogates = [r["surrogate"][name] for r in runs]
+        strategies[name] = {"theta_star": ts.tolist(), "true_cost": jc.tolist(), "regret": regret.tolist(),
+                            "summary": _summary(regret), "unsafe_queries": int(np.sum(unsafe)),
+                            "runs_with_unsafe_query": int(np.sum(np.array(unsafe) > 0)),
+                            "queries": [r["queries"][name] for r in runs],
+                            "surrogates": {s: surrogates.count(s) for s in sorted(set(surrogates))}}
+    mixed = [n for n in strategies if n.startswith("mixed-")]
+    best_mixed = min(mixed, key=lambda n: strategies[n]["summary"]["median"]) if mixed else None
+    tests = {}
+    if "auto" in strategies:
+        a = np.array(strategies["auto"]["regret"])
+        for name in strategies:
+            if name != "auto":
+                b = np.array(strategies[name]["regret"])
+                tests[name] = float(stats.mannwhitneyu(a, b, alternative="less").pvalue)
+    results = {
+        "experiment": "mismatch", "case": case.name, "description": case.description,
+        "settings": {"N_tot": setting.n_total, "L": setting.spec.L, "T": setting.spec.T, "sigma2": NOISE,
+                     "runs": config.runs, "seed": config.seed, "n_mc": config.n_mc,
+                     "model": f"ARX(na={case.na}, nb={case.nb}, nk=1), TC kernel", "input_std": case.input_std,
+                     "cost_limit": limit, "workers": workers, "wall_time_s": wall},
+        "theta_opt": theta_opt, "j_opt": j_opt,
+        "true_cost": {"theta": true.grid.tolist(), "cost": np.asarray(true.values).tolist(),
+                      "exact": true.exact, "max_standard_error": float(np.max(true.se))},
+        "strategies": strategies, "best_mixed": best_mixed,
+        "auto_less_than_p": tests, "example_run": runs[0].get("example"),
+    }
+    out.write("results.json", json.dumps(results, indent=1))
+    mismatch_figures(results, out)
+    return results | {"out_dir": str(out.path)}
+
+
+def mismatch_figures(results: dict, out) -> None:
+    """``regret.png`` (boxplots) and ``example.png`` (one run of ``auto``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+
+    names = list(results["strategies"])
+    fig, ax = plt.subplots(figsize=(9, 4))
+    data = [np.maximum(results["strategies"][n]["regret"], 1e-6) for n in names]
+    ax.boxplot(data, whis=(10, 90), showfliers=True)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right")
+    ax.set_yscale("log")
+    ax.set_ylabel("regret J(theta*)/J_opt - 1 (floored at 1e-6)")
+    ax.set_title(f"{results['case']}: {results['description']} ({results['settings']['runs']} runs; whiskers p10-p90)",
+                 fontsize=9)
+    fig.tight_layout()
+    out.figure(fig, "regret.png", dpi=110)
+    plt.close(fig)
+
+    ex = results.get("example_run")
+    if not ex:
+        return
+    th = np.array(ex["theta"])
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+    tc = results["true_cost"]
+    a1.semilogy(tc["theta"], tc["cost"], "k-", lw=1, label="true plant cost")
+    if ex["mb_mean"] is not None:
+        a1.semilogy(th, ex["mb_mean"], "C0--", label="model-based (Monte Carlo mean)")
+    m, sd = np.array(ex["pred_log_mean"]), np.array(ex["pred_log_sd"])
+    a1.semilogy(th, np.exp(m), "C1-", label=f"predicted plant cost ({ex['surrogate']})")
+    a1.fill_between(th, np.exp(m - 1.96 * sd), np.exp(m + 1.96 * sd), color="C1", alpha=0.2)
+    a1.axhline(ex["limit"], color="r", lw=0.8, ls=":", label="cost limit")
+    safe = np.array(ex["safe"])
+    lo, hi = a1.get_ylim()
+    a1.fill_between(th, lo, hi, where=safe, color="g", alpha=0.08, step="mid", label="safe set (final)")
+    for i, (q, j) in enumerate(zip(ex["queries"], ex["mf_mean"]), 1):
+        a1.plot(q, j, "o", color="C3")
+        a1.annotate(str(i), (q, j), textcoords="offset points", xytext=(4, 4), fontsize=9, color="C3")
+    a1.axvline(ex["theta_star"], color="C2", lw=1, label="theta*")
+    a1.set_ylim(max(lo, 1.0), min(hi, 1e6))
+    a1.set_ylabel("cost (log scale)")
+    a1.legend(fontsize=7, loc="upper left")
+    a1.set_title(f"{results['case']}: one run of auto (queries numbered in order)", fontsize=10)
+    if ex["discrepancy"] is not None:
+        a2.plot(th, ex["discrepancy"], "C4-", label="learned discrepancy log J_plant - log J_model")
+    true_mb = np.interp(th, tc["theta"], np.log(tc["cost"])) - (np.log(ex["mb_mean"]) if ex["mb_mean"] else 0)
+    a2.plot(th, true_mb, "k:", lw=1, label="true discrepancy")
+    a2.plot(th, ex["exceed_fraction"], "C5-", lw=0.8, label="models over the limit (fraction)")
+    a2.plot(th, ex["unstable_fraction"], "C7--", lw=0.8, label="asymptotically unstable models (fraction)")
+    a2.set_ylim(-3, 3)
+    a2.set_xlabel("theta")
+    a2.legend(fontsize=7)
+    fig.tight_layout()
+    out.figure(fig, "example.png", dpi=110)
+    plt.close(fig)

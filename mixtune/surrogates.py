@@ -1,0 +1,398 @@
+"""Surrogates of the plant's cost over theta that learn how far to trust the model.
+
+Every surrogate predicts ``log J_plant(theta)`` (mean and variance) from two
+sources: the model-based cost curve (Monte Carlo over sampled models, dense in
+``Theta``) and the model-free estimates of the plant queries, each with its
+variance. They differ in how the model enters:
+
+``data``
+    The thesis's fusion (:class:`~mixtune.fusion.FusionGP`): the model-based
+    points are data about the plant, as precise as their Monte Carlo variance.
+``discrepancy``
+    The model curve is the prior mean, a GP on the discrepancy
+    ``log J_plant - log J_model`` (a constant offset plus a smooth term) is
+    learned from the plant queries alone.
+``cokriging``
+    Autoregressive co-kriging (Kennedy & O'Hagan 2000) in log scale:
+    ``log J_plant = rho * log J_model + c + delta(theta)``, with ``rho``, ``c``
+    and the GP ``delta`` learned from the queries (MAP, priors centred on
+    ``rho = 1, c = 0``); ``rho -> 0`` discounts the model.
+``two-task``
+    BoTorch's :class:`~botorch.models.MultiTaskGP` (intrinsic coregionalisation,
+    as in Marco et al. 2017 for simulator + plant): model points and queries are
+    two correlated outputs with a learned correlation.
+
+:func:`select` picks among them by the prequential (one-step-ahead) log
+predictive density of the plant queries: each query is scored under the
+surrogate fitted to the model curve and the queries before it, so a model that
+the plant contradicts loses, and a surrogate that over-fits a few queries does
+not gain. All are BoTorch models, so BoTorch's acquisition functions apply.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MixtuneError
+from .fusion import FusionGP, GPDesign
+
+__all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score"]
+
+#: Names of the surrogates :func:`fit_surrogate` knows.
+SURROGATES = ("data", "discrepancy", "cokriging", "two-task")
+
+
+@dataclass(frozen=True)
+class SourceData:
+    """Both sources in log scale, theta in a ``d x 2`` box.
+
+    ``mb_theta`` (``K x d``), ``mb_log`` and ``mb_var`` (``K``): the model-based
+    curve; ``q_theta`` (``n x d``), ``q_log``, ``q_var``: the plant queries in the
+    order they were run. Variances are of ``log J`` (delta method).
+    """
+
+    box: np.ndarray
+    mb_theta: np.ndarray | None
+    mb_log: np.ndarray | None
+    mb_var: np.ndarray | None
+    q_theta: np.ndarray
+    q_log: np.ndarray
+    q_var: np.ndarray
+    #: how badly the model reproduces its own identification data: the simulation
+    #: residual's standard deviation over the output's (0 = perfect, 1 = useless).
+    #: It widens the prior of the discrepancy: a model that cannot reproduce its
+    #: data is not trusted in closed loop until the plant confirms it.
+    misfit: float = 0.0
+
+    @property
+    def discrepancy_prior_sd(self) -> float:
+        """Prior standard deviation of ``log J_plant - log J_model``: 0.3 plus 2 x the misfit."""
+        return 0.3 + 2.0 * float(self.misfit)
+
+    @classmethod
+    def from_costs(cls, box, mb_theta, mb_mean, mb_var, q_theta, q_mean, q_var, misfit: float = 0.0) -> "SourceData":
+        box = np.atleast_2d(np.asarray(box, dtype=float))
+        d = box.shape[0]
+
+        def logs(mean, var):
+            mean, var = np.asarray(mean, dtype=float).ravel(), np.asarray(var, dtype=float).ravel()
+            if np.any(mean <= 0) or not np.all(np.isfinite(mean)):
+                raise MixtuneError("costs must be positive and finite to be fitted in log scale")
+            return np.log(mean), var / mean**2
+
+        mb = (None, None, None)
+        if mb_theta is not None:
+            ml, mv = logs(mb_mean, mb_var)
+            mb = (np.asarray(mb_theta, dtype=float).reshape(-1, d), ml, mv)
+        q_theta = np.asarray(q_theta, dtype=float).reshape(-1, d)
+        ql, qv = logs(q_mean, q_var) if q_theta.shape[0] else (np.zeros(0), np.zeros(0))
+        if not (np.isfinite(misfit) and misfit >= 0):
+            raise MixtuneError(f"misfit={misfit} must be a non-negative number")
+        return cls(box, *mb, q_theta, ql, qv, float(misfit))
+
+    @property
+    def n_queries(self) -> int:
+        return int(self.q_theta.shape[0])
+
+    def first(self, n: int) -> "SourceData":
+        """The same model curve with only the first ``n`` queries."""
+        return SourceData(self.box, self.mb_theta, self.mb_log, self.mb_var,
+                          self.q_theta[:n], self.q_log[:n], self.q_var[:n], self.misfit)
+
+    def unit(self, theta) -> np.ndarray:
+        theta = np.asarray(theta, dtype=float).reshape(-1, self.box.shape[0])
+        return (theta - self.box[:, 0]) / (self.box[:, 1] - self.box[:, 0])
+
+
+class Surrogate:
+    """A fitted surrogate: ``predict(theta) -> (mean, var)`` of ``log J_plant``.
+
+    ``model`` is a BoTorch model on the unit box whose outcome is
+    ``(log J - offset) / scale``; :meth:`predict` undoes that. ``params`` holds
+    the learned trust parameters (``rho``, ``c``, correlation) where they exist.
+    """
+
+    def __init__(self, name: str, data: SourceData, model, offset: float, scale: float, params: dict | None = None,
+                 task: int | None = None):
+        self.name, self.data, self.model = name, data, model
+        self.offset, self.scale = float(offset), float(scale)
+        self.params = {} if params is None else dict(params)
+        self.task = task
+
+    def _x(self, theta):
+        import torch
+
+        x = torch.tensor(self.data.unit(theta), dtype=torch.float64)
+        if self.task is not None:
+            x = torch.cat([x, torch.full((x.shape[0], 1), float(self.task), dtype=torch.float64)], dim=-1)
+        return x
+
+    #: the surrogates fit ``log J`` (for code written against FusionGP)
+    design = GPDesign(warp="log")
+
+    def predict(self, theta, warped: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`FusionGP.predict`: ``log J`` mean and variance if ``warped``, else
+        the posterior median ``exp(mean)`` and the log-normal variance."""
+        m, v = self.predict_log(theta)
+        if warped:
+            return m, v
+        return np.exp(m), (np.exp(v) - 1.0) * np.exp(2 * m + v)
+
+    def predict_log(self, theta) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and variance of ``log J_plant`` (latent, without query noise)."""
+        import torch
+
+        with torch.no_grad():
+            post = self.model.posterior(self._x(theta))
+            m = post.mean.reshape(-1).numpy() * self.scale + self.offset
+            v = post.variance.reshape(-1).numpy() * self.scale**2
+        return m, np.maximum(v, 0.0)
+
+    def discrepancy(self, theta) -> np.ndarray | None:
+        """Predicted ``log J_plant - log J_model`` at ``theta`` (``None`` without a model curve)."""
+        if self.data.mb_theta is None:
+            return None
+        return self.predict_log(theta)[0] - model_curve(self.data)(np.asarray(theta, dtype=float).reshape(-1, 1))
+
+    def __repr__(self) -> str:
+        p = ", ".join(f"{k}={v:.3g}" for k, v in self.params.items())
+        return f"Surrogate({self.name!r}, n_queries={self.data.n_queries}{', ' + p if p else ''})"
+
+
+# ----------------------------------------------------------------- building blocks
+def model_curve(data: SourceData):
+    """The model-based ``log J`` as a function of theta: piecewise linear on the
+    (dense) model-based grid in 1-D, constant beyond its ends."""
+    if data.box.shape[0] != 1:
+        raise MixtuneError("the model-prior surrogates need a 1-D theta for now; use surrogate='data' for d > 1")
+    gx = data.mb_theta[:, 0]
+    order = np.argsort(gx)
+    gx, gy = gx[order], data.mb_log[order]
+    return lambda th: np.interp(np.asarray(th, dtype=float).reshape(-1), gx, gy)
+
+
+def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho: bool):
+    """A GPyTorch mean ``rho * m(x) + c`` (scaled units) with ``m`` the model curve on the unit box."""
+    import torch
+    from gpytorch.means import Mean
+    from gpytorch.priors import NormalPrior
+
+    gx = torch.tensor(data.unit(data.mb_theta)[:, 0], dtype=torch.float64)
+    order = torch.argsort(gx)
+    gx = gx[order]
+    gy = torch.tensor((data.mb_log[order.numpy()] - offset) / scale, dtype=torch.float64)
+
+    class ModelMean(Mean):
+        def __init__(self):
+            super().__init__()
+            self.register_parameter("c", torch.nn.Parameter(torch.zeros((), dtype=torch.float64)))
+            # an unknown offset of the log cost (scaled units), most likely small
+            self.register_prior("c_prior", NormalPrior(0.0, 1.0), "c")
+            if learn_rho:
+                self.register_parameter("rho", torch.nn.Parameter(torch.ones((), dtype=torch.float64)))
+                self.register_prior("rho_prior", NormalPrior(1.0, 0.5), "rho")
+
+        def curve(self, x):
+            t = x[..., 0].clamp(gx[0], gx[-1])
+            i = torch.searchsorted(gx, t.contiguous()).clamp(1, gx.numel() - 1)
+            x0, x1, y0, y1 = gx[i - 1], gx[i], gy[i - 1], gy[i]
+            w = (t - x0) / (x1 - x0)
+            return y0 + w * (y1 - y0)
+
+        def forward(self, x):
+            rho = self.rho if learn_rho else 1.0
+            return rho * self.curve(x) + self.c
+
+    return ModelMean()
+
+
+def _discrepancy_kernel(sd: float):
+    """Matern-5/2 with an outputscale whose prior has mean ``sd**2`` (log J units:
+    ``sd = 0.3`` is a relative cost error of ~30 %)."""
+    from gpytorch.constraints import GreaterThan
+    from gpytorch.kernels import MaternKernel, ScaleKernel
+    from gpytorch.priors import GammaPrior, LogNormalPrior
+
+    base = MaternKernel(nu=2.5, lengthscale_prior=LogNormalPrior(math.log(0.25), 0.75),
+                        lengthscale_constraint=GreaterThan(0.02))
+    base.lengthscale = 0.25
+    k = ScaleKernel(base, outputscale_prior=GammaPrior(2.0, 2.0 / sd**2))
+    k.outputscale = sd**2
+    return k
+
+
+def _fit(model) -> str | None:
+    import torch
+    from botorch.exceptions.warnings import InputDataWarning
+    from botorch.fit import fit_gpytorch_mll
+    from gpytorch.mlls import ExactMarginalLogLikelihood
+
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    try:
+        with warnings.catch_warnings(), torch.random.fork_rng():
+            warnings.simplefilter("ignore", InputDataWarning)
+            torch.manual_seed(0)
+            fit_gpytorch_mll(mll)
+        msg = None
+    except Exception as exc:  # noqa: BLE001 - a failed fit keeps the prior's hyperparameters
+        msg = f"hyperparameter fit failed ({type(exc).__name__}); prior hyperparameters kept"
+    model.eval()
+    return msg
+
+
+def _scale(data: SourceData) -> tuple[float, float]:
+    """Offset and scale of the log costs: the model curve's (or the queries') centre and spread."""
+    ref = data.mb_log if data.mb_log is not None else data.q_log
+    offset = float(np.median(ref))
+    scale = float(np.std(ref)) if ref.size > 1 and np.std(ref) > 1e-9 else 1.0
+    return offset, max(scale, 0.1)
+
+
+# ------------------------------------------------------------------------ surrogates
+def _fit_data(data: SourceData) -> Surrogate:
+    th, y, v = [], [], []
+    if data.mb_theta is not None:
+        th, y, v = [data.mb_theta], [data.mb_log], [data.mb_var]
+    th.append(data.q_theta), y.append(data.q_log), v.append(data.q_var)
+    th, y, v = np.concatenate(th), np.concatenate(y), np.concatenate(v)
+    if y.size == 0:
+        raise MixtuneError("the 'data' surrogate needs model-based points or queries")
+    # FusionGP takes costs; feed it exp(log) with the log variances mapped back (delta method)
+    gp = FusionGP(data.box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=3)
+    gp.fit(th, np.exp(y), v * np.exp(2 * y))
+    s = Surrogate("data", data, gp.model_, offset=0.0, scale=1.0)
+    s.predict_log = lambda theta, _gp=gp: _fusion_predict(_gp, theta)
+    return s
+
+
+def _fusion_predict(gp: FusionGP, theta):
+    m, v = gp.predict(theta, warped=True)
+    return m, np.maximum(v, 0.0)
+
+
+def _fit_model_prior(data: SourceData, learn_rho: bool) -> Surrogate:
+    import torch
+    from botorch.exceptions.warnings import InputDataWarning
+    from botorch.models import SingleTaskGP
+
+    if data.mb_theta is None:
+        raise MixtuneError("the discrepancy and co-kriging surrogates need a model-based curve")
+    # log units as they are: the discrepancy prior (sd ~ 0.3) is a relative cost error of ~30 %
+    offset, scale = _scale(data)[0], 1.0
+    name = "cokriging" if learn_rho else "discrepancy"
+    mean = _model_mean_module(data, offset, scale, learn_rho)
+    if data.n_queries == 0:
+        # no plant data yet: the prior (model curve + discrepancy prior), conditioned on nothing
+        x = torch.zeros((0, data.box.shape[0]), dtype=torch.float64)
+        y = torch.zeros((0, 1), dtype=torch.float64)
+        v = torch.zeros((0, 1), dtype=torch.float64)
+    else:
+        x = torch.tensor(data.unit(data.q_theta), dtype=torch.float64)
+        y = torch.tensor((data.q_log - offset) / scale, dtype=torch.float64).unsqueeze(-1)
+        v = torch.tensor(np.maximum(data.q_var / scale**2, 1e-8), dtype=torch.float64).unsqueeze(-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InputDataWarning)
+        gp = SingleTaskGP(x, y, v, covar_module=_discrepancy_kernel(data.discrepancy_prior_sd), mean_module=mean, outcome_transform=None)
+    warn = _fit(gp) if data.n_queries else None
+    gp.eval()
+    params = {"c": float(mean.c.detach()) * scale}
+    if learn_rho:
+        rho = float(mean.rho.detach())
+        params["rho"] = rho
+        # rho * ((m - o) / s) + c  ==  (rho m + (1 - rho) o + c s - o) / s: report c in log units of J
+        params["c"] = float(mean.c.detach()) * scale + (1.0 - rho) * offset
+    params["discrepancy_sd"] = float(np.sqrt(gp.covar_module.outputscale.detach())) * scale
+    s = Surrogate(name, data, gp, offset, scale, params)
+    s.fit_warning = warn
+    return s
+
+
+def _fit_two_task(data: SourceData) -> Surrogate:
+    import torch
+    from botorch.exceptions.warnings import InputDataWarning
+    from botorch.models import MultiTaskGP
+
+    if data.mb_theta is None:
+        raise MixtuneError("the two-task surrogate needs a model-based curve")
+    offset, scale = _scale(data)
+    x = np.concatenate([data.unit(data.mb_theta), data.unit(data.q_theta)])
+    task = np.concatenate([np.zeros(data.mb_theta.shape[0]), np.ones(data.n_queries)])
+    y = (np.concatenate([data.mb_log, data.q_log]) - offset) / scale
+    v = np.maximum(np.concatenate([data.mb_var, data.q_var]) / scale**2, 1e-6)
+    tx = torch.tensor(np.column_stack([x, task]), dtype=torch.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InputDataWarning)
+        gp = MultiTaskGP(tx, torch.tensor(y).unsqueeze(-1), task_feature=-1,
+                         train_Yvar=torch.tensor(v).unsqueeze(-1), output_tasks=[1], rank=1,
+                         outcome_transform=None, all_tasks=[0, 1])
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse invariant checks")
+        warn = _fit(gp)
+    params = {}
+    try:
+        with torch.no_grad():
+            index = [k for k in gp.covar_module.kernels if hasattr(k, "covar_factor")][0]
+            B = index.covar_matrix.to_dense().numpy()
+        params["correlation"] = float(B[0, 1] / np.sqrt(B[0, 0] * B[1, 1]))
+    except (AttributeError, IndexError, RuntimeError):  # pragma: no cover - BoTorch internals moved
+        params["correlation"] = float("nan")
+    s = Surrogate("two-task", data, gp, offset, scale, params, task=1)
+    s.fit_warning = warn
+    return s
+
+
+def fit_surrogate(name: str, data: SourceData) -> Surrogate:
+    """Fit one surrogate by name (see :data:`SURROGATES`)."""
+    if name == "data":
+        return _fit_data(data)
+    if name == "discrepancy":
+        return _fit_model_prior(data, learn_rho=False)
+    if name == "cokriging":
+        return _fit_model_prior(data, learn_rho=True)
+    if name == "two-task":
+        return _fit_two_task(data)
+    raise MixtuneError(f"unknown surrogate {name!r}; choose from {', '.join(SURROGATES)}")
+
+
+def prequential_score(name: str, data: SourceData, fits: dict | None = None) -> float:
+    """Sum over the queries of ``log p(y_i | model curve, queries before i)``.
+
+    ``fits`` caches the fits on each prefix (key ``(name, n)``), so scoring after
+    every new query costs one new fit per surrogate.
+    """
+    fits = {} if fits is None else fits
+    total = 0.0
+    for i in range(data.n_queries):
+        key = (name, i)
+        if key not in fits:
+            fits[key] = fit_surrogate(name, data.first(i))
+        m, v = fits[key].predict_log(data.q_theta[i : i + 1])
+        s2 = float(v[0] + data.q_var[i])
+        total += -0.5 * (math.log(2 * math.pi * s2) + (data.q_log[i] - m[0]) ** 2 / s2)
+    return total
+
+
+def select(data: SourceData, candidates=("data", "discrepancy", "cokriging"), fits: dict | None = None,
+           prefer: str = "discrepancy") -> tuple[Surrogate, dict]:
+    """The candidate with the highest prequential score, fitted to all the data.
+
+    Before any query there is nothing to score: ``prefer`` is used. Returns the
+    surrogate and the scores. Ties go to the earlier candidate.
+    """
+    fits = {} if fits is None else fits
+    if data.mb_theta is None:
+        candidates = ("data",)  # model-free: the only surrogate without a model curve
+    if data.n_queries == 0 or len(candidates) == 1:
+        name = prefer if prefer in candidates else candidates[0]
+        scores = {}
+    else:
+        scores = {c: prequential_score(c, data, fits) for c in candidates}
+        name = max(candidates, key=lambda c: scores[c])
+    key = (name, data.n_queries)
+    if key not in fits:
+        fits[key] = fit_surrogate(name, data)
+    return fits[key], scores
