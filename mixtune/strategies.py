@@ -388,9 +388,10 @@ def next_query(gp: FusionGP, n_grid: int = 501) -> np.ndarray:
     return cand[int(torch.argmax(vals))]
 
 
-#: Identification share of the ``auto`` strategy: ``N_mb = AUTO_SPLIT * N_tot`` rounded down
-#: to leave whole queries (measured, README "When the model is wrong").
-AUTO_SPLIT = 0.5
+#: Identification share of the ``auto`` strategy: ``N_mb`` is ``AUTO_SPLIT * N_tot`` rounded
+#: up to whole query lengths ``L``, the rest goes to queries (200 = 50 + 3 x 50 on the
+#: prototype; measured against 100 + 2 x 50, README "When the model is wrong").
+AUTO_SPLIT = 0.25
 
 
 class SafeSequential(Strategy):
@@ -407,14 +408,14 @@ class SafeSequential(Strategy):
     """
 
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=("data", "discrepancy", "cokriging"),
-                 acquisition: str = "logei", safety=None, n_candidates: int = 101, seed=0, name: str = "auto"):
+                 acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
         super().__init__(setting, DEFAULT_DESIGN, seed)
         L, n = setting.spec.L, setting.n_total
         if n_mb is None:
-            n_mb = n - max(1, int(round((1 - AUTO_SPLIT) * n)) // L) * L if n >= 2 * L else n
+            n_mb = n - max(1, int(np.floor((1 - AUTO_SPLIT) * n / L + 1e-9))) * L if n >= 2 * L else n
         n_mb = int(n_mb)
         if not 0 <= n_mb <= n:
             raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")

@@ -73,7 +73,9 @@ CASES = {
 
 #: Strategies compared in every run.
 STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mixed-1", "mixed-2", "mixed-3", "auto",
-              "auto-density")
+              "auto-n100", "auto-density")
+#: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
+VARIANTS = ("auto-logei", "auto-n150", "auto-n100-logei")
 
 
 @dataclass
@@ -89,9 +91,9 @@ class MismatchConfig:
             raise MixtuneError(f"unknown case {self.case!r}; choose from {', '.join(CASES)}")
         if self.runs < 1:
             raise MixtuneError(f"runs={self.runs} must be >= 1")
-        bad = [s for s in self.strategies if s not in STRATEGIES]
+        bad = [s for s in self.strategies if s not in STRATEGIES + VARIANTS]
         if bad:
-            raise MixtuneError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES)}")
+            raise MixtuneError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES + VARIANTS)}")
         return self
 
 
@@ -154,6 +156,11 @@ def _strategy(name: str, setting: Setting, limit: float, seed):
         return SafeSequential(setting, safety=safety, seed=seed)
     if name == "auto-density":
         return SafeSequential(setting, safety=safety, acquisition="model-density", seed=seed, name=name)
+    if name in VARIANTS + ("auto-n100",):
+        parts = name.split("-")[1:]
+        n_mb = next((int(p[1:]) for p in parts if p.startswith("n")), None)
+        acq = "logei" if "logei" in parts else "lcb"
+        return SafeSequential(setting, n_mb=n_mb, acquisition=acq, safety=safety, seed=seed, name=name)
     raise MixtuneError(f"unknown strategy {name!r}")  # pragma: no cover - checked by MismatchConfig
 
 
