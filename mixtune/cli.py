@@ -243,6 +243,50 @@ def reproduce_prototype(
                   highlight=False)
 
 
+@reproduce_app.command("mismatch")
+@user_errors
+def reproduce_mismatch(
+    case: str = typer.Option("prototype", "--case", help="prototype (the model is right), arx22 (biased model), saturation (actuator clip at 0.3), drift (plant gain x1.3 after identification)."),
+    runs: int = typer.Option(200, "--runs", help="Independent repetitions."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
+    mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
+    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-n100, auto-density; also auto-logei, auto-n150, auto-n100-logei)."),
+    workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
+):
+    """Every strategy on a plant whose model is wrong: regret of theta*, unsafe queries (JSON + PNG)."""
+    from rich.table import Table
+
+    from .experiments.mismatch import CASES, STRATEGIES, MismatchConfig, run_mismatch
+
+    if case not in CASES:
+        raise UserError(f"--case {case!r} is not a case; choose from {', '.join(CASES)}")
+    _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
+    names = STRATEGIES if strategies is None else tuple(x.strip() for x in strategies.split(",") if x.strip())
+    try:
+        config = MismatchConfig(case=case, runs=runs, seed=seed, n_mc=mc, strategies=names).check()
+    except MixtuneError as exc:
+        raise UserError(f"--strategies: {exc}") from None
+    res = run_mismatch(config, out, workers=workers, scheduler=scheduler)
+    st = res["settings"]
+    table = Table(title=f"{case}: regret J(theta*)/J_opt - 1 over {runs} runs (J_opt = {res['j_opt']:.4f} at theta = "
+                        f"{res['theta_opt']:.4f}; cost limit {st['cost_limit']:.2f})")
+    for col in ("strategy", "median", "IQR", "p90", "unsafe queries", "runs with one", "auto lower (MWU p)"):
+        table.add_column(col, justify="right")
+    for name, s in res["strategies"].items():
+        p = res["auto_less_than_p"].get(name)
+        sm = s["summary"]
+        table.add_row(name, f"{sm['median']:.5f}", f"{sm['iqr']:.5f}", f"{sm['p90']:.5f}", str(s["unsafe_queries"]),
+                      str(s["runs_with_unsafe_query"]), "" if p is None else f"{p:.2g}")
+    console.print(table)
+    if not res["true_cost"]["exact"]:
+        console.print(f"true cost: Monte Carlo with common random numbers, largest standard error "
+                      f"{res['true_cost']['max_standard_error']:.4f}")
+    console.print(f"wall time {st['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, regret.png, example.png",
+                  highlight=False)
+
+
 @reproduce_app.command("moments")
 @user_errors
 def reproduce_moments(

@@ -407,20 +407,28 @@ class SafeSequential(Strategy):
     minimiser of the selected surrogate's predicted plant cost over the safe set.
     """
 
-    def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=("data", "discrepancy", "cokriging"),
+    @staticmethod
+    def default_n_mb(n_total: int, L: int) -> int:
+        """``AUTO_SPLIT * N_tot`` rounded up to whole queries; all of it when not even two queries fit."""
+        n = int(n_total)
+        if n < 2 * L:
+            return n
+        return n - max(1, int(np.floor((1 - AUTO_SPLIT) * n / L + 1e-9))) * L
+
+    def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
         super().__init__(setting, DEFAULT_DESIGN, seed)
         L, n = setting.spec.L, setting.n_total
-        if n_mb is None:
-            n_mb = n - max(1, int(np.floor((1 - AUTO_SPLIT) * n / L + 1e-9))) * L if n >= 2 * L else n
-        n_mb = int(n_mb)
+        n_mb = self.default_n_mb(n, L) if n_mb is None else int(n_mb)
         if not 0 <= n_mb <= n:
             raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")
         self.n_mb = n_mb
         self.n_queries = (n - n_mb) // L
+        if surrogates is None:  # the model-prior surrogates are 1-D for now
+            surrogates = ("data", "discrepancy", "cokriging") if setting.box.shape[0] == 1 else ("data",)
         unknown = [c for c in surrogates if c not in SURROGATES]
         if unknown or not surrogates:
             raise MixtuneError(f"unknown surrogate(s) {unknown}; choose from {', '.join(SURROGATES)}")
@@ -475,7 +483,7 @@ class SafeSequential(Strategy):
         surrogate, scores = select(sd, self.surrogates, fits)
         # safety is judged by the surrogate that trusts the model no more than its prior allows
         guard = surrogate
-        if mb is not None:
+        if mb is not None and self.setting.box.shape[0] == 1:
             if ("discrepancy", sd.n_queries) not in fits:
                 fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
             guard = fits[("discrepancy", sd.n_queries)]

@@ -67,9 +67,12 @@ class ThetaBox(_Section):
 
 
 class StrategySection(_Section):
-    name: Literal["model-based", "mixed", "model-free", "bo"] = "mixed"
+    name: Literal["auto", "model-based", "mixed", "model-free", "bo"] = "auto"
     n_queries: int | None = Field(default=None, ge=1)
     placement: Literal["uniform"] = "uniform"
+    n_identify: int | None = Field(default=None, ge=0)
+    acquisition: Literal["lcb", "logei", "model-density"] = "lcb"
+    surrogates: list[Literal["data", "discrepancy", "cokriging", "two-task"]] | None = Field(default=None, min_length=1)
 
     @model_validator(mode="after")
     def _queries(self):
@@ -77,7 +80,29 @@ class StrategySection(_Section):
             raise MixtuneError("strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)")
         if self.name != "mixed" and self.n_queries is not None:
             raise MixtuneError(f"n_queries applies to strategy 'mixed' only, not {self.name!r}; remove it")
+        # by value, not by presence: a stored config holds every key with its default
+        auto_only = [k for k in ("n_identify", "surrogates") if getattr(self, k) is not None]
+        if self.acquisition != "lcb":
+            auto_only.append("acquisition")
+        if self.name != "auto" and auto_only:
+            raise MixtuneError(f"{auto_only[0]} applies to strategy 'auto' only, not {self.name!r}; remove it")
         return self
+
+
+class SafetySection(_Section):
+    """Which queries the ``auto`` strategy may ask for (see :class:`mixtune.acquisition.Safety`)."""
+
+    safe_theta: list[float] | None = None
+    limit_factor: float = Field(default=2.0, gt=1)
+    limit: float | None = Field(default=None, gt=0)
+    alpha: float = Field(default=0.05, ge=0, le=1)
+    beta: float = Field(default=2.0, ge=0)
+
+    def safety(self):
+        from ..acquisition import Safety
+
+        return Safety(safe_theta=None if self.safe_theta is None else tuple(self.safe_theta),
+                      limit_factor=self.limit_factor, limit=self.limit, alpha=self.alpha, beta=self.beta)
 
 
 class ModelSection(_Section):
@@ -133,7 +158,8 @@ class StudyConfig(_Section):
     budget: Budget
     policy: PolicySection
     theta: ThetaBox
-    strategy: StrategySection = StrategySection(name="mixed", n_queries=2)
+    strategy: StrategySection = StrategySection()
+    safety: SafetySection = SafetySection()
     model: ModelSection = ModelSection()
     plant: Annotated[Union[PrototypePlant, TFPlant, GymPlantSection], Field(discriminator="kind")] | None = None
     study: StudySection = StudySection()
@@ -148,12 +174,22 @@ class StudyConfig(_Section):
                              f"{len(self.theta.low)}; give one bound per parameter")
         L, n = self.task.L, self.budget.n_tot
         s = self.strategy
-        k = {"model-based": 0, "mixed": s.n_queries, "model-free": n // L, "bo": n // L}[s.name]
-        n_mb = n - k * L if s.name in ("model-based", "mixed") else 0
+        if s.name == "auto":
+            n_mb = self._auto_split()
+            k = (n - n_mb) // L
+        else:
+            k = {"model-based": 0, "mixed": s.n_queries, "model-free": n // L, "bo": n // L}[s.name]
+            n_mb = n - k * L if s.name in ("model-based", "mixed") else 0
+        if s.name == "auto" and n_mb > n:
+            raise MixtuneError(f"[strategy] n_identify = {n_mb} exceeds the budget n_tot = {n}; lower it")
+        st = self.safety.safe_theta
+        if st is not None and (len(st) != d or any(not lo <= v <= hi for v, lo, hi in zip(st, self.theta.low, self.theta.high))):
+            raise MixtuneError(f"[safety] safe_theta = {st} must be a point of the box [theta] (one value per "
+                               f"parameter, between low and high)")
         if s.name in ("model-free", "bo") and k < 1:
             raise MixtuneError(f"budget n_tot = {n} is too small for strategy {s.name!r}: one query takes L = {L} "
                              f"samples; raise n_tot to at least {L}")
-        if s.name in ("model-based", "mixed"):
+        if s.name in ("model-based", "mixed") or (s.name == "auto" and n_mb > 0):
             need = self.min_identification_samples()
             if n_mb < need:
                 raise MixtuneError(
@@ -162,6 +198,13 @@ class StudyConfig(_Section):
                     + f": it leaves {n_mb} identification samples and the model needs at least {need}; "
                     + "raise n_tot, use fewer queries or lower the model orders")
         return self
+
+    def _auto_split(self) -> int:
+        from ..strategies import SafeSequential
+
+        if self.strategy.n_identify is not None:
+            return self.strategy.n_identify
+        return SafeSequential.default_n_mb(self.budget.n_tot, self.task.L)
 
     def min_identification_samples(self) -> int:
         m = self.model
@@ -197,12 +240,16 @@ class StudyConfig(_Section):
 
     def strategy_object(self, seed=0):
         """The sequential strategy of this config."""
-        from ..strategies import BOPlant, FixedSplit
+        from ..strategies import BOPlant, FixedSplit, SafeSequential
 
         setting = self.setting()
         s = self.strategy
         if s.name == "bo":
             return BOPlant(setting, seed=seed)
+        if s.name == "auto":
+            return SafeSequential(setting, n_mb=self._auto_split(), acquisition=s.acquisition,
+                                  surrogates=None if s.surrogates is None else tuple(s.surrogates),
+                                  safety=self.safety.safety(), seed=seed)
         k = {"model-based": 0, "mixed": s.n_queries, "model-free": setting.max_queries}[s.name]
         return FixedSplit(setting, k, seed=seed)
 
@@ -291,9 +338,20 @@ low = [0.0]
 high = [0.5]
 
 [strategy]
-name = "mixed"         # "model-based", "mixed" (with n_queries), "model-free", "bo"
-n_queries = 2          # mixed: identify with n_tot - n_queries * L samples, then query the plant
-placement = "uniform"  # queries uniform in Theta
+name = "auto"          # "auto" (default): identify, then safe sequential queries, a fusion that
+                       # learns how far to trust the model; the thesis's fixed splits: "model-based",
+                       # "mixed" (with n_queries = k: identify with n_tot - k L, then k uniform
+                       # queries), "model-free"; "bo": Bayesian optimisation on the plant alone
+# n_identify = 50      # auto: identification samples (default: a quarter of n_tot, rounded up to L)
+acquisition = "lcb"    # auto: "lcb" (lower confidence bound), "logei", or "model-density" (the
+                       # thesis's proposal: theta drawn inversely to the model-based cost)
+
+[safety]               # auto: a query is only asked inside the safe set
+# safe_theta = [0.0]   # a theta known to be safe (default: the low corner of [theta]; 0 = open loop)
+limit_factor = 2.0     # cost limit = limit_factor x the model's cost at safe_theta ...
+# limit = 20.0         # ... or an absolute cost limit
+alpha = 0.05           # at most this fraction of sampled models may exceed the limit at a query
+beta = 2.0             # and the predicted plant cost + beta sd (log scale) must stay below it
 
 [model]                # the model identified from the white-noise experiment
 structure = "arx"      # as `mixtune identify`: fir, arx, armax, oe, bj

@@ -7,6 +7,8 @@ import pytest
 from mixtune.study import TEMPLATE, parse_config
 
 FIXTURE = Path(__file__).parent / "data" / "schema1.db"
+#: config changes that select the thesis's mixed-2 split instead of the default auto
+MIXED2 = {("strategy", "name"): "mixed", ("strategy", "n_queries"): 2, ("strategy", "acquisition"): None}
 
 
 def config_dict(changes=None):
@@ -21,7 +23,7 @@ def config_dict(changes=None):
 
 @pytest.fixture
 def small_config():
-    """The template (the prototype, mixed-2) with 50 sampled models."""
+    """The template (the prototype, the default auto strategy) with 50 sampled models."""
     return parse_config(config_dict({("model", "n_mc"): 50}))
 
 
@@ -31,3 +33,9 @@ def schema1_store(tmp_path):
     p = tmp_path / "schema1.db"
     shutil.copy(FIXTURE, p)
     return p
+
+
+@pytest.fixture
+def mixed2_config():
+    """The template with the thesis's mixed-2 split (identify 100, two uniform queries), 50 sampled models."""
+    return parse_config(config_dict({("model", "n_mc"): 50, **MIXED2}))

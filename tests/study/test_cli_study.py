@@ -55,12 +55,17 @@ def test_a_whole_study_through_the_cli(tmp_path):
         np.savetxt(data, np.column_stack([u, y]), delimiter=",", header="u,y", comments="", fmt="%.17g")
         r = mt("study", "tell", db, "--id", exp["id"], "--data", data)
         assert r.returncode == 0, r.stderr
-        assert set(json.loads(r.stdout)) == {"theta_star", "predicted_cost", "band"}
+        told = json.loads(r.stdout)
+        assert {"theta_star", "predicted_cost", "band", "surrogate", "cost_limit", "safe_interval"} <= set(told)
+        lo, hi = told["safe_interval"]
+        if exp["kind"] == "query":  # every query the study asked lay in the safe set it had then
+            assert safe[0] - 1e-12 <= exp["theta"][0] <= safe[1] + 1e-12
+        safe = (lo, hi)
         n_exp += 1
-    assert n_exp == 3  # mixed-2: identify 100, then 2 queries of 50
+    assert n_exp == 4  # auto: identify 50, then 3 queries of 50
     status = json.loads(mt("study", "status", db).stdout)
     assert status["budget"] == {"n_tot": 200, "used": 200, "reserved": 0, "left": 0}
-    assert [e["state"] for e in status["experiments"]] == ["told"] * 3 and status["stale"] == []
+    assert [e["state"] for e in status["experiments"]] == ["told"] * 4 and status["stale"] == []
     best = json.loads(mt("study", "best", db).stdout)
     assert best["band"][0] <= best["predicted_cost"] <= best["band"][1]
     true_cost = make_plant("prototype").expected_return(SeedIntegrator(), best["theta_star"], ReturnSpec())[0]
@@ -108,12 +113,12 @@ def test_bad_input_at_the_cli_is_one_line_and_leaves_the_store_unchanged(tmp_pat
     _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", nan), "NaN/inf", "row 6")
     short = tmp_path / "short.csv"
     short.write_text("u,y\n" + "\n".join(f"{u!r},0" for u in exp["u"][:-1]))
-    _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", short), "asked for 100 samples")
+    _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", short), "asked for 50 samples")
     other = tmp_path / "other.csv"
     other.write_text("u,y\n" + "\n".join(f"{u + 1!r},0" for u in exp["u"]))
     _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", other), "differs from the one asked")
     _user_error(mt("study", "tell", db, "--id", 7, "--data", short), "no experiment 7")
-    assert json.loads(mt("study", "status", db).stdout)["budget"]["reserved"] == 100
+    assert json.loads(mt("study", "status", db).stdout)["budget"]["reserved"] == 50
     notes = tmp_path / "notes.db"
     notes.write_text("not a store")
     _user_error(mt("study", "status", notes), "not a mixtune study store")

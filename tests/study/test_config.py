@@ -4,9 +4,9 @@ import pytest
 from mixtune.errors import MixtuneError
 from mixtune.policies import SeedIntegrator
 from mixtune.study import TEMPLATE, load_config, parse_config
-from mixtune.strategies import FixedSplit, Setting
+from mixtune.strategies import FixedSplit, SafeSequential, Setting
 
-from .conftest import config_dict
+from .conftest import MIXED2, config_dict
 
 
 def test_the_template_is_the_prototype(tmp_path):
@@ -19,7 +19,11 @@ def test_the_template_is_the_prototype(tmp_path):
     np.testing.assert_array_equal(st.box, [[0.0, 0.5]])
     assert st.estimator.get_params() == ref.estimator.get_params()
     strat = cfg.strategy_object(0)
-    assert isinstance(strat, FixedSplit) and strat.name == "mixed-2" and strat.n_mb == 100
+    # the default strategy: a quarter of the budget identifies, three safe queries follow
+    assert isinstance(strat, SafeSequential) and strat.name == "auto" and (strat.n_mb, strat.n_queries) == (50, 3)
+    assert strat.safety.limit_factor == 2.0 and strat.safety.alpha == 0.05 and strat.acquisition == "lcb"
+    mixed = parse_config(config_dict(MIXED2)).strategy_object(0)
+    assert isinstance(mixed, FixedSplit) and mixed.name == "mixed-2" and mixed.n_mb == 100
 
 
 @pytest.mark.parametrize("changes, message", [
@@ -27,11 +31,17 @@ def test_the_template_is_the_prototype(tmp_path):
     ({("strategy", "foo"): 1}, r"\[strategy\] foo is not a known key"),
     ({("task", "T"): "ten"}, r"\[task\] T: Input should be a valid integer"),
     ({("theta", "low"): [0.5], ("theta", "high"): [0.0]}, r"\[theta\]: low must be below high"),
-    ({("budget", "n_tot"): 120}, r"too small for strategy 'mixed' with 2 queries"),
-    ({("strategy", "name"): "model-free", ("strategy", "n_queries"): None, ("budget", "n_tot"): 40}, "raise n_tot to at least 50"),
-    ({("strategy", "n_queries"): None}, "needs n_queries"),
+    ({**MIXED2, ("budget", "n_tot"): 120}, r"too small for strategy 'mixed' with 2 queries"),
+    ({("strategy", "n_identify"): 10}, r"too small for strategy 'auto'.*needs at least 22"),
+    ({("strategy", "n_identify"): 500}, r"n_identify = 500 exceeds the budget"),
+    ({("safety", "safe_theta"): [0.7]}, r"\[safety\] safe_theta = \[0.7\] must be a point of the box"),
+    ({("safety", "limit_factor"): 0.5}, r"\[safety\] limit_factor: Input should be greater than 1"),
+    ({("safety", "alpha"): 2}, r"\[safety\] alpha: Input should be less than or equal to 1"),
+    ({**MIXED2, ("strategy", "n_identify"): 50}, r"n_identify applies to strategy 'auto' only"),
+    ({("strategy", "name"): "model-free", ("strategy", "acquisition"): None, ("budget", "n_tot"): 40}, "raise n_tot to at least 50"),
+    ({("strategy", "name"): "mixed"}, "needs n_queries"),
     ({("policy", "name"): "pid"}, r"has 3 parameter\(s\) but \[theta\] low/high have 1"),
-    ({("strategy", "name"): "auto"}, r"\[strategy\] name: Input should be"),
+    ({("strategy", "name"): "best"}, r"\[strategy\] name: Input should be"),
     ({("plant", "kind"): "tf", ("plant", "num"): [1.0, 0.5], ("plant", "den"): [1.0, -0.5]}, r"\[plant\]: num\[0\] must be 0"),
     ({("task", "L"): 5}, "must be >= T"),
 ])
@@ -53,7 +63,7 @@ def test_files_that_are_not_configs(tmp_path):
 
 
 def test_a_transfer_function_plant_and_a_bo_strategy():
-    cfg = parse_config(config_dict({("strategy", "name"): "bo", ("strategy", "n_queries"): None,
+    cfg = parse_config(config_dict({("strategy", "name"): "bo", ("strategy", "acquisition"): None,
                                       ("plant", "kind"): "tf", ("plant", "num"): [0.0, 0.5], ("plant", "den"): [1.0, -0.5],
                                       ("plant", "noise_variance"): 0.01}))
     plant = cfg.make_plant(random_state=0)

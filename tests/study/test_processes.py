@@ -37,7 +37,7 @@ print(json.dumps(told), flush=True)
 
 
 def _store(path):
-    cfg = parse_config(config_dict({("strategy", "name"): "model-free", ("strategy", "n_queries"): None,
+    cfg = parse_config(config_dict({("strategy", "name"): "model-free", ("strategy", "acquisition"): None,
                                     ("budget", "n_tot"): 50 * 100_000}))
     Study.create(path, cfg, seed=0).close()
 

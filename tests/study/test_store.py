@@ -28,8 +28,8 @@ def test_the_first_schema_still_opens_and_continues(schema1_store):
             study.ask()
 
 
-def test_budget_is_reserved_at_ask_charged_at_tell_released_by_cancel(tmp_path, small_config):
-    with Study.create(tmp_path / "s.db", small_config, seed=0) as study:
+def test_budget_is_reserved_at_ask_charged_at_tell_released_by_cancel(tmp_path, mixed2_config):
+    with Study.create(tmp_path / "s.db", mixed2_config, seed=0) as study:
         e = study.ask()
         assert study.store.budget() == {"n_tot": 200, "used": 0, "reserved": 100, "left": 100}
         again = study.ask()  # asked again until told or cancelled
@@ -45,9 +45,9 @@ def test_budget_is_reserved_at_ask_charged_at_tell_released_by_cancel(tmp_path, 
         assert study.store.budget()["used"] == 100 and study.ask().kind == "query"
 
 
-def test_bad_tells_leave_the_store_unchanged(tmp_path, small_config):
+def test_bad_tells_leave_the_store_unchanged(tmp_path, mixed2_config):
     path = tmp_path / "s.db"
-    with Study.create(path, small_config, seed=0) as study:
+    with Study.create(path, mixed2_config, seed=0) as study:
         e = study.ask()
     before = _rows(path)
     bad = [
@@ -99,9 +99,9 @@ def test_files_that_are_not_usable_stores(tmp_path, schema1_store, small_config)
     assert schema1_store.stat().st_size == size and _rows(schema1_store)[0][1] == "told"
 
 
-def test_a_second_writer_waits_then_is_refused(tmp_path, small_config):
+def test_a_second_writer_waits_then_is_refused(tmp_path, mixed2_config):
     path = tmp_path / "s.db"
-    with Study.create(path, small_config, seed=0) as study:
+    with Study.create(path, mixed2_config, seed=0) as study:
         e = study.ask()
     holder = sqlite3.connect(path, isolation_level=None)
     holder.execute("BEGIN IMMEDIATE")  # another process in the middle of a write

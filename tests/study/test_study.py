@@ -12,7 +12,7 @@ from mixtune.strategies import make_strategy
 from mixtune.study import Study, parse_config
 from mixtune.study.study import answer
 
-from .conftest import config_dict
+from .conftest import MIXED2, config_dict
 
 
 def _answer(study, exp, plant):
@@ -23,7 +23,7 @@ def test_a_file_study_gives_the_theta_star_of_the_matching_reproduce_run(tmp_pat
     """The strategy logic exists once: a study on disk == the run of `reproduce prototype` with the same seeds."""
     pc = PrototypeConfig(runs=1, seed=3, n_mc=40, designs={"log": PrototypeConfig().designs["log"]})
     ref = _one_run((pc, 0, np.random.SeedSequence(3).spawn(1)[0], False))
-    config = parse_config(config_dict({("model", "n_mc"): 40}))
+    config = parse_config(config_dict({("model", "n_mc"): 40, **MIXED2}))
     children = np.random.SeedSequence(3).spawn(1)[0].spawn(5)  # model-based, mixed-1, mixed-2, ...
     plant_ss, strat_ss = children[2].spawn(2)
     plant = make_plant("prototype", random_state=np.random.default_rng(plant_ss))
@@ -53,7 +53,7 @@ def test_stopping_and_resuming_changes_nothing(tmp_path, small_config):
             b.tell(exp.id, *_answer(b, exp, plant_b), recommend=False)
     with Study.open(tmp_path / "a.db") as a, Study.open(tmp_path / "b.db") as b:
         ha, hb = a.history(), b.history()
-        assert len(ha) == len(hb) == 3
+        assert len(ha) == len(hb) == 4  # auto: identify, then three safe queries
         for ra, rb in zip(ha, hb):
             np.testing.assert_array_equal(ra.u, rb.u)
             np.testing.assert_array_equal(ra.y, rb.y)
@@ -85,7 +85,7 @@ def test_export_holds_every_sample(tmp_path, small_config):
         np.testing.assert_array_equal([float(r["y"]) for r in mine], rec.y)
         np.testing.assert_array_equal([float(r["u"]) for r in mine], rec.u)
     doc = json.loads(paths[2].read_text())
-    assert doc["budget"]["used"] == 200 and len(doc["experiments"]) == 3
+    assert doc["budget"]["used"] == 200 and len(doc["experiments"]) == 4
     exps = list(csv.DictReader(open(paths[0])))
     q = [e for e in exps if e["kind"] == "query"]
     assert all(float(e["J_mf"]) > 0 for e in q)

@@ -1,0 +1,140 @@
+"""Acquisition, safe set and the safe sequential strategy."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from mixtune.acquisition import Safety, choose, propose, safe_set
+from mixtune.errors import MixtuneError
+from mixtune.plants import make_plant
+from mixtune.strategies import Record, SafeSequential, Setting
+from mixtune.surrogates import SourceData, fit_surrogate
+
+BOX = np.array([[0.0, 0.5]])
+GRID = np.linspace(0.0, 0.5, 101)[:, None]
+
+
+def bowl(th):
+    return 2.0 + 30.0 * (np.asarray(th)[:, 0] - 0.3) ** 2
+
+
+def one_query_surrogate():
+    """A flat model curve and one query at 0.1 that agrees with it: the spread grows away from 0.1."""
+    d = SourceData(BOX, GRID, np.full(101, 2.0), np.full(101, 1e-4), np.array([[0.1]]), np.array([2.0]),
+                   np.array([1e-3]))
+    return fit_surrogate("discrepancy", d)
+
+
+def test_acquisitions_pick_the_closed_form_optimum_of_a_toy_posterior():
+    # no query: the posterior is the model curve with a constant spread, so every acquisition
+    # (and theta*) is the minimiser of the curve, theta = 0.3
+    s = fit_surrogate("discrepancy", SourceData(BOX, GRID, bowl(GRID), np.full(101, 1e-4), np.zeros((0, 1)),
+                                                np.zeros(0), np.zeros(0)))
+    for kind in ("lcb", "logei"):
+        assert propose(s, GRID, kind=kind, best_log=2.5)[0] == pytest.approx(0.3)
+    assert choose(s, GRID)[0] == pytest.approx(0.3)
+    # a flat mean and a spread that grows away from the query: LCB and EI against their formulas
+    s = one_query_surrogate()
+    m, v = s.predict_log(GRID)
+    sd = np.sqrt(v)
+    assert propose(s, GRID, kind="lcb", beta=2.0)[0] == GRID[np.argmin(m - 2.0 * sd), 0]
+    best = 1.9
+    z = (best - m) / sd
+    ei = (best - m) * stats.norm.cdf(z) + sd * stats.norm.pdf(z)
+    assert propose(s, GRID, kind="logei", best_log=best)[0] == GRID[np.argmax(ei), 0]
+    # restricted to a mask, the choice stays inside it
+    mask = GRID[:, 0] < 0.2
+    assert propose(s, GRID, mask, kind="lcb")[0] < 0.2
+
+
+def test_the_model_density_proposal_draws_inversely_to_the_model_cost():
+    s = one_query_surrogate()
+    cand = np.array([[0.0], [0.1], [0.2], [0.3]])
+    cost = np.array([1.0, 2.0, 4.0, 8.0])
+    rng = np.random.default_rng(0)
+    draws = np.array([propose(s, cand, kind="model-density", rng=rng, mb_mean=cost, explore=0.2)[0]
+                      for _ in range(8000)])
+    w = 1 / cost
+    p = 0.8 * w / w.sum() + 0.2 / 4
+    freq = np.array([(draws == c).mean() for c in cand[:, 0]])
+    assert np.all(np.abs(freq - p) <= 4 * np.sqrt(p * (1 - p) / 8000)), (freq, p)
+
+
+def test_safe_set_rules():
+    s = one_query_surrogate()
+    safety = Safety(safe_theta=(0.0,), beta=2.0)
+    ss = safe_set(GRID, s, safety, limit=np.exp(2.25))  # learned spread 0.15: 2 + 2 x 0.15 > 2.25 far away
+    m, v = s.predict_log(GRID)
+    np.testing.assert_array_equal(ss.mask, (m + 2 * np.sqrt(v) < 2.25) | (GRID[:, 0] == 0.0))
+    assert ss.mask[20] and not ss.mask[-1]  # confirmed at 0.1; far away the prior spread rules it out
+    with pytest.raises(MixtuneError, match="must be a point of Theta"):
+        Safety(safe_theta=(0.7,)).theta0(BOX)
+    with pytest.raises(MixtuneError, match="limit_factor"):
+        Safety(limit_factor=1.0)
+    with pytest.raises(MixtuneError, match="safe set is empty"):
+        propose(s, GRID, np.zeros(101, bool))
+
+
+def _run_safe(seed, setting, safety):
+    """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
+    strategy = SafeSequential(setting, safety=safety, seed=seed)
+    plant = make_plant("prototype", random_state=seed)
+    history, step = [], 0
+    while True:
+        exp = strategy.propose(tuple(history), step, setting.n_total - sum(r.n_samples for r in history))
+        if history:
+            yield tuple(history), strategy._state(tuple(history)), exp
+        if exp is None:
+            return
+        if exp.kind == "identify":
+            rec = Record(step + 1, "identify", exp.n_samples, exp.u, plant.identify(exp.u))
+        else:
+            tr = plant.run(setting.policy, exp.theta, exp.n_samples, exp.reference)
+            rec = Record(step + 1, "query", exp.n_samples, tr.u, tr.y, exp.theta, exp.reference)
+        history.append(rec)
+        step += 1
+
+
+def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confirmed():
+    setting = Setting(n_mc=200)
+    true = make_plant("prototype")
+    limit = 2 * float(true.expected_return(setting.policy, [0.0], setting.spec)[0])
+    safety = Safety(safe_theta=(0.0,), limit=limit)
+    theta_opt = 0.1307
+    j_grid = true.expected_return(setting.policy, GRID[:, 0], setting.spec)
+    for seed in range(3):
+        for history, (data, surrogate, scores, safe), exp in _run_safe(seed, setting, safety):
+            assert np.all(j_grid[safe.mask] < limit), "a theta whose true cost exceeds the limit is in the safe set"
+            if exp is not None and exp.kind == "query":
+                assert safe.mask[np.argmin(np.abs(GRID[:, 0] - exp.theta[0]))]
+        assert sum(r.kind == "query" for r in history) == 3
+        assert safe.mask[np.argmin(np.abs(GRID[:, 0] - theta_opt))]
+        rec = SafeSequential(setting, safety=safety, seed=seed).recommend(history)
+        assert abs(rec.theta_star[0] - theta_opt) < 0.011 and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+
+
+def test_the_model_check_alone_would_refuse_what_the_sampled_models_call_ruinous():
+    setting = Setting(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=20.2, beta=float("inf"))  # no plant check: the models decide
+    history, (data, surrogate, scores, safe), exp = next(_run_safe(0, setting, safety))
+    assert exp.kind == "query"
+    assert np.all(safe.exceed_fraction[safe.mask] <= 0.05) and not safe.mask[GRID[:, 0] >= 0.3].any()
+    # theta = 0.13, the optimum, is asymptotically unstable for every sampled model, yet safe
+    i = np.argmin(np.abs(GRID[:, 0] - 0.13))
+    assert safe.unstable_fraction[i] > 0.95 and safe.mask[i]
+
+
+def test_auto_splits_the_budget_and_validates_its_options():
+    s = SafeSequential(Setting())
+    assert (s.n_mb, s.n_queries, s.acquisition, s.name) == (50, 3, "lcb", "auto")
+    assert SafeSequential.default_n_mb(80, 50) == 80  # not two queries: the model alone
+    with pytest.raises(MixtuneError, match="unknown acquisition"):
+        SafeSequential(Setting(), acquisition="ei")
+    with pytest.raises(MixtuneError, match="unknown surrogate"):
+        SafeSequential(Setting(), surrogates=("kriging",))
+    with pytest.raises(MixtuneError, match="must be a point of Theta"):
+        SafeSequential(Setting(), safety=Safety(safe_theta=(1.0,)))
+    with pytest.raises(MixtuneError, match="between 0 and the budget"):
+        SafeSequential(replace(Setting(), n_total=100), n_mb=150)

@@ -1,0 +1,88 @@
+"""The surrogates that learn how far to trust the model, and their selection."""
+
+import numpy as np
+import pytest
+
+from mixtune.errors import MixtuneError
+from mixtune.surrogates import SURROGATES, SourceData, fit_surrogate, prequential_score, select
+
+BOX = np.array([[0.0, 0.5]])
+GRID = np.linspace(0.0, 0.5, 101)[:, None]
+
+
+def model(th):
+    return 1.0 + 40.0 * (np.asarray(th)[:, 0] - 0.2) ** 2
+
+
+def data(plant, n=30, noise_sd=0.02, seed=0, misfit=0.0):
+    rng = np.random.default_rng(seed)
+    qt = rng.uniform(0.0, 0.5, n)[:, None]
+    ql = plant(qt) + noise_sd * rng.standard_normal(n)
+    return SourceData(BOX, GRID, model(GRID), np.full(GRID.shape[0], 1e-4), qt, ql, np.full(n, noise_sd**2), misfit)
+
+
+def test_cokriging_recovers_a_known_correlation_and_offset():
+    d = data(lambda t: 0.7 * model(t) + 0.3)
+    s = fit_surrogate("cokriging", d)
+    assert s.params["rho"] == pytest.approx(0.7, abs=0.03)
+    assert s.params["c"] == pytest.approx(0.3, abs=0.05)
+    # and it predicts the plant, not the model, between the queries
+    m, _ = s.predict_log(GRID)
+    np.testing.assert_allclose(m, 0.7 * model(GRID) + 0.3, atol=0.03)
+
+
+def test_the_two_task_gp_learns_a_positive_correlation():
+    d = data(lambda t: 0.7 * model(t) + 0.3)
+    s = fit_surrogate("two-task", d)
+    assert s.params["correlation"] > 0.9
+    m, _ = s.predict_log(GRID)
+    np.testing.assert_allclose(m, 0.7 * model(GRID) + 0.3, atol=0.05)
+
+
+def test_without_queries_the_discrepancy_prior_is_the_model_with_its_prior_spread():
+    d = data(model, n=0, misfit=0.2)
+    s = fit_surrogate("discrepancy", d)
+    m, v = s.predict_log(GRID)
+    np.testing.assert_allclose(m, model(GRID), atol=1e-9)
+    np.testing.assert_allclose(np.sqrt(v), d.discrepancy_prior_sd, rtol=1e-6)
+    assert d.discrepancy_prior_sd == pytest.approx(0.3 + 2 * 0.2)
+
+
+def test_the_prequential_score_is_the_sum_of_one_step_predictive_log_densities():
+    d = data(lambda t: model(t) + 0.1, n=3)
+    total = 0.0
+    for i in range(3):
+        m, v = fit_surrogate("discrepancy", d.first(i)).predict_log(d.q_theta[i : i + 1])
+        s2 = v[0] + d.q_var[i]
+        total += -0.5 * np.log(2 * np.pi * s2) - 0.5 * (d.q_log[i] - m[0]) ** 2 / s2
+    assert prequential_score("discrepancy", d) == pytest.approx(total, rel=1e-9)
+
+
+def test_a_right_model_is_trusted_and_a_wrong_one_is_discounted():
+    right, _ = select(data(model, n=4, seed=1))
+    assert right.name == "data"
+    wrong, scores = select(data(lambda t: 0.5 * model(t) + 1.0, n=4, seed=1))
+    assert wrong.name in ("discrepancy", "cokriging") and scores["data"] < scores[wrong.name] - 10
+
+
+def test_select_without_queries_uses_the_preferred_surrogate_and_caches_fits():
+    d = data(model, n=0)
+    fits = {}
+    s, scores = select(d, fits=fits)
+    assert s.name == "discrepancy" and scores == {} and ("discrepancy", 0) in fits
+    d3 = data(model, n=3)
+    fits = {}
+    select(d3, fits=fits)
+    assert {(c, i) for c in ("data", "discrepancy", "cokriging") for i in range(3)} <= set(fits)
+
+
+def test_bad_sources_are_refused():
+    with pytest.raises(MixtuneError, match="positive and finite"):
+        SourceData.from_costs(BOX, GRID, -model(GRID), np.ones(101), np.zeros((0, 1)), [], [])
+    with pytest.raises(MixtuneError, match="unknown surrogate"):
+        fit_surrogate("kriging", data(model, n=2))
+    no_model = SourceData.from_costs(BOX, None, None, None, [[0.1]], [8.0], [0.1])
+    with pytest.raises(MixtuneError, match="need a model-based curve"):
+        fit_surrogate("discrepancy", no_model)
+    assert select(no_model)[0].name == "data"
+    assert set(SURROGATES) == {"data", "discrepancy", "cokriging", "two-task"}
