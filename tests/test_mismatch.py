@@ -1,0 +1,96 @@
+"""Plants whose model is wrong, and the mismatch experiment."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mixtune.closed_loop import simulate
+from mixtune.errors import MixtuneError
+from mixtune.experiments.mismatch import CASES, MismatchConfig, TrueCost, cost_limit, run_mismatch
+from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
+from mixtune.policies import SeedIntegrator
+from mixtune.strategies import Setting
+
+
+def test_the_actuator_clips_what_the_plant_receives_not_what_the_policy_holds():
+    pol, L = SeedIntegrator(), 30
+    tr = simulate(PROTOTYPE_B, PROTOTYPE_A, pol, [[0.4]], L, 1.0, actuator=Saturation(-0.3, 0.3))
+    # the same loop written out sample by sample
+    b, a = np.array(PROTOTYPE_B), np.array(PROTOTYPE_A)
+    y, u, ua = np.zeros(L), np.zeros(L), np.zeros(L)
+    for t in range(L):
+        y[t] = sum(b[j] * ua[t - j] for j in range(1, len(b)) if t - j >= 0) - sum(
+            a[i] * y[t - i] for i in range(1, len(a)) if t - i >= 0)
+        u[t] = 0.4 * ((u[t - 1] if t else 0.0) + 1.0 - y[t])
+        ua[t] = np.clip(u[t], -0.3, 0.3)
+    np.testing.assert_allclose(tr.y[0], y, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(tr.u[0], u, rtol=1e-12, atol=1e-12)
+    assert np.abs(u).max() > 0.3  # the policy's own input is not clipped (no anti-windup)
+
+
+def test_monte_carlo_return_matches_the_exact_cost_when_the_actuator_never_clips():
+    spec, pol = Setting().spec, SeedIntegrator()
+    wide = HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Saturation(-1e9, 1e9), noise_variance=0.01)
+    th = np.array([0.0, 0.1, 0.15])
+    mean, se = wide.monte_carlo_return(pol, th, spec, n_runs=3000, seed=1)
+    exact = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01).expected_return(pol, th, spec)
+    assert np.all(np.abs(mean - exact) < 4 * se)
+    with pytest.raises(MixtuneError, match="no closed-form"):
+        wide.expected_return(pol, th, spec)
+    with pytest.raises(MixtuneError, match="low < high"):
+        Saturation(0.3, -0.3)
+
+
+def test_a_saturating_actuator_moves_the_optimum_to_the_edge():
+    case = CASES["saturation"]
+    true = TrueCost(case, case.setting(), n_grid=51, n_runs=500)
+    theta, j = true.optimum()
+    assert theta == 0.5 and j < 5.5 and not true.exact and true.se.max() < 0.05
+    # identification sees the clip too
+    plant = case.plant(random_state=0)
+    u = np.array([1.0, -1.0, 0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(plant.identify(u), LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, 0).identify(0.3 * u))
+
+
+def test_a_drifting_plant_is_identified_nominal_and_queried_with_the_new_gain():
+    d = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain=1.3, noise_variance=0.0)
+    nominal = LTIPlant(PROTOTYPE_B, PROTOTYPE_A)
+    u = np.random.default_rng(0).standard_normal(40)
+    np.testing.assert_allclose(d.identify(u), nominal.identify(u))
+    pol = SeedIntegrator()
+    np.testing.assert_allclose(d.run(pol, [0.1], 30).y, LTIPlant(1.3 * np.array(PROTOTYPE_B), PROTOTYPE_A).run(pol, [0.1], 30).y)
+    assert cost_limit(CASES["drift"], Setting()) == pytest.approx(2 * 10.1)
+
+
+def test_the_mismatch_experiment_writes_results_and_figures(tmp_path):
+    cfg = MismatchConfig(case="arx22", runs=2, n_mc=50, strategies=("model-based", "model-free", "auto"))
+    res = run_mismatch(cfg, tmp_path / "mm")
+    doc = json.loads((tmp_path / "mm" / "results.json").read_text())
+    assert set(doc["strategies"]) == {"model-based", "model-free", "auto"}
+    for s in doc["strategies"].values():
+        assert len(s["regret"]) == 2 and min(s["regret"]) >= -1e-9
+    # regrets are the true costs of theta* over the optimum
+    j = np.array(doc["strategies"]["auto"]["true_cost"])
+    np.testing.assert_allclose(doc["strategies"]["auto"]["regret"], j / doc["j_opt"] - 1)
+    assert doc["strategies"]["auto"]["unsafe_queries"] == 0
+    assert len(doc["strategies"]["model-free"]["queries"][0]) == 4
+    for png in ("regret.png", "example.png"):
+        assert (tmp_path / "mm" / png).stat().st_size > 10_000
+    assert res["out_dir"] == str(tmp_path / "mm")
+    with pytest.raises(MixtuneError, match="unknown case"):
+        MismatchConfig(case="wrong").check()
+    with pytest.raises(MixtuneError, match="unknown strategies"):
+        MismatchConfig(strategies=("auto", "best")).check()
+
+
+def test_the_cli_refuses_an_unknown_case_in_one_line():
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "mismatch", "--case", "nope"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--case 'nope' is not a case; choose from prototype, arx22, saturation, drift" in r.stderr.replace("\n", " ")
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "mismatch", "--strategies", "auto,best"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--strategies" in r.stderr and "Traceback" not in r.stderr
