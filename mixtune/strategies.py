@@ -474,13 +474,14 @@ class SafeSequential(Strategy):
             None if mb is None else mb.var,
             np.array([e.theta for e in mf]).reshape(len(mf), self.setting.box.shape[0]), [e.mean for e in mf],
             [e.var_mean for e in mf], misfit=self._misfit(history, data),
+            mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
         )
         if mb is None and not mf:
             return None
         ident = tuple(r.id for r in history if r.kind == "identify")
         qids = tuple(r.id for r in history if r.kind == "query")
         fits = _PrefixFits(self._cache, ident, qids)
-        surrogate, scores = select(sd, self.surrogates, fits)
+        surrogate, scores = select(sd, self.surrogates, fits, prefer=self.surrogates[0])
         # safety is judged by the surrogate that trusts the model no more than its prior allows
         guard = surrogate
         if mb is not None and self.setting.box.shape[0] == 1:
@@ -491,7 +492,7 @@ class SafeSequential(Strategy):
         limit = cost_limit(self.safety, self.setting.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean)
         safe = safe_set(cand, guard, self.safety, limit, mb)
-        state = (data, surrogate, scores, safe)
+        state = (data, surrogate, scores, safe, guard)
         self._cache = {k: v for k, v in self._cache.items() if k[0] != "state"}
         self._cache[key] = state
         return state
@@ -516,11 +517,13 @@ class SafeSequential(Strategy):
         state = self._state(history)
         if state is None:  # model-free, nothing told yet: start at the declared safe theta
             return self._query(self.safety.theta0(self.setting.box))
-        data, surrogate, _, safe = state
+        data, surrogate, _, safe, guard = state
         if n_done == 0:
             return self._query(choose(surrogate, safe.theta, safe.mask))  # where the model puts the optimum
         mb_mean = None if data.mb is None else data.mb.mean
-        theta = propose(surrogate, safe.theta, safe.mask, kind=self.acquisition, rng=self._rng(_PROPOSE, step),
+        # where to learn is decided with the model's error bars (the discrepancy surrogate): a
+        # surrogate that trusts the model has none, and would ask for the same theta again
+        theta = propose(guard, safe.theta, safe.mask, kind=self.acquisition, rng=self._rng(_PROPOSE, step),
                         mb_mean=mb_mean)
         return self._query(theta)
 
@@ -532,7 +535,7 @@ class SafeSequential(Strategy):
         state = self._state(history)
         if state is None:
             return None
-        data, surrogate, scores, safe = state
+        data, surrogate, scores, safe, _ = state
         th = choose(surrogate, safe.theta, safe.mask)
         m, v = surrogate.predict_log(th[None, :])
         sd = float(np.sqrt(v[0]))

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -43,7 +43,11 @@ from .fusion import FusionGP, GPDesign
 __all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score"]
 
 #: Names of the surrogates :func:`fit_surrogate` knows.
-SURROGATES = ("data", "discrepancy", "cokriging", "two-task")
+SURROGATES = ("data", "posterior", "discrepancy", "cokriging", "two-task")
+
+#: Prior sd of the out-of-model discrepancy of the ``posterior`` surrogate (log J): small,
+#: it is the surrogate that believes the model's structure.
+POSTERIOR_DISCREPANCY_SD = 0.02
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,9 @@ class SourceData:
     #: It widens the prior of the discrepancy: a model that cannot reproduce its
     #: data is not trusted in closed loop until the plant confirms it.
     misfit: float = 0.0
+    #: ``log`` of every sampled model's return at ``mb_theta`` (``M x K``): the model
+    #: posterior as a distribution over cost curves, for the ``posterior`` surrogate
+    mb_samples: np.ndarray | None = None
 
     @property
     def discrepancy_prior_sd(self) -> float:
@@ -74,7 +81,8 @@ class SourceData:
         return 0.3 + 2.0 * float(self.misfit)
 
     @classmethod
-    def from_costs(cls, box, mb_theta, mb_mean, mb_var, q_theta, q_mean, q_var, misfit: float = 0.0) -> "SourceData":
+    def from_costs(cls, box, mb_theta, mb_mean, mb_var, q_theta, q_mean, q_var, misfit: float = 0.0,
+                   mb_returns=None) -> "SourceData":
         box = np.atleast_2d(np.asarray(box, dtype=float))
         d = box.shape[0]
 
@@ -92,7 +100,13 @@ class SourceData:
         ql, qv = logs(q_mean, q_var) if q_theta.shape[0] else (np.zeros(0), np.zeros(0))
         if not (np.isfinite(misfit) and misfit >= 0):
             raise MixtuneError(f"misfit={misfit} must be a non-negative number")
-        return cls(box, *mb, q_theta, ql, qv, float(misfit))
+        samples = None
+        if mb_returns is not None and mb_theta is not None:
+            r = np.asarray(mb_returns, dtype=float)
+            if r.ndim != 2 or r.shape[1] != mb[0].shape[0] or np.any(r <= 0) or not np.all(np.isfinite(r)):
+                raise MixtuneError("mb_returns must be a positive finite M x K array, K = the model-based thetas")
+            samples = np.log(r)
+        return cls(box, *mb, q_theta, ql, qv, float(misfit), samples)
 
     @property
     def n_queries(self) -> int:
@@ -101,7 +115,7 @@ class SourceData:
     def first(self, n: int) -> "SourceData":
         """The same model curve with only the first ``n`` queries."""
         return SourceData(self.box, self.mb_theta, self.mb_log, self.mb_var,
-                          self.q_theta[:n], self.q_log[:n], self.q_var[:n], self.misfit)
+                          self.q_theta[:n], self.q_log[:n], self.q_var[:n], self.misfit, self.mb_samples)
 
     def unit(self, theta) -> np.ndarray:
         theta = np.asarray(theta, dtype=float).reshape(-1, self.box.shape[0])
@@ -175,7 +189,7 @@ def model_curve(data: SourceData):
     return lambda th: np.interp(np.asarray(th, dtype=float).reshape(-1), gx, gy)
 
 
-def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho: bool):
+def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho: bool, learn_c: bool = True):
     """A GPyTorch mean ``rho * m(x) + c`` (scaled units) with ``m`` the model curve on the unit box."""
     import torch
     from gpytorch.means import Mean
@@ -189,9 +203,10 @@ def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho:
     class ModelMean(Mean):
         def __init__(self):
             super().__init__()
-            self.register_parameter("c", torch.nn.Parameter(torch.zeros((), dtype=torch.float64)))
-            # an unknown offset of the log cost (scaled units), most likely small
-            self.register_prior("c_prior", NormalPrior(0.0, 1.0), "c")
+            self.register_parameter("c", torch.nn.Parameter(torch.zeros((), dtype=torch.float64),
+                                                              requires_grad=learn_c))
+            if learn_c:  # an unknown offset of the log cost (scaled units), most likely small
+                self.register_prior("c_prior", NormalPrior(0.0, 1.0), "c")
             if learn_rho:
                 self.register_parameter("rho", torch.nn.Parameter(torch.ones((), dtype=torch.float64)))
                 self.register_prior("rho_prior", NormalPrior(1.0, 0.5), "rho")
@@ -215,13 +230,16 @@ def _discrepancy_kernel(sd: float):
     ``sd = 0.3`` is a relative cost error of ~30 %)."""
     from gpytorch.constraints import GreaterThan
     from gpytorch.kernels import MaternKernel, ScaleKernel
-    from gpytorch.priors import GammaPrior, LogNormalPrior
+    from gpytorch.priors import LogNormalPrior
 
     base = MaternKernel(nu=2.5, lengthscale_prior=LogNormalPrior(math.log(0.25), 0.75),
                         lengthscale_constraint=GreaterThan(0.02))
     base.lengthscale = 0.25
-    k = ScaleKernel(base, outputscale_prior=GammaPrior(2.0, 2.0 / sd**2))
+    k = ScaleKernel(base)
     k.outputscale = sd**2
+    # the amplitude is not learned: from a handful of queries its MAP estimate collapses
+    # whenever they agree with each other, and with it every incentive to explore
+    k.raw_outputscale.requires_grad_(False)
     return k
 
 
@@ -345,10 +363,70 @@ def _fit_two_task(data: SourceData) -> Surrogate:
     return s
 
 
+def _model_covariance(data: SourceData):
+    """A GPyTorch kernel: the covariance of the sampled models' ``log J`` curves,
+    ``k(x, x') = phi(x) . phi(x')`` with ``phi`` the centred curves (linearly interpolated)."""
+    import torch
+    from gpytorch.kernels import Kernel
+
+    gx = torch.tensor(data.unit(data.mb_theta)[:, 0], dtype=torch.float64)
+    order = torch.argsort(gx)
+    z = data.mb_samples - data.mb_samples.mean(axis=0)
+    z = torch.tensor(z[:, order.numpy()].T / np.sqrt(max(z.shape[0] - 1, 1)), dtype=torch.float64)  # K x M
+    gx = gx[order]
+
+    class ModelCovariance(Kernel):
+        def features(self, x):
+            t = x[..., 0].clamp(gx[0], gx[-1])
+            i = torch.searchsorted(gx, t.contiguous()).clamp(1, gx.numel() - 1)
+            w = ((t - gx[i - 1]) / (gx[i] - gx[i - 1])).unsqueeze(-1)
+            return z[i - 1] * (1 - w) + z[i] * w
+
+        def forward(self, x1, x2, diag=False, **params):
+            f1, f2 = self.features(x1), self.features(x2)
+            if diag:
+                return (f1 * f2).sum(-1)
+            return f1 @ f2.transpose(-1, -2)
+
+    return ModelCovariance()
+
+
+def _fit_posterior(data: SourceData) -> Surrogate:
+    """The model posterior conditioned on the plant queries: prior mean and covariance of
+    ``log J`` from the sampled models' curves (their errors are correlated across theta,
+    unlike independent noisy points), plus a small out-of-model discrepancy."""
+    import torch
+    from botorch.exceptions.warnings import InputDataWarning
+    from botorch.models import SingleTaskGP
+
+    if data.mb_samples is None:
+        raise MixtuneError("the posterior surrogate needs the sampled models' returns (mb_returns)")
+    # the mean is the log of the models' mean cost (what the plant's expected cost is
+    # predicted to be), the covariance that of the models' log costs
+    curve_data = data
+    offset = float(np.median(data.mb_log))
+    mean = _model_mean_module(curve_data, offset, 1.0, learn_rho=False, learn_c=False)
+    covar = _model_covariance(data) + _discrepancy_kernel(POSTERIOR_DISCREPANCY_SD)
+    x = torch.tensor(data.unit(data.q_theta), dtype=torch.float64)
+    y = torch.tensor(data.q_log - offset, dtype=torch.float64).unsqueeze(-1)
+    v = torch.tensor(np.maximum(data.q_var, 1e-8), dtype=torch.float64).unsqueeze(-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InputDataWarning)
+        gp = SingleTaskGP(x, y, v, covar_module=covar, mean_module=mean, outcome_transform=None)
+    warn = _fit(gp) if data.n_queries else None
+    gp.eval()
+    s = Surrogate("posterior", curve_data, gp, offset, 1.0)
+    s.data = data
+    s.fit_warning = warn
+    return s
+
+
 def fit_surrogate(name: str, data: SourceData) -> Surrogate:
     """Fit one surrogate by name (see :data:`SURROGATES`)."""
     if name == "data":
         return _fit_data(data)
+    if name == "posterior":
+        return _fit_posterior(data)
     if name == "discrepancy":
         return _fit_model_prior(data, learn_rho=False)
     if name == "cokriging":
@@ -377,7 +455,7 @@ def prequential_score(name: str, data: SourceData, fits: dict | None = None) -> 
 
 
 def select(data: SourceData, candidates=("data", "discrepancy", "cokriging"), fits: dict | None = None,
-           prefer: str = "discrepancy") -> tuple[Surrogate, dict]:
+           prefer: str = "data") -> tuple[Surrogate, dict]:
     """The candidate with the highest prequential score, fitted to all the data.
 
     Before any query there is nothing to score: ``prefer`` is used. Returns the
@@ -386,6 +464,8 @@ def select(data: SourceData, candidates=("data", "discrepancy", "cokriging"), fi
     fits = {} if fits is None else fits
     if data.mb_theta is None:
         candidates = ("data",)  # model-free: the only surrogate without a model curve
+    elif data.mb_samples is None:
+        candidates = tuple(c for c in candidates if c != "posterior") or ("data",)
     if data.n_queries == 0 or len(candidates) == 1:
         name = prefer if prefer in candidates else candidates[0]
         scores = {}

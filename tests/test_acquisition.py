@@ -105,7 +105,7 @@ def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confir
     theta_opt = 0.1307
     j_grid = true.expected_return(setting.policy, GRID[:, 0], setting.spec)
     for seed in range(3):
-        for history, (data, surrogate, scores, safe), exp in _run_safe(seed, setting, safety):
+        for history, (data, surrogate, scores, safe, guard), exp in _run_safe(seed, setting, safety):
             assert np.all(j_grid[safe.mask] < limit), "a theta whose true cost exceeds the limit is in the safe set"
             if exp is not None and exp.kind == "query":
                 assert safe.mask[np.argmin(np.abs(GRID[:, 0] - exp.theta[0]))]
@@ -118,7 +118,7 @@ def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confir
 def test_the_model_check_alone_would_refuse_what_the_sampled_models_call_ruinous():
     setting = Setting(n_mc=200)
     safety = Safety(safe_theta=(0.0,), limit=20.2, beta=float("inf"))  # no plant check: the models decide
-    history, (data, surrogate, scores, safe), exp = next(_run_safe(0, setting, safety))
+    history, (data, surrogate, scores, safe, guard), exp = next(_run_safe(0, setting, safety))
     assert exp.kind == "query"
     assert np.all(safe.exceed_fraction[safe.mask] <= 0.05) and not safe.mask[GRID[:, 0] >= 0.3].any()
     # theta = 0.13, the optimum, is asymptotically unstable for every sampled model, yet safe

@@ -69,7 +69,7 @@ def test_select_without_queries_uses_the_preferred_surrogate_and_caches_fits():
     d = data(model, n=0)
     fits = {}
     s, scores = select(d, fits=fits)
-    assert s.name == "discrepancy" and scores == {} and ("discrepancy", 0) in fits
+    assert s.name == "data" and scores == {} and ("data", 0) in fits
     d3 = data(model, n=3)
     fits = {}
     select(d3, fits=fits)
@@ -85,4 +85,20 @@ def test_bad_sources_are_refused():
     with pytest.raises(MixtuneError, match="need a model-based curve"):
         fit_surrogate("discrepancy", no_model)
     assert select(no_model)[0].name == "data"
-    assert set(SURROGATES) == {"data", "discrepancy", "cokriging", "two-task"}
+    assert set(SURROGATES) == {"data", "posterior", "discrepancy", "cokriging", "two-task"}
+
+
+def test_the_posterior_surrogate_conditions_the_sampled_models_on_a_query_in_closed_form():
+    """Models ``log J = m + a`` with ``a ~ N(0, 0.1^2)``; one query reads ``m + 0.1`` at 0.2.
+    Far from the query only the shared ``a`` moves: by ``va / (va + vd + vq)`` of the reading."""
+    a = 0.1 * np.random.default_rng(0).standard_normal(500)
+    samples = model(GRID)[None, :] + a[:, None]
+    q = np.array([[0.2]])
+    d = SourceData(BOX, GRID, samples.mean(axis=0), np.full(101, 1e-4), q, model(q) + 0.1, np.array([1e-4]), 0.0,
+                   samples)
+    m, v = fit_surrogate("posterior", d).predict_log(GRID)
+    va, vd, vq = np.var(a, ddof=1), 0.02**2, 1e-4
+    shift = m - samples.mean(axis=0)
+    assert shift[-1] == pytest.approx(va * (0.1 - a.mean()) / (va + vd + vq), rel=0.03)
+    assert shift[40] == pytest.approx((va + vd) * (0.1 - a.mean()) / (va + vd + vq), rel=0.03)
+    assert np.sqrt(v[40]) < 0.011 < np.sqrt(v[-1])
