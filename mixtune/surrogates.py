@@ -21,6 +21,10 @@ variance. They differ in how the model enters:
     BoTorch's :class:`~botorch.models.MultiTaskGP` (intrinsic coregionalisation,
     as in Marco et al. 2017 for simulator + plant): model points and queries are
     two correlated outputs with a learned correlation.
+``posterior``
+    The model posterior itself conditioned on the queries: prior mean the
+    model-based curve, prior covariance that of the sampled models' curves (their
+    errors are correlated across theta), plus a small out-of-model discrepancy.
 
 :func:`select` picks among them by the prequential (one-step-ahead) log
 predictive density of the plant queries: each query is scored under the
@@ -123,7 +127,7 @@ class SourceData:
 
 
 class Surrogate:
-    """A fitted surrogate: ``predict(theta) -> (mean, var)`` of ``log J_plant``.
+    """A fitted surrogate: ``predict_log(theta) -> (mean, var)`` of ``log J_plant``.
 
     ``model`` is a BoTorch model on the unit box whose outcome is
     ``(log J - offset) / scale``; :meth:`predict` undoes that. ``params`` holds
