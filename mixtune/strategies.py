@@ -454,7 +454,8 @@ class SafeSequential(Strategy):
             return np.linspace(box[0, 0], box[0, 1], self.n_candidates)[:, None]
         from scipy.stats import qmc
 
-        return box[:, 0] + qmc.Sobol(box.shape[0], seed=0).random(self.n_candidates) * (box[:, 1] - box[:, 0])
+        m = int(np.ceil(np.log2(max(self.n_candidates, 2))))  # a Sobol design of 2^m points
+        return box[:, 0] + qmc.Sobol(box.shape[0], seed=0).random_base2(m) * (box[:, 1] - box[:, 0])
 
     def _state(self, history):
         """Surrogate, scores, safe set and limit for the told history (cached per history)."""

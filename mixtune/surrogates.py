@@ -174,7 +174,8 @@ class Surrogate:
         """Predicted ``log J_plant - log J_model`` at ``theta`` (``None`` without a model curve)."""
         if self.data.mb_theta is None:
             return None
-        return self.predict_log(theta)[0] - model_curve(self.data)(np.asarray(theta, dtype=float).reshape(-1, 1))
+        theta = np.asarray(theta, dtype=float).reshape(-1, self.data.box.shape[0])
+        return self.predict_log(theta)[0] - model_curve(self.data)(theta)
 
     def __repr__(self) -> str:
         p = ", ".join(f"{k}={v:.3g}" for k, v in self.params.items())
@@ -184,9 +185,16 @@ class Surrogate:
 # ----------------------------------------------------------------- building blocks
 def model_curve(data: SourceData):
     """The model-based ``log J`` as a function of theta: piecewise linear on the
-    (dense) model-based grid in 1-D, constant beyond its ends."""
+    (dense) model-based grid in 1-D, constant beyond its ends; for ``d > 1`` the
+    value at the nearest model-based point (in the unit box), exact on the design."""
     if data.box.shape[0] != 1:
-        raise MixtuneError("the model-prior surrogates need a 1-D theta for now; use surrogate='data' for d > 1")
+        pts = data.unit(data.mb_theta)
+
+        def nearest(th):
+            x = data.unit(th)
+            return data.mb_log[np.argmin(((x[:, None, :] - pts[None]) ** 2).sum(-1), axis=1)]
+
+        return nearest
     gx = data.mb_theta[:, 0]
     order = np.argsort(gx)
     gx, gy = gx[order], data.mb_log[order]
@@ -195,6 +203,8 @@ def model_curve(data: SourceData):
 
 def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho: bool, learn_c: bool = True):
     """A GPyTorch mean ``rho * m(x) + c`` (scaled units) with ``m`` the model curve on the unit box."""
+    if data.box.shape[0] != 1:
+        raise MixtuneError("the model-prior surrogates need a 1-D theta for now; use surrogate='data' for d > 1")
     import torch
     from gpytorch.means import Mean
     from gpytorch.priors import NormalPrior
@@ -284,7 +294,7 @@ def _fit_data(data: SourceData) -> Surrogate:
     if y.size == 0:
         raise MixtuneError("the 'data' surrogate needs model-based points or queries")
     # FusionGP takes costs; feed it exp(log) with the log variances mapped back (delta method)
-    gp = FusionGP(data.box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=3)
+    gp = FusionGP(data.box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=4)
     gp.fit(th, np.exp(y), v * np.exp(2 * y))
     s = Surrogate("data", data, gp.model_, offset=0.0, scale=1.0)
     s.predict_log = lambda theta, _gp=gp: _fusion_predict(_gp, theta)

@@ -138,3 +138,18 @@ def test_auto_splits_the_budget_and_validates_its_options():
         SafeSequential(Setting(), safety=Safety(safe_theta=(1.0,)))
     with pytest.raises(MixtuneError, match="between 0 and the budget"):
         SafeSequential(replace(Setting(), n_total=100), n_mb=150)
+
+
+def test_auto_runs_a_two_parameter_pi_study_with_the_data_surrogate():
+    from mixtune.policies import PI
+    from mixtune.study import Study
+
+    setting = Setting(policy=PI(), bounds=((0.0, 0.1), (0.0, 0.05)), grid=np.array([[0.0, 0.0], [0.05, 0.02]]), n_mc=50)
+    strategy = SafeSequential(setting, safety=Safety(limit=20.2), seed=0)
+    assert strategy.surrogates == ("data",) and strategy.mb_grid.shape == (128, 2)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+        queries = [r.theta for r in study.history() if r.kind == "query"]
+    assert len(queries) == 3 and np.all((rec.theta_star >= 0) & (rec.theta_star <= [0.1, 0.05]))
+    true = make_plant("prototype").expected_return(PI(), np.array(queries), setting.spec)
+    assert np.all(true < 20.2) and rec.band[0] <= rec.predicted_cost <= rec.band[1]
