@@ -416,7 +416,8 @@ class SafeSequential(Strategy):
         return n - max(1, int(np.floor((1 - AUTO_SPLIT) * n / L + 1e-9))) * L
 
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
-                 acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto"):
+                 acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
+                 selection: str = "prequential"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -441,6 +442,9 @@ class SafeSequential(Strategy):
         self.safety = Safety() if safety is None else safety
         self.safety.theta0(setting.box)  # validate now, not at the first query
         self.n_candidates = int(n_candidates)
+        if selection not in ("check", "prequential"):
+            raise MixtuneError(f"selection={selection!r} must be 'check' or 'prequential'")
+        self.selection = selection
         self._name = name
 
     @property
@@ -482,7 +486,7 @@ class SafeSequential(Strategy):
         ident = tuple(r.id for r in history if r.kind == "identify")
         qids = tuple(r.id for r in history if r.kind == "query")
         fits = _PrefixFits(self._cache, ident, qids)
-        surrogate, scores = select(sd, self.surrogates, fits, prefer=self.surrogates[0])
+        surrogate, scores = select(sd, self.surrogates, fits, prefer=self.surrogates[0], rule=self.selection)
         # safety is judged by the surrogate that trusts the model no more than its prior allows
         guard = surrogate
         if mb is not None and self.setting.box.shape[0] == 1:

@@ -44,7 +44,7 @@ import numpy as np
 from .errors import MixtuneError
 from .fusion import FusionGP, GPDesign
 
-__all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score"]
+__all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
 
 #: Names of the surrogates :func:`fit_surrogate` knows.
 SURROGATES = ("data", "posterior", "discrepancy", "cokriging", "two-task")
@@ -468,13 +468,48 @@ def prequential_score(name: str, data: SourceData, fits: dict | None = None) -> 
     return total
 
 
-def select(data: SourceData, candidates=("data", "discrepancy", "cokriging"), fits: dict | None = None,
-           prefer: str = "data") -> tuple[Surrogate, dict]:
-    """The candidate with the highest prequential score, fitted to all the data.
+def model_check(data: SourceData) -> tuple[float, int, float]:
+    """Do the queries contradict the model? ``(d2, n, p)``.
 
-    Before any query there is nothing to score: ``prefer`` is used. Returns the
-    surrogate and the scores. Ties go to the earlier candidate.
+    ``d2 = r' S^-1 r`` with ``r`` the queries' ``log J`` minus the sampled
+    models' mean ``log J`` at the queried thetas and ``S`` the models'
+    covariance there plus the queries' variances. If the plant were one of the
+    sampled models, ``d2`` would be ``chi2(n)``; ``p`` is its upper tail.
     """
+    n = data.n_queries
+    if n == 0 or data.mb_samples is None:
+        return 0.0, n, 1.0
+    from scipy import stats
+
+    d = data.box.shape[0]
+    if d == 1:
+        gx = data.mb_theta[:, 0]
+        order = np.argsort(gx)
+        curves = np.stack([np.interp(data.q_theta[:, 0], gx[order], row[order]) for row in data.mb_samples])
+    else:
+        pts, x = data.unit(data.mb_theta), data.unit(data.q_theta)
+        idx = np.argmin(((x[:, None, :] - pts[None]) ** 2).sum(-1), axis=1)
+        curves = data.mb_samples[:, idx]
+    r = data.q_log - curves.mean(axis=0)
+    S = np.atleast_2d(np.cov(curves, rowvar=False)) + np.diag(data.q_var)
+    d2 = float(r @ np.linalg.solve(S, r))
+    return d2, n, float(stats.chi2.sf(d2, n))
+
+
+def select(data: SourceData, candidates=("data", "discrepancy", "cokriging"), fits: dict | None = None,
+           prefer: str = "data", rule: str = "prequential", level: float = 0.05) -> tuple[Surrogate, dict]:
+    """Pick a surrogate and fit it to all the data; returns it and the scores.
+
+    ``rule='prequential'``: the candidate with the highest prequential score
+    (ties go to the earlier one). ``rule='check'``: ``prefer`` (the surrogate
+    that trusts the model) unless :func:`model_check` rejects the model at
+    ``level``; then the best-scoring other candidate. The false alarm rate on a
+    right model is then about ``level``, where the prequential comparison pays
+    the discrepancy prior's spread on every query. Before any query ``prefer``
+    is used.
+    """
+    if rule not in ("prequential", "check"):
+        raise MixtuneError(f"rule={rule!r} must be 'prequential' or 'check'")
     fits = {} if fits is None else fits
     if data.mb_theta is None:
         candidates = ("data",)  # model-free: the only surrogate without a model curve
@@ -483,6 +518,14 @@ def select(data: SourceData, candidates=("data", "discrepancy", "cokriging"), fi
     if data.n_queries == 0 or len(candidates) == 1:
         name = prefer if prefer in candidates else candidates[0]
         scores = {}
+    elif rule == "check" and prefer in candidates:
+        d2, n, p = model_check(data)
+        scores = {"model_check_d2": d2, "model_check_p": p}
+        name = prefer
+        if p < level:
+            others = [c for c in candidates if c != prefer]
+            scores.update({c: prequential_score(c, data, fits) for c in others})
+            name = max(others, key=lambda c: scores[c])
     else:
         scores = {c: prequential_score(c, data, fits) for c in candidates}
         name = max(candidates, key=lambda c: scores[c])

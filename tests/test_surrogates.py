@@ -102,3 +102,32 @@ def test_the_posterior_surrogate_conditions_the_sampled_models_on_a_query_in_clo
     assert shift[-1] == pytest.approx(va * (0.1 - a.mean()) / (va + vd + vq), rel=0.03)
     assert shift[40] == pytest.approx((va + vd) * (0.1 - a.mean()) / (va + vd + vq), rel=0.03)
     assert np.sqrt(v[40]) < 0.011 < np.sqrt(v[-1])
+
+
+def test_the_model_check_is_chi_square_when_the_plant_is_one_of_the_sampled_models():
+    from mixtune.surrogates import model_check
+
+    rng = np.random.default_rng(3)
+    # sampled models: log J = m + a + b theta, correlated across theta
+    coef = rng.standard_normal((400, 2)) * [0.1, 0.3]
+    samples = model(GRID)[None, :] + coef[:, :1] + coef[:, 1:] * GRID[:, 0][None, :]
+    q = np.array([[0.05], [0.2], [0.4]])
+    qv = np.full(3, 0.02**2)
+    rejected = []
+    for _ in range(400):
+        c = rng.standard_normal(2) * [0.1, 0.3]  # the plant: a fresh draw from the same posterior
+        y = model(q) + c[0] + c[1] * q[:, 0] + 0.02 * rng.standard_normal(3)
+        d = SourceData(BOX, GRID, samples.mean(axis=0), samples.var(axis=0), q, y, qv, 0.0, samples)
+        rejected.append(model_check(d)[2] < 0.05)
+    rate = np.mean(rejected)
+    assert abs(rate - 0.05) < 4 * np.sqrt(0.05 * 0.95 / 400)
+    # a plant 0.5 (in log J) away from every sampled model is rejected, and select(rule='check') then
+    # leaves the model-trusting surrogate
+    d = SourceData(BOX, GRID, samples.mean(axis=0), samples.var(axis=0), q, model(q) + 0.5, qv, 0.0, samples)
+    assert model_check(d)[2] < 1e-3
+    s, scores = select(d, rule="check")
+    assert s.name in ("discrepancy", "cokriging") and scores["model_check_p"] < 1e-3
+    ok = SourceData(BOX, GRID, samples.mean(axis=0), samples.var(axis=0), q, model(q), qv, 0.0, samples)
+    assert select(ok, rule="check")[0].name == "data"
+    with pytest.raises(MixtuneError, match="rule="):
+        select(ok, rule="vote")
