@@ -16,7 +16,33 @@ from dataclasses import dataclass
 import numpy as np
 from .errors import MixtuneError
 
-__all__ = ["FusionGP", "GPDesign", "SEED_DESIGN"]
+__all__ = ["FusionGP", "GPDesign", "SEED_DESIGN", "fit_seeded"]
+
+
+def fit_seeded(model) -> str | None:
+    """Fit a GPyTorch/BoTorch model's hyperparameters by (MAP) marginal likelihood, reproducibly.
+
+    BoTorch retries a failed fit from random draws of the priors: they are seeded,
+    without touching the caller's global torch generator. Returns ``None``, or a
+    warning when the optimiser failed and the prior-based hyperparameters are kept.
+    The model is left in eval mode.
+    """
+    import torch
+    from botorch.exceptions.warnings import InputDataWarning
+    from botorch.fit import fit_gpytorch_mll
+    from gpytorch.mlls import ExactMarginalLogLikelihood
+
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    try:
+        with warnings.catch_warnings(), torch.random.fork_rng():
+            warnings.simplefilter("ignore", InputDataWarning)
+            torch.manual_seed(0)
+            fit_gpytorch_mll(mll)
+        msg = None
+    except Exception as exc:  # noqa: BLE001 - a failed fit keeps the prior's hyperparameters
+        msg = f"hyperparameter fit failed ({type(exc).__name__}); prior hyperparameters kept"
+    model.eval()
+    return msg
 
 
 @dataclass(frozen=True)
@@ -102,11 +128,9 @@ class FusionGP:
         when ``design.prior_mean == 'model'``.
         """
         import torch
-        from botorch.fit import fit_gpytorch_mll
         from botorch.exceptions.warnings import InputDataWarning
         from botorch.models import SingleTaskGP
         from gpytorch.means import ZeroMean
-        from gpytorch.mlls import ExactMarginalLogLikelihood
 
         b = self._bounds()
         theta = np.asarray(theta, dtype=float).reshape(-1, b.shape[0])
@@ -133,16 +157,9 @@ class FusionGP:
             # the residuals are deliberately not centred: the prior mean is part of the design
             warnings.simplefilter("ignore", InputDataWarning)
             gp = SingleTaskGP(tx, ty, tv, mean_module=ZeroMean(), outcome_transform=None)
-        mll = ExactMarginalLogLikelihood(gp.likelihood, gp)
-        try:
-            # BoTorch retries a failed fit from random draws of the priors: seed them,
-            # without touching the caller's global torch generator
-            with warnings.catch_warnings(), torch.random.fork_rng():
-                warnings.simplefilter("ignore", InputDataWarning)
-                torch.manual_seed(0)
-                fit_gpytorch_mll(mll)
-        except Exception as exc:  # noqa: BLE001 - the optimiser's failure keeps the prior-based hyperparameters
-            self.fit_warning_ = f"hyperparameter fit failed ({type(exc).__name__}); prior hyperparameters kept"
+        msg = fit_seeded(gp)
+        if msg is not None:
+            self.fit_warning_ = msg
         gp.eval()
         self.model_ = gp
         grid = self._candidates(b)

@@ -42,7 +42,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .errors import MixtuneError
-from .fusion import FusionGP, GPDesign
+from .fusion import FusionGP, GPDesign, fit_seeded as _fit
 
 __all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
 
@@ -255,25 +255,6 @@ def _discrepancy_kernel(sd: float):
     # whenever they agree with each other, and with it every incentive to explore
     k.raw_outputscale.requires_grad_(False)
     return k
-
-
-def _fit(model) -> str | None:
-    import torch
-    from botorch.exceptions.warnings import InputDataWarning
-    from botorch.fit import fit_gpytorch_mll
-    from gpytorch.mlls import ExactMarginalLogLikelihood
-
-    mll = ExactMarginalLogLikelihood(model.likelihood, model)
-    try:
-        with warnings.catch_warnings(), torch.random.fork_rng():
-            warnings.simplefilter("ignore", InputDataWarning)
-            torch.manual_seed(0)
-            fit_gpytorch_mll(mll)
-        msg = None
-    except Exception as exc:  # noqa: BLE001 - a failed fit keeps the prior's hyperparameters
-        msg = f"hyperparameter fit failed ({type(exc).__name__}); prior hyperparameters kept"
-    model.eval()
-    return msg
 
 
 def _scale(data: SourceData) -> tuple[float, float]:
