@@ -403,8 +403,10 @@ class SafeSequential(Strategy):
     ``surrogates`` is scored by the prequential density of the queries so far
     and the best is refitted (:func:`mixtune.surrogates.select`); the first
     query goes where the model puts the optimum, each later one maximises the
-    acquisition over the safe set (:mod:`mixtune.acquisition`). ``theta*`` is the
-    minimiser of the selected surrogate's predicted plant cost over the safe set.
+    acquisition over the safe set (:mod:`mixtune.acquisition`). The safe set and
+    the acquisition use the ``discrepancy`` surrogate (1-D), which keeps the
+    model's error bars. ``theta*`` is the minimiser of the selected surrogate's
+    predicted plant cost over the safe set.
     """
 
     @staticmethod
@@ -471,8 +473,9 @@ class SafeSequential(Strategy):
         if key in self._cache:
             return self._cache[key]
         data = self.evidence(history)
-        mb = data.mb
-        mf = data.mf
+        mb, mf = data.mb, data.mf
+        if mb is None and not mf:
+            return None
         sd = SourceData.from_costs(
             self.setting.box,
             None if mb is None else mb.theta, None if mb is None else np.maximum(mb.mean, 1e-300),
@@ -481,8 +484,6 @@ class SafeSequential(Strategy):
             [e.var_mean for e in mf], misfit=self._misfit(history, data),
             mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
         )
-        if mb is None and not mf:
-            return None
         ident = tuple(r.id for r in history if r.kind == "identify")
         qids = tuple(r.id for r in history if r.kind == "query")
         fits = _PrefixFits(self._cache, ident, qids)
