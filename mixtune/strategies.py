@@ -494,7 +494,7 @@ class SafeSequential(Strategy):
             if ("discrepancy", sd.n_queries) not in fits:
                 fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
             guard = fits[("discrepancy", sd.n_queries)]
-        cand = self.mb_grid if mb is not None else np.linspace(*self.setting.box[0], self.n_candidates)[:, None]
+        cand = self.mb_grid
         limit = cost_limit(self.safety, self.setting.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean)
         safe = safe_set(cand, guard, self.safety, limit, mb)

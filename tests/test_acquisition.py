@@ -153,3 +153,16 @@ def test_auto_runs_a_two_parameter_pi_study_with_the_data_surrogate():
     assert len(queries) == 3 and np.all((rec.theta_star >= 0) & (rec.theta_star <= [0.1, 0.05]))
     true = make_plant("prototype").expected_return(PI(), np.array(queries), setting.spec)
     assert np.all(true < 20.2) and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+
+
+def test_auto_without_identification_queries_a_two_parameter_box():
+    from mixtune.policies import PI
+    from mixtune.study import Study
+
+    setting = Setting(policy=PI(), bounds=((0.0, 0.1), (0.0, 0.05)), grid=np.array([[0.0, 0.0]]), n_mc=50)
+    strategy = SafeSequential(setting, n_mb=0, safety=Safety(limit=20.2), seed=0)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+        queries = np.array([r.theta for r in study.history() if r.kind == "query"])
+    assert queries.shape == (4, 2) and np.all(queries[0] == 0.0)  # starts at the safe corner
+    assert rec.theta_star.shape == (2,) and np.all((queries >= 0) & (queries <= [0.1, 0.05]))
