@@ -110,16 +110,19 @@ class LTIPlant:
             return np.zeros(shape)
         return np.sqrt(self.noise_variance) * self._rng.standard_normal(shape)
 
+    #: static input nonlinearity the plant applies to ``u`` (``None``: linear); see HammersteinPlant
+    actuator = None
+
     def identify(self, u) -> np.ndarray:
         """Open-loop run from rest: returns the measured output for input ``u``."""
         u = check_signal(u, "u")
-        return self.model.simulate(u) + self._noise(u.shape)
+        return self.model.simulate(u if self.actuator is None else self.actuator(u)) + self._noise(u.shape)
 
     def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
         """Closed-loop run of ``L`` steps from rest with one ``theta`` (noisy measured output)."""
         theta = _one_theta(policy, theta)
         r = reference_signal(reference, L)
-        traj = simulate(self.num, self.den, policy, theta, L, r, noise=self._noise((1, L)))
+        traj = simulate(self.num, self.den, policy, theta, L, r, noise=self._noise((1, L)), actuator=self.actuator)
         return Trajectory(y=traj.y[0], u=traj.u[0], x=traj.x[0], r=traj.r)
 
     def expected_return(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
@@ -161,16 +164,6 @@ class HammersteinPlant(LTIPlant):
         if not callable(actuator):
             raise MixtuneError(f"actuator={actuator!r} must be callable, e.g. Saturation(-0.3, 0.3)")
         self.actuator = actuator
-
-    def identify(self, u) -> np.ndarray:
-        u = check_signal(u, "u")
-        return self.model.simulate(self.actuator(u)) + self._noise(u.shape)
-
-    def run(self, policy: Policy, theta, L: int, reference=1.0) -> Trajectory:
-        theta = _one_theta(policy, theta)
-        r = reference_signal(reference, L)
-        traj = simulate(self.num, self.den, policy, theta, L, r, noise=self._noise((1, L)), actuator=self.actuator)
-        return Trajectory(y=traj.y[0], u=traj.u[0], x=traj.x[0], r=traj.r)
 
     def expected_return(self, policy, theta, spec, reference=1.0):
         raise MixtuneError("a plant with a nonlinear actuator has no closed-form expected cost; "

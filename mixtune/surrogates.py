@@ -201,6 +201,19 @@ def model_curve(data: SourceData):
     return lambda th: np.interp(np.asarray(th, dtype=float).reshape(-1), gx, gy)
 
 
+def _torch_interp(gx, table, x):
+    """Rows of ``table`` (one per sorted node ``gx``) linearly interpolated at ``x[..., 0]``,
+    constant beyond the ends (torch, differentiable in ``table``)."""
+    import torch
+
+    t = x[..., 0].clamp(gx[0], gx[-1])
+    i = torch.searchsorted(gx, t.contiguous()).clamp(1, gx.numel() - 1)
+    w = (t - gx[i - 1]) / (gx[i] - gx[i - 1])
+    if table.dim() > 1:
+        w = w.unsqueeze(-1)
+    return table[i - 1] * (1 - w) + table[i] * w
+
+
 def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho: bool, learn_c: bool = True):
     """A GPyTorch mean ``rho * m(x) + c`` (scaled units) with ``m`` the model curve on the unit box."""
     if data.box.shape[0] != 1:
@@ -226,11 +239,7 @@ def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho:
                 self.register_prior("rho_prior", NormalPrior(1.0, 0.5), "rho")
 
         def curve(self, x):
-            t = x[..., 0].clamp(gx[0], gx[-1])
-            i = torch.searchsorted(gx, t.contiguous()).clamp(1, gx.numel() - 1)
-            x0, x1, y0, y1 = gx[i - 1], gx[i], gy[i - 1], gy[i]
-            w = (t - x0) / (x1 - x0)
-            return y0 + w * (y1 - y0)
+            return _torch_interp(gx, gy, x)
 
         def forward(self, x):
             rho = self.rho if learn_rho else 1.0
@@ -372,10 +381,7 @@ def _model_covariance(data: SourceData):
 
     class ModelCovariance(Kernel):
         def features(self, x):
-            t = x[..., 0].clamp(gx[0], gx[-1])
-            i = torch.searchsorted(gx, t.contiguous()).clamp(1, gx.numel() - 1)
-            w = ((t - gx[i - 1]) / (gx[i] - gx[i - 1])).unsqueeze(-1)
-            return z[i - 1] * (1 - w) + z[i] * w
+            return _torch_interp(gx, z, x)
 
         def forward(self, x1, x2, diag=False, **params):
             f1, f2 = self.features(x1), self.features(x2)
