@@ -27,6 +27,12 @@ class Kernel:
     def matrix(self, n: int, params: dict) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def matrix_and_grads(self, n: int, params: dict) -> tuple[np.ndarray, list[np.ndarray] | None]:
+        """``K`` and its derivatives with respect to the unconstrained coordinates
+        (:meth:`to_unconstrained`), in that order; ``None`` for a kernel without them
+        (the likelihood search then differences numerically)."""
+        return self.matrix(n, params), None
+
     def validate(self, params: dict) -> dict:
         """Check that ``params`` holds valid hyperparameters; return them as floats."""
         missing = [p for p in self.param_names if p not in params]
@@ -89,8 +95,13 @@ class TC(Kernel):
     name = "tc"
 
     def matrix(self, n, params):
-        k = _idx(n)
-        return params["lambda"] * params["beta"] ** np.maximum.outer(k, k)
+        bk = params["beta"] ** _idx(n)
+        return params["lambda"] * np.minimum.outer(bk, bk)
+
+    def matrix_and_grads(self, n, params):
+        k = self.matrix(n, params)
+        idx = _idx(n)
+        return k, [k, np.maximum.outer(idx, idx) * ((1.0 - params["beta"]) * k)]
 
 
 class DI(Kernel):
@@ -101,6 +112,10 @@ class DI(Kernel):
     def matrix(self, n, params):
         return np.diag(params["lambda"] * params["beta"] ** _idx(n))
 
+    def matrix_and_grads(self, n, params):
+        k = self.matrix(n, params)
+        return k, [k, k * ((1.0 - params["beta"]) * _idx(n))]
+
 
 class DC(Kernel):
     """Diagonal/correlated kernel ``K_ij = lambda * beta^((i+j)/2) * rho^|i-j|``."""
@@ -109,12 +124,18 @@ class DC(Kernel):
     param_names = ("lambda", "beta", "rho")
 
     def matrix(self, n, params):
+        return self.matrix_and_grads(n, params)[0]
+
+    def matrix_and_grads(self, n, params):
         k = _idx(n)
-        return (
-            params["lambda"]
-            * params["beta"] ** (np.add.outer(k, k) / 2.0)
-            * params["rho"] ** np.abs(np.subtract.outer(k, k))
-        )
+        rho = params["rho"]
+        half = np.add.outer(k, k) / 2.0
+        lag = np.abs(np.subtract.outer(k, k))
+        base = params["lambda"] * params["beta"] ** half
+        mat = base * rho**lag
+        # d rho^lag / d atanh(rho) = lag rho^(lag - 1) (1 - rho^2); zero on the diagonal
+        drho = np.where(lag > 0, lag * rho ** np.maximum(lag - 1.0, 0.0), 0.0) * (1.0 - rho**2) * base
+        return mat, [mat, half * ((1.0 - params["beta"]) * mat), drho]
 
 
 class SS(Kernel):
@@ -128,6 +149,17 @@ class SS(Kernel):
         b = params["beta"]
         mx = np.maximum.outer(k, k)
         return params["lambda"] * (b ** (np.add.outer(k, k) + mx) / 2.0 - b ** (3 * mx) / 6.0)
+
+    def matrix_and_grads(self, n, params):
+        k = _idx(n)
+        b, lam = params["beta"], params["lambda"]
+        mx = np.maximum.outer(k, k)
+        e1 = np.add.outer(k, k) + mx
+        p1, p3 = b**e1, b ** (3 * mx)
+        mat = lam * (p1 / 2.0 - p3 / 6.0)
+        # d/d logit(beta) = beta (1 - beta) d/d beta
+        dz = lam * (1.0 - b) * (e1 * p1 / 2.0 - mx * p3 / 2.0)
+        return mat, [mat, dz]
 
 
 KERNELS = {"tc": TC, "dc": DC, "di": DI, "ss": SS}

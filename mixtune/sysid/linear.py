@@ -11,7 +11,8 @@ evaluation costs ``O(n^3)`` whatever the number of samples ``N``.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import qr, solve_triangular
+from scipy.linalg import LinAlgError, cho_solve, cholesky, qr, solve_triangular
+from scipy.linalg.lapack import dtrcon
 from scipy.optimize import minimize
 
 from .._validation import check_io, check_order, check_positive
@@ -55,6 +56,11 @@ def check_identifiable(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) 
     first = nk + nb - 1  # first sample with every input lag inside the data
     if nb > 1 and n - first >= nb:
         block = np.column_stack([u[first - nk - j : n - nk - j] for j in range(nb)])
+        # The Gram matrix's eigenvalues settle a clearly full rank at a fraction of an SVD's cost;
+        # only a doubtful case (singular values below 1e-5 of the largest) gets the exact test.
+        eig = np.linalg.eigvalsh(block.T @ block)
+        if eig[-1] > 0 and eig[0] > 1e-10 * eig[-1]:
+            return
         sv = np.linalg.svd(block, compute_uv=False)
         rank = int(np.sum(sv > 1e-8 * sv[0])) if sv[0] > 0 else 0
         if rank < nb:
@@ -81,16 +87,58 @@ class MarginalLikelihood:
     y : ndarray, shape ``N``
     """
 
+    #: Below this reciprocal condition number of ``R1`` the Gram shortcut is not used.
+    GRAM_RCOND = 1e-4
+
     def __init__(self, phi: np.ndarray, y: np.ndarray):
         self.n_samples, self.n_params = phi.shape
         n = self.n_params
-        r = qr(np.column_stack([phi, y]), mode="r", check_finite=False)[0]
+        data = np.column_stack([phi, y])
+        r = self._gram_factor(data) if self.n_samples > n + 1 else None
+        if r is None:
+            r = qr(data, mode="r", check_finite=False)[0]
         rr = np.zeros((n + 1, n + 1))
         rr[: r.shape[0]] = r[: n + 1]
         self.r1 = rr[:n, :n]
         self.r2 = rr[:n, n]
         self.r3 = rr[n, n]
         self.yty = float(y @ y)
+
+    @classmethod
+    def _gram_factor(cls, data: np.ndarray) -> np.ndarray | None:
+        """``R`` of ``[Phi Y]`` as the Cholesky factor of its Gram matrix, several times cheaper
+        than Householder QR, when that is as accurate: ``R1`` well conditioned (``rcond``
+        above :attr:`GRAM_RCOND`, so the squared condition costs at most 1e-8 relative) and
+        the residual ``r3`` not a tiny difference of large numbers. ``None`` otherwise."""
+        gram = data.T @ data
+        try:
+            r = cholesky(gram, check_finite=False)
+        except LinAlgError:
+            return None
+        n = data.shape[1] - 1
+        rcond, info = dtrcon(r[:n, :n], norm="1", uplo="U", diag="N")
+        if info != 0 or rcond < cls.GRAM_RCOND or r[n, n] ** 2 < 1e-6 * gram[n, n]:
+            return None
+        return r
+
+    def neg2loglik_path(self, k: np.ndarray, sigma2: float, multipliers) -> np.ndarray:
+        """``-2 log p(Y | c K, sigma2)`` for every multiplier ``c`` (one product ``R1 K R1^T``
+        for all of them: the start grid of the likelihood search). ``inf`` where ``S`` is not
+        numerically positive definite."""
+        n, nn = self.n_params, self.n_samples
+        a = self.r1 @ k @ self.r1.T
+        out = np.full(len(multipliers), np.inf)
+        for i, c in enumerate(multipliers):
+            s = c * a
+            s[np.diag_indices(n)] += sigma2
+            try:
+                ch = cholesky(s, lower=True, check_finite=False)
+            except LinAlgError:
+                continue
+            x = solve_triangular(ch, self.r2, lower=True, check_finite=False)
+            logdet = (nn - n) * np.log(sigma2) + 2.0 * np.sum(np.log(np.diag(ch)))
+            out[i] = nn * np.log(2 * np.pi) + logdet + self.r3**2 / sigma2 + x @ x
+        return out
 
     def _solve(self, lfac: np.ndarray, sigma2: float):
         n = self.n_params
@@ -109,12 +157,53 @@ class MarginalLikelihood:
         quad = (self.r3**2 + s3**2) / sigma2
         return float(nn * np.log(2 * np.pi) + logdet + quad)
 
+    def neg2loglik_grad(self, k: np.ndarray, sigma2: float, *, noise_grad: bool = False):
+        """``-2 log p(Y | K, sigma2)`` and its derivatives, from the prior covariance itself.
+
+        In the basis of the QR factorisation, ``Phi K Phi^T + sigma2 I`` is block diagonal:
+        ``S = R1 K R1^T + sigma2 I_n`` and ``sigma2 I_(N-n)``. One Cholesky factor of ``S``
+        (no square root of ``K``) gives the value, the derivative with respect to every entry
+        of ``K``, ``W - b b^T`` with ``W = R1^T S^-1 R1`` and ``b = R1^T S^-1 r2``, and, when
+        ``noise_grad``, the derivative with respect to ``sigma2``.
+
+        Returns ``(value, dK, dsigma2)`` (``dsigma2`` is ``None`` unless asked), or ``None``
+        when ``S`` is not numerically positive definite (use :meth:`neg2loglik` there).
+        """
+        n, nn = self.n_params, self.n_samples
+        s = self.r1 @ k @ self.r1.T
+        s[np.diag_indices(n)] += sigma2
+        try:
+            c = cholesky(s, lower=True, check_finite=False)
+        except LinAlgError:
+            return None
+        x = solve_triangular(c, np.column_stack([self.r1, self.r2]), lower=True, check_finite=False)
+        xr, xa = x[:, :n], x[:, n]
+        logdet = (nn - n) * np.log(sigma2) + 2.0 * np.sum(np.log(np.diag(c)))
+        value = float(nn * np.log(2 * np.pi) + logdet + self.r3**2 / sigma2 + xa @ xa)
+        b = xr.T @ xa
+        dk = xr.T @ xr - np.outer(b, b)
+        dsigma2 = None
+        if noise_grad:
+            a = cho_solve((c, True), self.r2, check_finite=False)
+            cinv = solve_triangular(c, np.eye(n), lower=True, check_finite=False)
+            dsigma2 = float((nn - n) / sigma2 + np.sum(cinv**2) - self.r3**2 / sigma2**2 - a @ a)
+        return value, dk, dsigma2
+
     def posterior(self, lfac: np.ndarray, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and covariance of ``theta``."""
         s1, s2, _ = self._solve(lfac, sigma2)
         mean = lfac @ solve_triangular(s1, s2)
         w = solve_triangular(s1, lfac.T, trans="T")
         return mean, sigma2 * (w.T @ w)
+
+
+def _central_difference(fun, z, h=1e-6):
+    grad = np.zeros(len(z))
+    for i in range(len(z)):
+        e = np.zeros(len(z))
+        e[i] = h
+        grad[i] = (fun(z + e) - fun(z - e)) / (2 * h)
+    return grad
 
 
 class _LinearRegressionEstimator(PolynomialEstimator):
@@ -157,7 +246,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
             return self._fit_ls(orders, phi, u, y, nv)
         return self._fit_kernel(orders, kernel, phi, u, y, nv)
 
-    def _ls_noise_variance(self, phi, y, n):
+    def _ls_noise_variance(self, ml, phi, y, n):
         nn = y.size
         if nn <= n:
             raise MixtuneError(
@@ -165,6 +254,9 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                 f"but the data have {nn}; estimate it with the hyperparameters (noise_variance='ml', "
                 "CLI --noise-variance ml), give its value, or lower the orders"
             )
+        d = np.abs(np.diag(ml.r1))
+        if d.min() > 1e-10 * d.max():  # full rank: the residual is the last entry of the QR of [Phi Y]
+            return float(ml.r3**2 / (nn - n))
         theta, *_ = np.linalg.lstsq(phi, y, rcond=None)
         return float(np.sum((y - phi @ theta) ** 2) / (nn - n))
 
@@ -193,7 +285,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         ml = MarginalLikelihood(phi, y)
         joint = nv == "ml"
         if nv == "ls":
-            sigma2 = self._ls_noise_variance(phi, y, orders.n_params)
+            sigma2 = self._ls_noise_variance(ml, phi, y, orders.n_params)
         elif joint:
             sigma2 = None
         else:
@@ -218,10 +310,44 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                 start += size
             return lf
 
-        def objective(z):
+        def robust(z):
+            # the square-root (QR) form: finite wherever the likelihood is
             params, s2 = unpack(z)
             val = ml.neg2loglik(factor(params), s2)
             return val if np.isfinite(val) else 1e300
+
+        def value_grad(z):
+            """The objective and its gradient in z (None for a kernel without derivatives)."""
+            params, s2 = unpack(z)
+            k = np.zeros((orders.n_params, orders.n_params))
+            dks, start = [], 0
+            for size, p in zip(blocks, params):
+                sl = slice(start, start + size)
+                k[sl, sl], grads = kernel.matrix_and_grads(size, p)
+                dks = None if grads is None or dks is None else dks + [(sl, g) for g in grads]
+                start += size
+            res = ml.neg2loglik_grad(k, s2, noise_grad=joint)
+            if res is None:  # S is not numerically positive definite: the robust value, a numerical slope
+                return robust(z), _central_difference(robust, z) if dks is not None else None
+            val, dk, ds = res
+            if dks is None:
+                return val, None
+            grad = [float(np.sum(dk[sl, sl] * d)) for sl, d in dks] + ([ds * s2] if joint else [])
+            return val, np.array(grad)
+
+        def objective(z):
+            return value_grad(z)[0]
+
+        analytic = kernel.matrix_and_grads(1, kernel.from_unconstrained(np.zeros(n_hyp)))[1] is not None
+
+        def refine(fun_grad, z0, bounds=None, scale=1.0):
+            """L-BFGS-B on ``fun_grad / scale``, with the analytic gradient where the kernel has one."""
+            if analytic:
+                def f(z):
+                    val, g = fun_grad(z)
+                    return val / scale, g / scale
+                return minimize(f, z0, jac=True, method="L-BFGS-B", bounds=bounds)
+            return minimize(lambda z: fun_grad(z)[0] / scale, z0, method="L-BFGS-B", bounds=bounds)
 
         scales = self._lambda_scale(ml, blocks)
         var_y = float(np.var(y)) + 1e-12
@@ -232,7 +358,10 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                 raise MixtuneError(f"expected {len(blocks)} hyperparameter sets (one per block), got {len(params)}")
             z_best = np.concatenate([kernel.to_unconstrained(p) for p in params] + ([np.log([0.1 * var_y])] if joint else []))
             if joint:
-                res = minimize(lambda s: objective(np.concatenate([z_best[:-1], s])), z_best[-1:], method="L-BFGS-B")
+                def noise_only(s):
+                    val, g = value_grad(np.concatenate([z_best[:-1], s]))
+                    return val, (None if g is None else g[-1:])
+                res = refine(noise_only, z_best[-1:])
                 z_best = np.concatenate([z_best[:-1], res.x])
         else:
             bounds = []
@@ -243,18 +372,27 @@ class _LinearRegressionEstimator(PolynomialEstimator):
             # A coarse grid first: from a poor start, L-BFGS-B's first step can jump to a corner of the
             # box where the likelihood is flat and stop there (beta -> 0, lambda huge: least squares).
             grid = []
+            s2_grid = 0.1 * var_y if joint else sigma2
             for start in kernel.starts(1.0):
-                for mult in _LAMBDA_MULTIPLIERS:
-                    z0 = [kernel.to_unconstrained({**start, "lambda": sc * mult}) for sc in scales]
+                # lambda scales K: one product R1 K R1^T per start serves every multiplier
+                z_unit = [kernel.to_unconstrained({**start, "lambda": sc}) for sc in scales]
+                k_unit = np.zeros((orders.n_params, orders.n_params))
+                pos = 0
+                for size, z in zip(blocks, z_unit):
+                    k_unit[pos : pos + size, pos : pos + size] = kernel.matrix(size, kernel.from_unconstrained(z))
+                    pos += size
+                values = ml.neg2loglik_path(k_unit, s2_grid, _LAMBDA_MULTIPLIERS)
+                for mult, val in zip(_LAMBDA_MULTIPLIERS, values):
+                    z0 = [z + np.r_[np.log(mult), np.zeros(n_hyp - 1)] for z in z_unit]
                     if joint:
-                        z0.append(np.log([0.1 * var_y]))
+                        z0.append(np.log([s2_grid]))
                     z0 = np.concatenate(z0)
-                    grid.append((objective(z0), z0))
+                    grid.append((val if np.isfinite(val) else robust(z0), z0))
             grid.sort(key=lambda t: t[0])
             z_best, f_best = grid[0][1], grid[0][0]
             scale = max(abs(f_best), 1.0)  # a unit-sized objective keeps the first quasi-Newton step short
             for _, z0 in grid[:_N_REFINED]:
-                res = minimize(lambda z: objective(z) / scale, z0, method="L-BFGS-B", bounds=bounds)
+                res = refine(value_grad, z0, bounds, scale)
                 if res.fun * scale < f_best:
                     z_best, f_best = res.x, res.fun * scale
         params, s2 = unpack(z_best)

@@ -123,3 +123,78 @@ def test_arx_kernel_has_separate_block_hyperparameters(prototype_data):
     # judge by prediction: the identified impulse response is close to the truth
     g = lfilter([0, 0, 0, 0.28261, 0.50666], [1, -1.41833, 1.58939, -1.31608, 0.88642], np.eye(1, 40)[0])
     assert np.linalg.norm(m.impulse_response(40) - g) / np.linalg.norm(g) < 0.3
+
+
+@pytest.mark.parametrize("kernel,params", [
+    ("tc", {"lambda": 0.7, "beta": 0.6}),
+    ("di", {"lambda": 0.7, "beta": 0.85}),
+    ("ss", {"lambda": 2.0, "beta": 0.7}),
+    ("dc", {"lambda": 0.7, "beta": 0.6, "rho": 0.4}),
+    ("dc", {"lambda": 0.7, "beta": 0.6, "rho": 0.0}),
+])
+@pytest.mark.parametrize("n_samples", [40, 4])
+def test_likelihood_gradient_matches_central_differences(rng, kernel, params, n_samples):
+    from mixtune.sysid import get_kernel
+
+    n, sigma2 = 7, 0.3
+    phi = rng.standard_normal((n_samples, n))
+    y = rng.standard_normal(n_samples)
+    ml, ker = MarginalLikelihood(phi, y), get_kernel(kernel)
+    k, grads = ker.matrix_and_grads(n, params)
+    np.testing.assert_allclose(k, ker.matrix(n, params), rtol=1e-12)
+    value, dk, ds = ml.neg2loglik_grad(k, sigma2, noise_grad=True)
+    np.testing.assert_allclose(value, _naive_neg2loglik(phi, y, k, sigma2), rtol=1e-10)
+
+    def f(z, s2=sigma2):
+        return _naive_neg2loglik(phi, y, ker.matrix(n, ker.from_unconstrained(z)), s2)
+
+    z, h = ker.to_unconstrained(params), 1e-5
+    for i, g in enumerate(grads):
+        e = np.eye(len(z))[i] * h
+        np.testing.assert_allclose(np.sum(dk * g), (f(z + e) - f(z - e)) / (2 * h), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(ds, (f(z, sigma2 + h) - f(z, sigma2 - h)) / (2 * h), rtol=1e-5)
+
+
+def test_likelihood_path_equals_pointwise(rng):
+    phi, y = rng.standard_normal((50, 8)), rng.standard_normal(50)
+    ml, k = MarginalLikelihood(phi, y), TC().matrix(8, {"lambda": 1.0, "beta": 0.7})
+    mults = [1e-3, 0.5, 1.0, 40.0]
+    expected = [ml.neg2loglik(kernel_factor(c * k), 0.2) for c in mults]
+    np.testing.assert_allclose(ml.neg2loglik_path(k, 0.2, mults), expected, rtol=1e-10)
+
+
+def test_gram_shortcut_agrees_with_qr_and_falls_back_when_ill_conditioned(rng):
+    from scipy.linalg import qr
+
+    phi, y = rng.standard_normal((500, 10)), rng.standard_normal(500)
+    ml = MarginalLikelihood(phi, y)
+    r = qr(np.column_stack([phi, y]), mode="r")[0][:11]
+    sign = np.sign(np.diag(r))
+    np.testing.assert_allclose(ml.r1, (sign[:10, None] * r[:10, :10]), rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(abs(ml.r3), abs(r[10, 10]), rtol=1e-8)
+    assert MarginalLikelihood._gram_factor(np.column_stack([phi, y])) is not None
+    # nearly collinear columns (condition 1e7): the Gram matrix would square it, so QR is used
+    bad = phi.copy()
+    bad[:, 1] = bad[:, 0] + 1e-7 * bad[:, 1]
+    assert MarginalLikelihood._gram_factor(np.column_stack([bad, y])) is None
+    k = TC().matrix(10, {"lambda": 1.0, "beta": 0.8})
+    np.testing.assert_allclose(
+        MarginalLikelihood(bad, y).neg2loglik(kernel_factor(k), 0.5), _naive_neg2loglik(bad, y, k, 0.5), rtol=1e-9)
+    # an exact fit (residual ~ 0): the Gram form would cancel, QR is used
+    assert MarginalLikelihood._gram_factor(np.column_stack([phi, phi @ np.ones(10)])) is None
+
+
+def test_user_kernel_without_derivatives_fits_like_the_builtin(rng):
+    from mixtune.sysid import Kernel
+
+    class MyTC(Kernel):  # only matrix(): the search differences numerically
+        name = "mytc"
+
+        def matrix(self, n, params):
+            k = np.arange(1, n + 1)
+            return params["lambda"] * params["beta"] ** np.maximum.outer(k, k)
+
+    u = rng.standard_normal(300)
+    y = np.convolve(u, np.r_[0, 0.8 ** np.arange(1, 21)])[:300] + 0.2 * rng.standard_normal(300)
+    ours, builtin = FIR(n=20, kernel=MyTC()).fit(u, y), FIR(n=20, kernel="tc").fit(u, y)
+    np.testing.assert_allclose(ours.log_marginal_likelihood_, builtin.log_marginal_likelihood_, rtol=1e-6)
