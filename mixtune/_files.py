@@ -6,7 +6,9 @@ import contextlib
 import io
 import json
 import os
+import signal
 import tempfile
+import threading
 from pathlib import Path
 
 from .errors import MixtuneError
@@ -60,10 +62,32 @@ def replace_atomic(path: Path, data: bytes | str) -> None:
         raise
 
 
+@contextlib.contextmanager
+def ctrl_c_deferred():
+    """Hold a Ctrl-C until the block ends, then raise it as :class:`KeyboardInterrupt`.
+
+    matplotlib's Agg renderer turns an exception raised inside its C++ drawing code into
+    ``ValueError('Invalid bounding box')``; a Ctrl-C there would read as a bug. Only the
+    main thread can take signals, elsewhere the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
 def save_figure(fig, path: Path, **kwargs) -> Path:
-    """``fig.savefig`` through :func:`replace_atomic` (PNG)."""
+    """``fig.savefig`` through :func:`replace_atomic` (PNG); a Ctrl-C waits for the drawing."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", **kwargs)
+    with ctrl_c_deferred():
+        fig.savefig(buf, format="png", **kwargs)
     replace_atomic(Path(path), buf.getvalue())
     return Path(path)
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import MixtuneError
 from .policies import Policy
-from .sysid._polynomial import batched_is_stable, batched_polymul
+from .sysid._polynomial import stable_coefficient_major
 
 __all__ = ["Trajectory", "reference_signal", "simulate", "expected_stage_costs", "closed_loop_stable", "stability_interval"]
 
@@ -31,6 +31,8 @@ class Trajectory:
     x: np.ndarray  # noise-free plant output (a stepped plant: the measured output)
     r: np.ndarray  # reference, shape ``L``
     terminated: bool = False  # the plant ended the run early (the rest holds the last values)
+    #: ``A_p A_c + B_p B_c``, coefficient-major (``m x batch x K``), when the loop was simulated through it
+    characteristic: np.ndarray | None = None
 
 
 def reference_signal(reference, L: int) -> np.ndarray:
@@ -82,13 +84,19 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None,
     r = reference_signal(reference, L)
     batch = np.broadcast_shapes(num.shape[:-1], den.shape[:-1])
     shape = batch + (theta.shape[0],)
+    if noise is None and actuator is None:
+        polys = _controller_polynomials(policy, theta)
+        if polys is not None:
+            return _simulate_lti(num, den, *polys, r, shape)
     if noise is not None:
         shape = np.broadcast_shapes(shape, np.shape(noise)[:-1])
-    # per-lag coefficients, each broadcastable to ``batch x K``
-    bn = [num[..., j, None] for j in range(1, num.shape[-1])]
-    ad = [den[..., i, None] for i in range(1, den.shape[-1])]
+    # Lag coefficients stacked newest-last, each broadcastable to ``batch x K``: one einsum over the
+    # lags per step (a handful of numpy calls per step instead of one per lag and step).
+    nbl, nal = num.shape[-1] - 1, den.shape[-1] - 1
+    cb = np.moveaxis(num[..., :0:-1], -1, 0)[..., None]  # b_nb .. b_1
+    ca = np.moveaxis(-den[..., :0:-1], -1, 0)[..., None]  # -a_na .. -a_1
     e = None if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), shape + (L,))
-    # time-major buffers so that each lag is one contiguous slab
+    # time-major buffers, so that the last lags are one contiguous slab
     x = np.zeros((L,) + shape)
     y = np.zeros((L,) + shape)
     u = np.zeros((L,) + shape)
@@ -96,12 +104,12 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None,
     state = policy.initial_state(shape)
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(L):
-            acc = np.zeros(shape)
-            for j in range(1, min(len(bn), t) + 1):
-                acc += bn[j - 1] * ua[t - j]
-            for i in range(1, min(len(ad), t) + 1):
-                acc -= ad[i - 1] * x[t - i]
-            x[t] = acc
+            kb, ka = min(nbl, t), min(nal, t)
+            acc = x[t]
+            if kb:
+                acc += np.einsum("l...,l...->...", cb[nbl - kb :], ua[t - kb : t])
+            if ka:
+                acc += np.einsum("l...,l...->...", ca[nal - ka :], x[t - ka : t])
             yt = acc if e is None else acc + e[..., t]
             y[t] = yt
             u[t], state = policy.step(theta, yt, r[t], state)
@@ -109,6 +117,72 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None,
                 ua[t] = actuator(u[t])
     x, y, u = (np.moveaxis(a, 0, -1) for a in (x, y, u))
     return Trajectory(y=y, u=u, x=x, r=r)
+
+
+def _controller_polynomials(policy: Policy, theta):
+    """``(B_c, A_c)`` of a linear time-invariant policy with a monic ``A_c``, else ``None``."""
+    if not policy.linear:
+        return None
+    try:
+        bc, ac = policy.controller_polynomials(theta)
+    except NotImplementedError:
+        return None
+    bc, ac = np.asarray(bc, dtype=float), np.asarray(ac, dtype=float)
+    return (bc, ac) if np.allclose(ac[:, 0], 1.0) else None
+
+
+def _lagged_sum(coef, sig, L, out=None):
+    """``out_t = sum_k coef_k sig_(t-k)`` along the leading (time) axis; ``coef`` is ``K x n``."""
+    shape = (L,) + np.broadcast_shapes(sig.shape[1:], coef.shape[:1])
+    if out is None:
+        out = np.empty(shape)
+    np.multiply(sig, coef[:, 0], out=out)
+    for k in range(1, min(coef.shape[1], L)):
+        out[k:] += sig[: L - k] * coef[:, k]
+    return out
+
+
+def _simulate_lti(num, den, bc, ac, r, shape) -> Trajectory:
+    """The noise-free loop of a linear policy through its characteristic polynomial.
+
+    ``(A_p A_c + B_p B_c) y = B_p B_c r`` and ``A_c u = B_c (r - y)``: one recursion of
+    ``deg(A_p A_c + B_p B_c)`` lags per step instead of the plant's and the policy's, the
+    reference filtered once per model, the input recovered by the controller filter.
+    Equal to the step-by-step loop up to rounding (a test)."""
+    L = r.size
+    char = _characteristic(num, den, bc, ac)  # nc x batch x K, monic
+    nl = char.shape[0] - 1
+    cc = -char[:0:-1]  # -c_nl .. -c_1
+    # B_p r once per model (time-major), then the controller numerator, straight into y
+    bpr = _lagged_sum(np.moveaxis(num, -1, 0).reshape(num.shape[-1], -1).T, r[:, None], L)
+    bpr = bpr.reshape((L,) + num.shape[:-1] + (1,))
+    y = np.empty((L,) + shape)
+    _lagged_sum(bc, np.broadcast_to(bpr, (L,) + shape[:-1] + (1,)), L, out=y)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for t in range(1, L):
+            k = min(nl, t)
+            y[t] += np.einsum("l...,l...->...", cc[nl - k :], y[t - k : t])
+        err = np.subtract(r.reshape((L,) + (1,) * len(shape)), y)
+        u = _lagged_sum(bc, err, L) if bc.shape[1] > 1 else np.multiply(err, bc[:, 0], out=err)
+        na, tmp, nac = ac.shape[1] - 1, np.empty(shape), -ac
+        for t in range(1, L):
+            for i in range(1, min(na, t) + 1):
+                u[t] += np.multiply(u[t - i], nac[:, i], out=tmp)
+    y, u = (np.moveaxis(a, 0, -1) for a in (y, u))
+    return Trajectory(y=y, u=u, x=y, r=r, characteristic=char)
+
+
+def _characteristic(num, den, bc, ac):
+    """``A_p A_c + B_p B_c``, coefficient-major: shape ``m x batch x K``."""
+    na, nb = den.shape[-1], num.shape[-1]
+    m = max(na + ac.shape[1], nb + bc.shape[1]) - 1
+    batch = np.broadcast_shapes(num.shape[:-1], den.shape[:-1])
+    char = np.zeros((m,) + batch + (ac.shape[0],))
+    for poly, ctrl, n in ((den, ac, na), (num, bc, nb)):
+        pt = np.moveaxis(poly, -1, 0)[..., None]  # n x batch x 1
+        for k in range(ctrl.shape[1]):
+            char[k : k + n] += pt * ctrl[:, k]
+    return char
 
 
 def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance: float, reference=1.0):
@@ -139,12 +213,7 @@ def closed_loop_stable(num, den, policy: Policy, theta) -> np.ndarray:
     """
     num, den = _check_polys(num, den)
     bc, ac = policy.controller_polynomials(policy.check_theta(theta))
-    char_a = batched_polymul(den[..., None, :], ac)
-    char_b = batched_polymul(num[..., None, :], bc)
-    m = max(char_a.shape[-1], char_b.shape[-1])
-    pad = lambda p: np.concatenate([p, np.zeros(p.shape[:-1] + (m - p.shape[-1],))], axis=-1)
-    char = pad(char_a) + pad(char_b)
-    return batched_is_stable(char)
+    return stable_coefficient_major(_characteristic(num, den, bc, ac))
 
 
 def stability_interval(num, den, policy: Policy, lo: float = -2.0, hi: float = 2.0, n: int = 4001):

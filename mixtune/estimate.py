@@ -11,6 +11,7 @@ from .closed_loop import closed_loop_stable, expected_stage_costs, simulate
 from .costs import ReturnSpec
 from .policies import Policy
 from .sysid import ModelSamples
+from .sysid._polynomial import stable_coefficient_major
 from .errors import MixtuneError
 
 __all__ = ["ModelBasedCost", "ModelFreeEstimate", "model_based_cost", "model_free_estimate"]
@@ -63,29 +64,26 @@ def model_based_cost(
     """
     theta = policy.check_theta(theta)
     num, den = samples.input_polynomials()
-    if noise == "none":
-        traj = simulate(num, den, policy, theta, spec.L, reference)
-        with np.errstate(over="ignore", invalid="ignore"):
-            costs = spec.stage_costs(traj.y, traj.u, traj.r)
-    elif noise == "exact":
-        if spec.cost.__name__ != "quadratic_cost":
-            raise MixtuneError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
-        nv = samples.noise_variance if noise_variance is None else float(noise_variance)
-        costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference)
-    else:
+    if noise not in ("none", "exact"):
         raise MixtuneError(f"noise={noise!r} is not valid; use 'none' or 'exact'")
-    with np.errstate(over="ignore", invalid="ignore"):
-        returns = spec.returns(costs)
+    if noise == "exact" and spec.cost.__name__ != "quadratic_cost":
+        raise MixtuneError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
+    nv = samples.noise_variance if noise_variance is None else float(noise_variance)
+    # blocks of models whose trajectories hold at most _BLOCK_ELEMENTS numbers each
+    block = max(1, _BLOCK_ELEMENTS // max(theta.shape[0] * spec.L, 1))
+    returns, stable = [], []
+    for lo in range(0, num.shape[0], block):
+        r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv)
+        returns.append(r)
+        stable.append(s)
+    returns = np.concatenate(returns)
     # Overflow of strongly unstable sampled loops: keep them, at the largest finite value.
     big = np.finfo(float).max / 1e6
     returns = np.where(np.isfinite(returns), np.minimum(returns, big), big)
     with np.errstate(over="ignore", invalid="ignore"):
         mean = returns.mean(axis=0)
         var = returns.var(axis=0, ddof=1) if returns.shape[0] > 1 else np.zeros(returns.shape[1])
-    if policy.linear:
-        unstable = 1.0 - closed_loop_stable(num, den, policy, theta).mean(axis=0)
-    else:
-        unstable = np.full(theta.shape[0], np.nan)
+    unstable = 1.0 - np.concatenate(stable).mean(axis=0) if policy.linear else np.full(theta.shape[0], np.nan)
     return ModelBasedCost(
         theta=theta,
         mean=mean,
@@ -95,6 +93,28 @@ def model_based_cost(
         open_loop_unstable_fraction=samples.unstable_fraction,
         noise=noise,
     )
+
+
+#: Largest trajectory array (models x thetas x L numbers, 64 MB) the cost engine builds at once.
+_BLOCK_ELEMENTS = 2**23
+
+
+def _returns_block(num, den, policy, theta, spec, reference, noise, nv):
+    """Returns (``models x K``) and closed-loop stability of one block of models."""
+    stable = None
+    if noise == "none":
+        traj = simulate(num, den, policy, theta, spec.L, reference)
+        with np.errstate(over="ignore", invalid="ignore"):
+            costs = spec.stage_costs(traj.y, traj.u, traj.r)
+        if traj.characteristic is not None:  # the loop's polynomial, already built
+            stable = stable_coefficient_major(traj.characteristic)
+    else:
+        costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference)
+    with np.errstate(over="ignore", invalid="ignore"):
+        returns = spec.returns(costs)
+    if stable is None and policy.linear:
+        stable = closed_loop_stable(num, den, policy, theta)
+    return returns, stable
 
 
 @dataclass

@@ -121,7 +121,7 @@ def mt(*args, **kw):
 
 def test_the_cli_ctrl_c_says_what_was_left_and_a_rerun_completes(tmp_path):
     d = tmp_path / "p"
-    p = subprocess.Popen([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--runs", "3", "--mc", "20",
+    p = subprocess.Popen([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--runs", "200", "--mc", "20",
                           "--out", str(d)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     for _ in range(600):  # wait until the run has claimed its folder and started working
         if (d / ".mixtune-output.json").exists():
@@ -202,3 +202,20 @@ def test_real_cli_interrupted_at_random_moments_20_times(tmp_path):
             r = mt("reproduce", "moments", "--mc", "20", "--out", d)
             assert r.returncode == 0, r.stderr
             assert _marker(d)["state"] == "complete" and (d / "results.json").exists()
+
+
+def test_ctrl_c_while_drawing_a_figure_waits_for_the_drawing_then_interrupts(tmp_path):
+    import os
+
+    from mixtune._files import save_figure
+    from mixtune.experiments.figures import pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    drawn = []
+    fig.canvas.mpl_connect("draw_event", lambda event: (os.kill(os.getpid(), signal.SIGINT), drawn.append(1)))
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(fig, tmp_path / "f.png")
+    plt.close(fig)
+    assert drawn  # the signal arrived during the drawing, and the drawing finished first

@@ -91,3 +91,24 @@ def test_callable_policy_and_input_checks():
         simulate(B, A, PI(), [[0.1, 0.2, 0.3]], 10)
     with pytest.raises(ValueError, match="horizon"):
         simulate(B, A, SeedIntegrator(), [0.1], 10, reference=np.ones(9))
+
+
+@pytest.mark.parametrize("policy, d", [(SeedIntegrator(), 1), (Proportional(), 1), (Integrator(), 1), (PI(), 2), (PID(), 3)])
+def test_characteristic_polynomial_path_equals_the_step_by_step_loop(rng, policy, d):
+    # a noise-free loop of a linear policy runs through A_p A_c + B_p B_c; an actuator (here the
+    # identity) forces the step-by-step loop, which must give the same signals
+    m, L = 12, 40
+    den = np.column_stack([np.ones(m), 0.3 * rng.standard_normal((m, 3))])
+    num = np.column_stack([np.zeros(m), 0.3 * rng.standard_normal((m, 4))])
+    theta = rng.uniform(-0.3, 0.5, (6, d))
+    ref = np.sin(0.3 * np.arange(L))
+    fast = simulate(num, den, policy, theta, L, ref)
+    slow = simulate(num, den, policy, theta, L, ref, actuator=lambda u: u)
+    assert fast.characteristic is not None and slow.characteristic is None
+    ok = np.abs(slow.y) < 1e8  # the unstable loops agree too, until they overflow
+    for a, b in ((fast.y, slow.y), (fast.u, slow.u), (fast.x, slow.x)):
+        np.testing.assert_allclose(a[ok], b[ok], rtol=1e-9, atol=1e-9)
+    # one plant (1-D polynomials) and the stability of the same polynomial
+    one = simulate(num[0], den[0], policy, theta, L)
+    np.testing.assert_allclose(one.y, simulate(num[0], den[0], policy, theta, L, actuator=lambda u: u).y, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(closed_loop_stable(num, den, policy, theta).shape, (m, 6))

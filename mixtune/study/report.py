@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..experiments.figures import pyplot
-from .._files import write_atomic
+from .._files import ctrl_c_deferred, write_atomic
 from .study import Study
 from ..errors import MixtuneError
 
@@ -56,7 +56,8 @@ def study_figure(study: Study, path) -> Path:
                  f"predicted J(theta*) = {rec.predicted_cost:.4g} [{rec.band[0]:.4g}, {rec.band[1]:.4g}]")
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    with ctrl_c_deferred():
+        fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     path = Path(path)
     write_atomic(path, buf.getvalue())

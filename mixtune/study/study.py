@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import random
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -134,7 +135,9 @@ class Study:
         Raises :class:`~mixtune.errors.BudgetExhaustedError` when the strategy has
         nothing more to run or the budget cannot pay for it.
         """
-        for _ in range(10):
+        for attempt in range(50):
+            if attempt >= 3:  # other processes keep winning the race: step aside for a moment
+                time.sleep(random.uniform(0.0, 0.002 * attempt))
             pending = self.store.experiments("pending")
             if pending:
                 return self._experiment(pending[0])

@@ -124,20 +124,32 @@ def batched_is_stable(den: np.ndarray) -> np.ndarray:
     stable iff every reflection coefficient has modulus below one. ``O(m^2)``
     per polynomial and vectorised over the batch (no eigenvalue problem).
     """
-    a = np.array(den, dtype=float)
-    a = a / a[..., :1]
-    m = a.shape[-1] - 1
-    stable = np.ones(a.shape[:-1], dtype=bool)
+    den = np.asarray(den, dtype=float)
+    return stable_coefficient_major(np.moveaxis(den, -1, 0))
+
+
+def stable_coefficient_major(coef: np.ndarray) -> np.ndarray:
+    """:func:`batched_is_stable` for polynomials stored coefficient-major, ``m x ...``
+    (each coefficient of every polynomial one contiguous slab, as the closed-loop
+    simulation builds them)."""
+    coef = np.asarray(coef, dtype=float)
+    m = coef.shape[0] - 1
+    flat = coef.reshape(m + 1, -1)
+    stable = np.ones(flat.shape[1], dtype=bool)
+    # blocks that stay in cache through the m steps of the recursion
+    block = max(1, 2**16 // (m + 1))
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for i in range(m, 0, -1):
-            k = a[..., i]
-            stable &= np.abs(k) < 1.0
-            if i > 1:
-                inner = a[..., 1:i]
-                a = np.concatenate(
-                    [a[..., :1], (inner - k[..., None] * inner[..., ::-1]) / (1.0 - k[..., None] ** 2)], axis=-1
-                )
-    return stable & np.all(np.isfinite(np.asarray(den, dtype=float)), axis=-1)
+        for lo in range(0, flat.shape[1], block):
+            a = flat[:, lo : lo + block] / flat[:1, lo : lo + block]
+            st = stable[lo : lo + block]
+            for i in range(m, 0, -1):
+                k = a[i]
+                st &= np.abs(k) < 1.0
+                if i > 1:
+                    inner = a[1:i]
+                    a[1:i] = (inner - k * inner[::-1]) / (1.0 - k * k)
+            st &= np.all(np.isfinite(flat[:, lo : lo + block]), axis=0)
+    return stable.reshape(coef.shape[1:])
 
 
 class _LinearModelMixin:
