@@ -81,9 +81,9 @@ def _at_least(*checks: tuple[str, int, int]) -> None:
             raise UserError(f"{name} {val} must be >= {lo}")
 
 
-def _check_out(path: Path, force: bool) -> Path:
+def _check_out(path: Path, force: bool, example: str = "model.json") -> Path:
     if path.is_dir():
-        raise UserError(f"--out {path} is a folder; give the path of the model file to write (e.g. {path / 'model.json'})")
+        raise UserError(f"--out {path} is a folder; give the path of the file to write (e.g. {path / example})")
     if path.exists() and not force:
         raise UserError(f"--out {path} already exists; choose another --out or pass --force to overwrite it")
     if not path.parent.is_dir():
@@ -561,6 +561,39 @@ def study_export(
     with _open_study(store) as study:
         paths = study.export(out)
     console.print("wrote " + ", ".join(str(p) for p in paths), highlight=False)
+
+
+class BenchName(str, Enum):
+    sysid_speed = "sysid-speed"
+    sysid_accuracy = "sysid-accuracy"
+    mc_engine = "mc-engine"
+    answer_time = "answer-time"
+    sweep = "sweep"
+    pilco = "pilco"
+
+
+@app.command()
+@user_errors
+def bench(
+    full: bool = typer.Option(False, "--full/--quick", help="The README's sizes (long: the sweep and PILCO take "
+                              "most of an hour on 2 cores) instead of quick ones (a few minutes)."),
+    only: list[BenchName] = typer.Option(None, "--only", help="Run only this benchmark; repeat for several."),
+    out: Path = typer.Option(Path("bench.json"), "--out", help="Where to write the JSON of every figure."),
+    force: bool = typer.Option(False, "--force/--no-force", help="Overwrite --out if it exists."),
+):
+    """Run the benchmarks; print each figure beside its peer and target, write them all to one JSON."""
+    from ._files import replace_atomic, write_atomic
+    from .bench import dumps, run_benchmarks
+    from .bench.report import console as wide, figures_table
+
+    _check_out(out, force, "bench.json")
+    names = [b.value for b in only] if only else None
+    result = run_benchmarks(names, full=full, progress=lambda n: err_console.print(f"[bold]running[/] {n}", highlight=False))
+    text = dumps(result)
+    (replace_atomic if force else write_atomic)(out, text)
+    wide().print(figures_table(result["figures"], f"mixtune bench ({'full' if full else 'quick'}) on "
+                               f"{result['machine']['cpu']}, {result['machine']['cores']} cores"))
+    console.print(f"wrote {out}", highlight=False)
 
 
 @app.command("run")

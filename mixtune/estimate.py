@@ -95,8 +95,9 @@ def model_based_cost(
     )
 
 
-#: Largest trajectory array (models x thetas x L numbers, 64 MB) the cost engine builds at once.
-_BLOCK_ELEMENTS = 2**23
+#: Largest trajectory array (models x thetas x L numbers, 16 MB) the cost engine builds at once (larger
+#: blocks fall out of the cache: measured linear in the models only from about this size down).
+_BLOCK_ELEMENTS = 2**21
 
 
 def _returns_block(num, den, policy, theta, spec, reference, noise, nv):

@@ -303,6 +303,11 @@ class PilcoPendulumConfig:
     lbfgs_iter: int = 60
     success_angle: float = 0.3  # rad from upright over the last second
     stop_after: int = 2  # consecutive successful trials that end the learning
+    #: Fresh random policies optimised beside the current one when the current one does not
+    #: predict a swing-up (a predicted mean cost per step above ``restart_cost``); the policy
+    #: with the lowest predicted cost is run. PILCO's own remedy for a local optimum.
+    restarts: int = 2
+    restart_cost: float = 0.6
 
 
 def _pendulum_rollout_cost(gp: SEGPModel, policy: RBFPolicy, cfg: PilcoPendulumConfig):
@@ -364,12 +369,31 @@ def pilco_pendulum(cfg: PilcoPendulumConfig | None = None, seed: int = 0):
         return bool(np.all(np.abs(np.mod(last, 2 * np.pi) - np.pi) < cfg.success_angle))
 
     record(lambda o: rng.uniform(-cfg.u_max, cfg.u_max))
-    centers = np.column_stack([rng.normal(0, 1, cfg.n_basis), rng.uniform(-1, 1, cfg.n_basis), rng.uniform(-1, 1, cfg.n_basis)])
-    policy = RBFPolicy(centers, cfg.u_max, random_state=seed)
-    predicted = []
+
+    def new_policy():
+        # centres spread over the states a swing-up visits: every angle, moderate speeds
+        ang = rng.uniform(-np.pi, np.pi, cfg.n_basis)
+        centers = np.column_stack([rng.normal(0, 2.0, cfg.n_basis), np.sin(ang), np.cos(ang)])
+        return RBFPolicy(centers, cfg.u_max, random_state=rng.integers(2**31))
+
+    policy = new_policy()
+    predicted, restarted = [], []
     for trial in range(cfg.n_trials):
         gp = fit_dynamics(np.array(X), np.array(Y), cfg.max_points, random_state=seed + trial)
-        predicted.append(_optimize(list(policy.parameters()), lambda: _pendulum_rollout_cost(gp, policy, cfg), cfg.lbfgs_iter))
+
+        def optimise(pol):
+            return _optimize(list(pol.parameters()), lambda: _pendulum_rollout_cost(gp, pol, cfg), cfg.lbfgs_iter)
+
+        best = optimise(policy)
+        n_restarted = 0
+        while best > cfg.restart_cost * cfg.horizon and n_restarted < cfg.restarts:
+            n_restarted += 1
+            cand = new_policy()
+            val = optimise(cand)
+            if val < best:
+                policy, best = cand, val
+        predicted.append(best)
+        restarted.append(n_restarted)
 
         def act(o):
             with torch.no_grad():
@@ -380,7 +404,8 @@ def pilco_pendulum(cfg: PilcoPendulumConfig | None = None, seed: int = 0):
         if len(success) >= cfg.stop_after and all(success[-cfg.stop_after :]):
             break  # Algorithm 1, line 13: the task is learned
     first = next((i + 1 for i, s in enumerate(success) if s), None)
-    return {"seed": seed, "trial_cost": costs, "predicted_cost": predicted, "success": success, "first_success": first}
+    return {"seed": seed, "trial_cost": costs, "predicted_cost": predicted, "success": success, "first_success": first,
+            "restarts": restarted}
 
 
 # ---------------------------------------------------------------- input-output plants (NARX state)

@@ -97,7 +97,7 @@ def run(full: bool = False) -> list[Figure]:
         out.append(Figure(b, "the same, peer python-control", t_ours, "s",
                           f"control.feedback + forced_response per model and theta ({n_ctrl} models timed, scaled to 1000)",
                           t_ctrl, t_ctrl / t_ours, notes={"returns_relative_difference": agree_ctrl}))
-        rows = scaling(samples, repeat=2 if full else 1)
+        rows = scaling(samples, repeat=3)
         for key in ("models", "thetas", "L"):
             r = [row for row in rows if row["grown"] == key]
             out.append(Figure(b, f"time at 4x {key} / time at 1x (linear: 4)", r[2]["seconds"] / r[0]["seconds"], "ratio",

@@ -61,7 +61,9 @@ def speed(full: bool = False, n_samples: int = 10_000, taps: int = 100) -> list[
     with threadpool_limits(1):
         FIR(n=taps, kernel="tc").fit(u, y)  # warm-up (imports, first BLAS calls)
         t_tc, m = timed(lambda: FIR(n=taps, kernel="tc").fit(u, y), rep)
-        t_peer, (lml_peer, lam_p, beta_p) = timed(lambda: textbook_tc_fit(u, y, taps), max(rep // 2, 1))
+        t_peer, (_, lam_p, beta_p) = timed(lambda: textbook_tc_fit(u, y, taps), max(rep // 2, 1))
+        # the peer's optimum under the exact likelihood (its own value carries a Cholesky jitter)
+        lml_peer = FIR(n=taps, kernel="tc", hyperparameters={"lambda": lam_p, "beta": beta_p}).fit(u, y).log_marginal_likelihood_
         t_dc, _ = timed(lambda: FIR(n=taps, kernel="dc").fit(u, y), rep)
         t_arx, _ = timed(lambda: ARX(na=10, nb=10, kernel="tc").fit(u, y), rep)
         phi = regressors(u, y, 0, taps, 1)

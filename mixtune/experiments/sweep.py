@@ -2,23 +2,67 @@
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import sys
 from typing import Callable, Sequence
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ..errors import MixtuneError
 
-__all__ = ["run_sweep", "limited_threads"]
+__all__ = ["run_sweep", "limited_threads", "tune_malloc", "WORKER_CONFIG"]
+
+#: Dask settings for workers that run many one-second numerical tasks, used for the
+#: ``LocalCluster`` that ``run_sweep`` starts; start your own cluster inside
+#: ``dask.config.set(WORKER_CONFIG)`` to get the same speed. Measured on the 40-run
+#: prototype sweep (2 workers, 2 cores), seconds per run in a worker against 1.02 in
+#: process: 1.41 with Dask's defaults, 1.10 with glibc's thresholds restored
+#: (:func:`tune_malloc`) and the statistical profiler and the GIL monitor off, 1.05
+#: with the event-loop tick and the memory monitor at 1 s (instead of 20 ms and 100 ms).
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
 
 log = logging.getLogger(__name__)
 
 
+_MALLOC_TUNED = False
+
+
+def tune_malloc() -> bool:
+    """Keep glibc from mapping and unmapping every large temporary array (Linux; once per process).
+
+    Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also pins
+    glibc's mmap threshold at 128 KiB: each numpy or torch temporary above that is then a
+    fresh mapping with page faults on first touch. On the prototype sweep that made a run
+    15 % slower in a worker than in process; raising both thresholds made a run 10 % faster
+    in either (``benchmarks/sweep_workers.py``). Returns whether the thresholds were set.
+    """
+    global _MALLOC_TUNED
+    if _MALLOC_TUNED or not sys.platform.startswith("linux"):
+        return _MALLOC_TUNED
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        ok = libc.mallopt(-3, 64 * 2**20) == 1 and libc.mallopt(-1, 256 * 2**20) == 1  # M_MMAP_, M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        ok = False
+    _MALLOC_TUNED = ok
+    return ok
+
+
 def limited_threads(fn: Callable, *args):
-    """Call ``fn(*args)`` with one BLAS and one torch thread (tiny matrices, many workers)."""
+    """Call ``fn(*args)`` with one BLAS and one torch thread (tiny matrices, many workers), and
+    glibc's thresholds raised (:func:`tune_malloc`)."""
     import torch
     from threadpoolctl import threadpool_limits
 
+    tune_malloc()
     torch.set_num_threads(1)
     with threadpool_limits(1):
         return fn(*args)
@@ -59,7 +103,10 @@ def run_sweep(fn: Callable, tasks: Sequence, *, workers: int = 1, scheduler: str
             raise MixtuneError(f"cannot reach the Dask scheduler at {scheduler!r} ({exc}); check the address") from None
         cluster = None
     else:
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0")
+        import dask
+
+        with dask.config.set(WORKER_CONFIG):
+            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
     try:
         futures = {client.submit(limited_threads, fn, task, pure=False): i for i, task in enumerate(tasks)}
