@@ -66,7 +66,8 @@ class Kernel:
     def starts(self, scale: float) -> list[dict]:
         """Initial points of the multi-start likelihood search."""
         out = []
-        for beta in (0.5, 0.8, 0.9, 0.97):
+        # up to 0.995: a slow pole (|z| = 0.98) puts the best ridge there, apart from the others
+        for beta in (0.5, 0.8, 0.9, 0.97, 0.99, 0.995):
             p = {"lambda": scale, "beta": beta}
             if "rho" in self.param_names:
                 for rho in (0.0, 0.6, 0.95):

@@ -387,11 +387,20 @@ class _LinearRegressionEstimator(PolynomialEstimator):
                     if joint:
                         z0.append(np.log([s2_grid]))
                     z0 = np.concatenate(z0)
-                    grid.append((val if np.isfinite(val) else robust(z0), z0))
+                    grid.append((val if np.isfinite(val) else robust(z0), z0, len(grid) // len(_LAMBDA_MULTIPLIERS)))
             grid.sort(key=lambda t: t[0])
             z_best, f_best = grid[0][1], grid[0][0]
             scale = max(abs(f_best), 1.0)  # a unit-sized objective keeps the first quasi-Newton step short
-            for _, z0 in grid[:_N_REFINED]:
+            # the best point of each of the best start rows (beta, rho): neighbours in lambda on one
+            # row lie on one ridge, the rows' own best points may lie on different ones
+            chosen, rows = [], set()
+            for val, z0, row in grid:
+                if row not in rows:
+                    rows.add(row)
+                    chosen.append(z0)
+                if len(chosen) == _N_REFINED:
+                    break
+            for z0 in chosen:
                 res = refine(value_grad, z0, bounds, scale)
                 if res.fun * scale < f_best:
                     z_best, f_best = res.x, res.fun * scale
