@@ -563,13 +563,13 @@ def study_export(
     console.print("wrote " + ", ".join(str(p) for p in paths), highlight=False)
 
 
-class BenchName(str, Enum):
-    sysid_speed = "sysid-speed"
-    sysid_accuracy = "sysid-accuracy"
-    mc_engine = "mc-engine"
-    answer_time = "answer-time"
-    sweep = "sweep"
-    pilco = "pilco"
+def _bench_names():
+    from .bench import BENCHMARKS
+
+    return Enum("BenchName", {n.replace("-", "_"): n for n in BENCHMARKS}, type=str)
+
+
+BenchName = _bench_names()
 
 
 @app.command()

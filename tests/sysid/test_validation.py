@@ -123,6 +123,21 @@ def test_the_tc_boundary_case_reaches_the_likelihood_optimum():
     assert m.hyperparameters_["lambda"] == pytest.approx(92, rel=0.05)
 
 
+def test_a_slow_pole_at_snr_1_reaches_the_grid_optimum():
+    """tests/sysid/data/slow_pole.csv: system 22 of `mixtune bench`'s accuracy setting with a pole pair at
+    |z| = 0.98, N = 500, SNR 1. The likelihood has an all-noise plateau at small lambda and its best
+    ridge at beta ~ 0.995; the search used to refine three plateau points and end 16.7 below the grid."""
+    from pathlib import Path
+
+    from mixtune.bench.sysid import grid_gap
+    from mixtune.sysid import read_io_csv
+
+    u, y = read_io_csv(Path(__file__).parent / "data" / "slow_pole.csv")
+    m = FIR(n=100).fit(u, y)
+    assert grid_gap(m, u, y, 100, 30) <= 0.1
+    assert m.hyperparameters_["beta"] > 0.98
+
+
 def test_a_fit_that_ends_on_a_bound_is_flagged(rng):
     u = rng.standard_normal(400)
     one_tap = FIR(n=30).fit(u, np.r_[0.0, u[:-1]] + 0.05 * rng.standard_normal(400))  # g = (1, 0, 0, ...)
