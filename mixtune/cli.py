@@ -287,6 +287,43 @@ def reproduce_mismatch(
                   highlight=False)
 
 
+@reproduce_app.command("controllers")
+@user_errors
+def reproduce_controllers(
+    task: str = typer.Option("pi", "--task", help="pi (d = 2) or pid (d = 3), velocity form, on the prototype plant."),
+    runs: int = typer.Option(100, "--runs", help="Independent repetitions."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
+    mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
+    workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/controllers-TASK[-N]."),
+):
+    """PI / PID with a vector theta: model-based only, BO on the plant only and auto (JSON + PNG)."""
+    import numpy as np
+    from rich.table import Table
+
+    from .experiments.controllers import TASKS, ControllersConfig, run_controllers
+
+    if task not in TASKS:
+        raise UserError(f"--task {task!r} is not a task; choose from {', '.join(TASKS)}")
+    _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
+    res = run_controllers(ControllersConfig(task=task, runs=runs, seed=seed, n_mc=mc), out, workers=workers,
+                          scheduler=scheduler)
+    st = res["settings"]
+    table = Table(title=f"{task}: regret J(theta*)/J_opt - 1 over {runs} runs (J_opt = {res['j_opt']:.4f} at theta = "
+                        f"{np.round(res['theta_opt'], 4).tolist()}; cost limit {st['cost_limit']:.2f})")
+    for col in ("strategy", "median", "IQR", "p90", "unsafe queries", "runs with one", "auto lower (MWU p)"):
+        table.add_column(col, justify="right")
+    for name, s in res["strategies"].items():
+        p = res["auto_less_than_p"].get(name)
+        sm = s["summary"]
+        table.add_row(name, f"{sm['median']:.5f}", f"{sm['iqr']:.5f}", f"{sm['p90']:.5f}", str(s["unsafe_queries"]),
+                      str(s["runs_with_unsafe_query"]), "" if p is None else f"{p:.2g}")
+    console.print(table)
+    console.print(f"wall time {st['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, regret.png"
+                  + (", contour.png" if len(res["theta_opt"]) == 2 else ""), highlight=False)
+
+
 @reproduce_app.command("moments")
 @user_errors
 def reproduce_moments(
