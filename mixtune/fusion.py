@@ -165,7 +165,28 @@ class FusionGP:
         grid = self._candidates(b)
         mean, _ = self.predict(grid, warped=True)
         self.theta_star_ = grid[int(np.argmin(mean))]
+        if b.shape[0] > 1 and self.design.prior_mean != "model":
+            self.theta_star_ = self._refine_argmin(b, grid, mean)
         return self
+
+    def _refine_argmin(self, b, grid, mean, n_starts: int = 5):
+        """For d > 1, the minimiser of the posterior mean by BoTorch's ``optimize_acqf`` (L-BFGS-B in
+        the box) from the best ``n_starts`` candidates: a Sobol set alone pins ``theta*`` to its points.
+        The prior mean is constant here, so the GP's own posterior mean has the same minimiser."""
+        import torch
+        from botorch.acquisition import PosteriorMean
+        from botorch.optim import optimize_acqf
+
+        starts = grid[np.argsort(mean)[:n_starts]]
+        x0 = torch.tensor((starts - b[:, 0]) / (b[:, 1] - b[:, 0]), dtype=torch.float64).unsqueeze(1)
+        unit = torch.stack([torch.zeros(b.shape[0]), torch.ones(b.shape[0])]).to(torch.float64)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # optimizer chatter on flat regions; the check below decides
+            x, _ = optimize_acqf(PosteriorMean(self.model_, maximize=False), bounds=unit, q=1, num_restarts=n_starts,
+                                 batch_initial_conditions=x0)
+        theta = b[:, 0] + x.detach().numpy().reshape(-1) * (b[:, 1] - b[:, 0])
+        refined, _ = self.predict(theta[None, :], warped=True)
+        return theta if refined[0] <= mean.min() else grid[int(np.argmin(mean))]
 
     def _prior_function(self, yf, prior_points):
         pm = self.design.prior_mean

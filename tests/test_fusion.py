@@ -54,3 +54,16 @@ def test_bad_input():
         FusionGP(design=GPDesign(prior_mean="model")).fit([0.1], [1.0], [1.0])
     with pytest.raises(ValueError, match="warp"):
         GPDesign(warp="sqrt")
+
+
+def test_theta_star_in_two_dimensions_is_the_continuous_minimiser_not_a_sobol_point():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (40, 2))
+    y = (x[:, 0] - 0.3) ** 2 + 2 * (x[:, 1] - 0.62) ** 2 + 1 + 0.001 * rng.standard_normal(40)
+    gp = FusionGP(((0, 1), (0, 1)), GPDesign(warp="log")).fit(x, y, np.full(40, 1e-6))
+    np.testing.assert_allclose(gp.theta_star_, [0.3, 0.62], atol=0.01)
+    cand = gp._candidates(np.array([[0.0, 1.0], [0.0, 1.0]]))
+    assert np.min(np.linalg.norm(cand - gp.theta_star_, axis=1)) > 1e-6  # optimize_acqf moved it off the set
+    m_star, _ = gp.predict(gp.theta_star_[None, :], warped=True)
+    m_cand, _ = gp.predict(cand, warped=True)
+    assert m_star[0] <= m_cand.min()
