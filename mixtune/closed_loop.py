@@ -58,7 +58,8 @@ def _check_polys(num, den):
     return num, den
 
 
-def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None, actuator=None) -> Trajectory:
+def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None, actuator=None,
+             inputs: bool = True) -> Trajectory:
     """Simulate ``L`` steps of the closed loop from rest.
 
     Parameters
@@ -77,6 +78,9 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None,
         Static input nonlinearity (e.g. ``lambda u: np.clip(u, -0.3, 0.3)``): the
         plant receives ``actuator(u_t)`` while the policy keeps its own ``u_t``
         (a Hammerstein plant; ``Trajectory.u`` is what the policy commanded).
+    inputs : bool, default True
+        ``False`` lets the noise-free loop of a linear policy skip the input
+        (``Trajectory.u`` is then ``None``): for a cost that ignores it.
     """
     num, den = _check_polys(num, den)
     theta = policy.check_theta(theta)
@@ -87,7 +91,7 @@ def simulate(num, den, policy: Policy, theta, L: int, reference=1.0, noise=None,
     if noise is None and actuator is None:
         polys = _controller_polynomials(policy, theta)
         if polys is not None:
-            return _simulate_lti(num, den, *polys, r, shape)
+            return _simulate_lti(num, den, *polys, r, shape, inputs)
     if noise is not None:
         shape = np.broadcast_shapes(shape, np.shape(noise)[:-1])
     # Lag coefficients stacked newest-last, each broadcastable to ``batch x K``: one einsum over the
@@ -142,7 +146,7 @@ def _lagged_sum(coef, sig, L, out=None):
     return out
 
 
-def _simulate_lti(num, den, bc, ac, r, shape) -> Trajectory:
+def _simulate_lti(num, den, bc, ac, r, shape, inputs=True) -> Trajectory:
     """The noise-free loop of a linear policy through its characteristic polynomial.
 
     ``(A_p A_c + B_p B_c) y = B_p B_c r`` and ``A_c u = B_c (r - y)``: one recursion of
@@ -162,13 +166,16 @@ def _simulate_lti(num, den, bc, ac, r, shape) -> Trajectory:
         for t in range(1, L):
             k = min(nl, t)
             y[t] += np.einsum("l...,l...->...", cc[nl - k :], y[t - k : t])
-        err = np.subtract(r.reshape((L,) + (1,) * len(shape)), y)
-        u = _lagged_sum(bc, err, L) if bc.shape[1] > 1 else np.multiply(err, bc[:, 0], out=err)
-        na, tmp, nac = ac.shape[1] - 1, np.empty(shape), -ac
-        for t in range(1, L):
-            for i in range(1, min(na, t) + 1):
-                u[t] += np.multiply(u[t - i], nac[:, i], out=tmp)
-    y, u = (np.moveaxis(a, 0, -1) for a in (y, u))
+        u = None
+        if inputs:
+            err = np.subtract(r.reshape((L,) + (1,) * len(shape)), y)
+            u = _lagged_sum(bc, err, L) if bc.shape[1] > 1 else np.multiply(err, bc[:, 0], out=err)
+            na, tmp, nac = ac.shape[1] - 1, np.empty(shape), -ac
+            for t in range(1, L):
+                for i in range(1, min(na, t) + 1):
+                    u[t] += np.multiply(u[t - i], nac[:, i], out=tmp)
+            u = np.moveaxis(u, 0, -1)
+    y = np.moveaxis(y, 0, -1)
     return Trajectory(y=y, u=u, x=y, r=r, characteristic=char)
 
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .closed_loop import closed_loop_stable, expected_stage_costs, simulate
-from .costs import ReturnSpec
+from .costs import ReturnSpec, quadratic_cost
 from .policies import Policy
 from .sysid import ModelSamples
 from .sysid._polynomial import stable_coefficient_major
@@ -104,15 +104,22 @@ def _returns_block(num, den, policy, theta, spec, reference, noise, nv):
     """Returns (``models x K``) and closed-loop stability of one block of models."""
     stable = None
     if noise == "none":
-        traj = simulate(num, den, policy, theta, spec.L, reference)
+        quadratic = spec.cost is quadratic_cost  # it ignores u: the loop may skip it
+        traj = simulate(num, den, policy, theta, spec.L, reference, inputs=not quadratic)
         with np.errstate(over="ignore", invalid="ignore"):
-            costs = spec.stage_costs(traj.y, traj.u, traj.r)
+            if quadratic:  # sum_t w_t (y_t - r_t)^2 in one pass over the time-major signal
+                e = np.moveaxis(traj.y, -1, 0)  # this block's own buffer: squared in place
+                e -= traj.r.reshape((-1,) + (1,) * (traj.y.ndim - 1))
+                e *= e
+                returns = np.tensordot(spec.weights(), e, axes=(0, 0))
+            else:
+                returns = spec.returns(spec.stage_costs(traj.y, traj.u, traj.r))
         if traj.characteristic is not None:  # the loop's polynomial, already built
             stable = stable_coefficient_major(traj.characteristic)
     else:
         costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference)
-    with np.errstate(over="ignore", invalid="ignore"):
-        returns = spec.returns(costs)
+        with np.errstate(over="ignore", invalid="ignore"):
+            returns = spec.returns(costs)
     if stable is None and policy.linear:
         stable = closed_loop_stable(num, den, policy, theta)
     return returns, stable

@@ -88,3 +88,20 @@ def test_plant_noise_is_seeded():
     np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="unknown plant"):
         make_plant("motor")
+
+
+def test_the_quadratic_shortcut_equals_the_general_cost_path_and_a_cost_of_u_gets_u(rng):
+    # the built-in quadratic cost skips u and sums (y - r)^2 in one pass; a custom cost gets the full loop
+    from mixtune.policies import PI
+
+    plant = make_plant("prototype", random_state=0)
+    u = rng.standard_normal(200)
+    samples = ARX(na=4, nb=4, kernel="tc").fit(u, plant.identify(u)).sample(50, random_state=1)
+    theta = np.column_stack([np.linspace(-0.1, 0.2, 7), np.linspace(0.0, 0.15, 7)])
+    fast = model_based_cost(samples, PI(), theta, ReturnSpec(T=10, L=50))
+    same = model_based_cost(samples, PI(), theta, ReturnSpec(T=10, L=50, cost=lambda y, u, r: (y - r) ** 2 + 0.0 * u))
+    ok = fast.returns < 1e100
+    np.testing.assert_allclose(fast.returns[ok], same.returns[ok], rtol=1e-12)
+    with_u = model_based_cost(samples, PI(), theta, ReturnSpec(T=10, L=50, cost=lambda y, u, r: (y - r) ** 2 + u**2))
+    assert np.all(with_u.returns[ok] > fast.returns[ok])
+    np.testing.assert_array_equal(fast.unstable_fraction, same.unstable_fraction)
