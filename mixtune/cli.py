@@ -243,6 +243,22 @@ def reproduce_prototype(
                   highlight=False)
 
 
+def _print_regret_table(name: str, runs: int, res: dict, theta_opt: str) -> None:
+    """The regret / unsafe-query table of a mismatch or controllers run."""
+    from rich.table import Table
+
+    table = Table(title=f"{name}: regret J(theta*)/J_opt - 1 over {runs} runs (J_opt = {res['j_opt']:.4f} at theta = "
+                        f"{theta_opt}; cost limit {res['settings']['cost_limit']:.2f})")
+    for col in ("strategy", "median", "IQR", "p90", "unsafe queries", "runs with one", "auto lower (MWU p)"):
+        table.add_column(col, justify="right")
+    for strategy, s in res["strategies"].items():
+        p = res["auto_less_than_p"].get(strategy)
+        sm = s["summary"]
+        table.add_row(strategy, f"{sm['median']:.5f}", f"{sm['iqr']:.5f}", f"{sm['p90']:.5f}", str(s["unsafe_queries"]),
+                      str(s["runs_with_unsafe_query"]), "" if p is None else f"{p:.2g}")
+    console.print(table)
+
+
 @reproduce_app.command("mismatch")
 @user_errors
 def reproduce_mismatch(
@@ -256,8 +272,6 @@ def reproduce_mismatch(
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
 ):
     """Every strategy on a plant whose model is wrong: regret of theta*, unsafe queries (JSON + PNG)."""
-    from rich.table import Table
-
     from .experiments.mismatch import CASES, STRATEGIES, MismatchConfig, run_mismatch
 
     if case not in CASES:
@@ -270,16 +284,7 @@ def reproduce_mismatch(
         raise UserError(f"--strategies: {exc}") from None
     res = run_mismatch(config, out, workers=workers, scheduler=scheduler)
     st = res["settings"]
-    table = Table(title=f"{case}: regret J(theta*)/J_opt - 1 over {runs} runs (J_opt = {res['j_opt']:.4f} at theta = "
-                        f"{res['theta_opt']:.4f}; cost limit {st['cost_limit']:.2f})")
-    for col in ("strategy", "median", "IQR", "p90", "unsafe queries", "runs with one", "auto lower (MWU p)"):
-        table.add_column(col, justify="right")
-    for name, s in res["strategies"].items():
-        p = res["auto_less_than_p"].get(name)
-        sm = s["summary"]
-        table.add_row(name, f"{sm['median']:.5f}", f"{sm['iqr']:.5f}", f"{sm['p90']:.5f}", str(s["unsafe_queries"]),
-                      str(s["runs_with_unsafe_query"]), "" if p is None else f"{p:.2g}")
-    console.print(table)
+    _print_regret_table(case, runs, res, f"{res['theta_opt']:.4f}")
     if not res["true_cost"]["exact"]:
         console.print(f"true cost: Monte Carlo with common random numbers, largest standard error "
                       f"{res['true_cost']['max_standard_error']:.4f}")
@@ -300,7 +305,6 @@ def reproduce_controllers(
 ):
     """PI / PID with a vector theta: model-based only, BO on the plant only and auto (JSON + PNG)."""
     import numpy as np
-    from rich.table import Table
 
     from .experiments.controllers import TASKS, ControllersConfig, run_controllers
 
@@ -310,16 +314,7 @@ def reproduce_controllers(
     res = run_controllers(ControllersConfig(task=task, runs=runs, seed=seed, n_mc=mc), out, workers=workers,
                           scheduler=scheduler)
     st = res["settings"]
-    table = Table(title=f"{task}: regret J(theta*)/J_opt - 1 over {runs} runs (J_opt = {res['j_opt']:.4f} at theta = "
-                        f"{np.round(res['theta_opt'], 4).tolist()}; cost limit {st['cost_limit']:.2f})")
-    for col in ("strategy", "median", "IQR", "p90", "unsafe queries", "runs with one", "auto lower (MWU p)"):
-        table.add_column(col, justify="right")
-    for name, s in res["strategies"].items():
-        p = res["auto_less_than_p"].get(name)
-        sm = s["summary"]
-        table.add_row(name, f"{sm['median']:.5f}", f"{sm['iqr']:.5f}", f"{sm['p90']:.5f}", str(s["unsafe_queries"]),
-                      str(s["runs_with_unsafe_query"]), "" if p is None else f"{p:.2g}")
-    console.print(table)
+    _print_regret_table(task, runs, res, str(np.round(res["theta_opt"], 4).tolist()))
     console.print(f"wall time {st['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, regret.png"
                   + (", contour.png" if len(res["theta_opt"]) == 2 else ""), highlight=False)
 
