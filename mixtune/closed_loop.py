@@ -158,8 +158,7 @@ def _simulate_lti(num, den, bc, ac, r, shape, inputs=True) -> Trajectory:
     nl = char.shape[0] - 1
     cc = -char[:0:-1]  # -c_nl .. -c_1
     # B_p r once per model (time-major), then the controller numerator, straight into y
-    bpr = _lagged_sum(np.moveaxis(num, -1, 0).reshape(num.shape[-1], -1).T, r[:, None], L)
-    bpr = bpr.reshape((L,) + num.shape[:-1] + (1,))
+    bpr = _lagged_sum(num.reshape(-1, num.shape[-1]), r[:, None], L).reshape((L,) + num.shape[:-1] + (1,))
     y = np.empty((L,) + shape)
     _lagged_sum(bc, np.broadcast_to(bpr, (L,) + shape[:-1] + (1,)), L, out=y)
     with np.errstate(over="ignore", invalid="ignore"):
