@@ -24,6 +24,7 @@ from ..plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
 from ..policies import PI, PID, Policy
 from ..strategies import BOPlant, FixedSplit, SafeSequential, Setting
 from ..study import Study
+from .mismatch import regret_summary
 from .sweep import run_sweep
 
 __all__ = ["TASKS", "STRATEGIES", "ControllersConfig", "run_controllers", "true_optimum"]
@@ -127,11 +128,6 @@ def _one_run(item):
     return out
 
 
-def _summary(regret: np.ndarray) -> dict:
-    q1, med, q3, p90 = np.percentile(regret, [25, 50, 75, 90])
-    return {"median": float(med), "iqr": float(q3 - q1), "p90": float(p90), "max": float(np.max(regret))}
-
-
 def run_controllers(config: ControllersConfig, out_dir=None, *, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run one task; write ``results.json``, ``regret.png`` and (d = 2) ``contour.png``."""
     config.check()
@@ -153,7 +149,7 @@ def _run(config, out, workers, scheduler):
         ts = np.array([r["theta_star"][name] for r in runs])
         regret = true_cost(task, ts) / j_opt - 1.0
         unsafe = [int(np.sum(true_cost(task, q) > limit)) if q else 0 for q in (r["queries"][name] for r in runs)]
-        strategies[name] = {"theta_star": ts.tolist(), "regret": regret.tolist(), "summary": _summary(regret),
+        strategies[name] = {"theta_star": ts.tolist(), "regret": regret.tolist(), "summary": regret_summary(regret),
                             "unsafe_queries": int(np.sum(unsafe)), "runs_with_unsafe_query": int(np.sum(np.array(unsafe) > 0)),
                             "queries": [r["queries"][name] for r in runs]}
     if "auto" in strategies:

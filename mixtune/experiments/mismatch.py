@@ -206,7 +206,8 @@ def _example(rec, setting, queries) -> dict:
             "trust": rec.details["trust"]}
 
 
-def _summary(regret: np.ndarray) -> dict:
+def regret_summary(regret: np.ndarray) -> dict:
+    """Median, IQR, p90, mean and max of per-run regrets."""
     q1, med, q3, p90 = np.percentile(regret, [25, 50, 75, 90])
     return {"median": float(med), "iqr": float(q3 - q1), "p90": float(p90), "mean": float(np.mean(regret)),
             "max": float(np.max(regret))}
@@ -238,7 +239,7 @@ def _run(config, out, workers, scheduler):
         regret = jc / j_opt - 1.0
         surrogates = [r["surrogate"][name] for r in runs]
         strategies[name] = {"theta_star": ts.tolist(), "true_cost": jc.tolist(), "regret": regret.tolist(),
-                            "summary": _summary(regret), "unsafe_queries": int(np.sum(unsafe)),
+                            "summary": regret_summary(regret), "unsafe_queries": int(np.sum(unsafe)),
                             "runs_with_unsafe_query": int(np.sum(np.array(unsafe) > 0)),
                             "queries": [r["queries"][name] for r in runs],
                             "surrogates": {s: surrogates.count(s) for s in sorted(set(surrogates))}}

@@ -335,9 +335,6 @@ class _LinearRegressionEstimator(PolynomialEstimator):
             grad = [float(np.sum(dk[sl, sl] * d)) for sl, d in dks] + ([ds * s2] if joint else [])
             return val, np.array(grad)
 
-        def objective(z):
-            return value_grad(z)[0]
-
         analytic = kernel.matrix_and_grads(1, kernel.from_unconstrained(np.zeros(n_hyp)))[1] is not None
 
         def refine(fun_grad, z0, bounds=None, scale=1.0):
