@@ -25,7 +25,7 @@ import numpy as np
 
 from .errors import MixtuneError
 
-__all__ = ["Safety", "SafeSet", "safe_set", "propose", "choose", "ACQUISITIONS"]
+__all__ = ["Safety", "SafeSet", "safe_set", "check_points", "propose", "refine", "refine_safely", "choose", "ACQUISITIONS"]
 
 #: Acquisition names :func:`propose` knows.
 ACQUISITIONS = ("logei", "lcb", "model-density")
@@ -122,41 +122,92 @@ def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSe
     """
     cand = np.asarray(candidates, dtype=float)
     n = cand.shape[0]
-    m, v = guard.predict_log(cand)
-    if mb is not None:
-        if mb.theta.shape != cand.shape or not np.allclose(mb.theta, cand):
-            raise MixtuneError("the model-based cost must be evaluated at the candidate thetas of the safe set")
-        disc = guard.discrepancy(cand)
-        shift = np.zeros(n) if disc is None else disc
-        with np.errstate(over="ignore", divide="ignore"):
-            exceed = (np.log(np.maximum(mb.returns, 1e-300)) + shift > np.log(limit)).mean(axis=0)
-        unstable = np.asarray(mb.unstable_fraction, dtype=float)
-    else:
-        exceed, unstable = np.full(n, np.nan), np.full(n, np.nan)
-    with np.errstate(over="ignore"):
-        ucb = np.exp(m + safety.beta * np.sqrt(v)) if np.isfinite(safety.beta) else np.zeros(n)
-    mask = ucb < limit
-    if mb is not None and safety.alpha < 1:
-        mask &= exceed <= safety.alpha
+    if mb is not None and (mb.theta.shape != cand.shape or not np.allclose(mb.theta, cand)):
+        raise MixtuneError("the model-based cost must be evaluated at the candidate thetas of the safe set")
+    mask, exceed, ucb = check_points(cand, guard, safety, limit, None if mb is None else mb.returns)
+    unstable = np.full(n, np.nan) if mb is None else np.asarray(mb.unstable_fraction, dtype=float)
     t0 = safety.theta0(guard.data.box)
     mask[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))] = True  # the declared safe theta
     return SafeSet(theta=cand, mask=mask, limit=float(limit), exceed_fraction=exceed, unstable_fraction=unstable,
                    ucb=ucb)
 
 
-def _botorch_values(surrogate, cand: np.ndarray, kind: str, best_log: float, beta: float) -> np.ndarray:
-    import torch
+def check_points(theta, guard, safety: Safety, limit: float, returns=None):
+    """The two safety checks at arbitrary thetas: ``(safe, exceed_fraction, ucb)``.
+
+    ``returns``: the sampled models' ``L``-step returns at ``theta`` (``M x n``),
+    or ``None`` without a model (the exceed fraction is then NaN and not checked).
+    A sampled model counts as over the limit when its return, corrected by the
+    discrepancy the queries have shown (``guard.discrepancy``), exceeds it.
+    """
+    theta = np.asarray(theta, dtype=float).reshape(-1, guard.data.box.shape[0])
+    n = theta.shape[0]
+    m, v = guard.predict_log(theta)
+    if returns is not None:
+        disc = guard.discrepancy(theta)
+        shift = np.zeros(n) if disc is None else disc
+        with np.errstate(over="ignore", divide="ignore"):
+            exceed = (np.log(np.maximum(np.asarray(returns, dtype=float), 1e-300)) + shift > np.log(limit)).mean(axis=0)
+    else:
+        exceed = np.full(n, np.nan)
+    with np.errstate(over="ignore"):
+        ucb = np.exp(m + safety.beta * np.sqrt(v)) if np.isfinite(safety.beta) else np.zeros(n)
+    mask = ucb < limit
+    if returns is not None and safety.alpha < 1:
+        mask &= exceed <= safety.alpha
+    return mask, exceed, ucb
+
+
+def _acquisition(surrogate, kind: str, best_log: float, beta: float):
+    """The BoTorch acquisition of ``kind`` on the surrogate's model (larger is better):
+    LogEI, the lower confidence bound (negated) or the posterior mean (negated)."""
+    from botorch.acquisition import PosteriorMean
     from botorch.acquisition.analytic import LogExpectedImprovement, UpperConfidenceBound
 
     model = surrogate.model
-    # the BoTorch model's outcome is (log J - offset) / scale
-    best = (best_log - surrogate.offset) / surrogate.scale
+    if kind == "mean":
+        return PosteriorMean(model, maximize=False)
     if kind == "logei":
-        acq = LogExpectedImprovement(model, best_f=best, maximize=False)
-    else:
-        acq = UpperConfidenceBound(model, beta=beta**2, maximize=False)  # -(mu - beta sigma)
+        # the BoTorch model's outcome is (log J - offset) / scale
+        return LogExpectedImprovement(model, best_f=(best_log - surrogate.offset) / surrogate.scale, maximize=False)
+    return UpperConfidenceBound(model, beta=beta**2, maximize=False)  # -(mu - beta sigma)
+
+
+def refine(surrogate, starts, kind: str = "lcb", best_log: float = 0.0, beta: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Local optima of the acquisition ``kind`` ('logei', 'lcb' or 'mean') from each start
+    (``n x d`` thetas), by BoTorch's ``optimize_acqf`` (L-BFGS-B in ``Theta``).
+
+    Returns the optima (``n x d``, one per start, in the order of their values, best
+    first) and the acquisition values. A candidate set alone pins every query and
+    ``theta*`` to its points, which in ``d > 1`` are far apart.
+    """
+    import warnings
+
+    import torch
+    from botorch.optim import optimize_acqf
+
+    data = surrogate.data
+    box = data.box
+    if surrogate.task is not None:
+        raise MixtuneError("refine needs a single-output surrogate; the two-task GP's candidates are not refined")
+    x0 = torch.tensor(data.unit(starts), dtype=torch.float64).unsqueeze(1)
+    unit = torch.stack([torch.zeros(box.shape[0]), torch.ones(box.shape[0])]).to(torch.float64)
+    acq = _acquisition(surrogate, kind, best_log, beta)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # optimizer chatter on flat regions; the caller checks the result
+        x, vals = optimize_acqf(acq, bounds=unit, q=1, num_restarts=x0.shape[0], batch_initial_conditions=x0,
+                                return_best_only=False)
+    x = x.detach().numpy().reshape(x0.shape[0], -1)
+    vals = vals.detach().numpy().reshape(-1)
+    order = np.argsort(-vals)
+    return box[:, 0] + x[order] * (box[:, 1] - box[:, 0]), vals[order]
+
+
+def _botorch_values(surrogate, cand: np.ndarray, kind: str, best_log: float, beta: float) -> np.ndarray:
+    import torch
+
     with torch.no_grad():
-        return acq(surrogate._x(cand).unsqueeze(-2)).numpy()
+        return _acquisition(surrogate, kind, best_log, beta)(surrogate._x(cand).unsqueeze(-2)).numpy()
 
 
 def propose(surrogate, candidates, mask=None, kind: str = "logei", rng=None, best_log: float | None = None,
@@ -196,3 +247,27 @@ def choose(surrogate, candidates, mask=None) -> np.ndarray:
     if mask is not None and np.any(mask):
         m = np.where(mask, m, np.inf)
     return cand[int(np.argmin(m))]
+
+
+def refine_safely(surrogate, guard, safe: SafeSet, safety: Safety, returns_at=None, kind: str = "mean",
+                  best_log: float = 0.0, beta: float = 2.0, n_starts: int = 5) -> np.ndarray | None:
+    """The best local optimum of the acquisition ``kind`` on ``surrogate`` started from the best
+    ``n_starts`` safe candidates that passes both safety checks (:func:`check_points`, judged by
+    ``guard``), or ``None`` when none does.
+
+    ``returns_at(theta)``: the same sampled models' returns at new thetas (``M x n``); ``None``
+    without a model. The refined point is checked exactly like a candidate: the safe set is
+    a rule, and the candidates only seed the search.
+    """
+    idx = np.flatnonzero(safe.mask)
+    if idx.size == 0:
+        return None
+    cand = safe.theta[idx]
+    if kind == "mean":
+        score = -surrogate.predict_log(cand)[0]
+    else:
+        score = _botorch_values(surrogate, cand, kind, best_log, beta)
+    starts = cand[np.argsort(-score)[: int(n_starts)]]
+    thetas, _ = refine(surrogate, starts, kind, best_log, beta)
+    ok, _, _ = check_points(thetas, guard, safety, safe.limit, None if returns_at is None else returns_at(thetas))
+    return thetas[int(np.argmax(ok))].copy() if ok.any() else None

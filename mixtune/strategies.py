@@ -270,7 +270,19 @@ class Strategy:
             mb = model_based_cost(samples, s.policy, self.mb_grid, s.spec, s.reference_signal(), noise=s.mb_noise,
                                   noise_variance=est.output_noise_variance_)
             self._cache[key] = (mb, est)
+            self._cache[("samples",) + key[1:]] = samples
         return self._cache[key]
+
+    def model_returns(self, history, theta) -> np.ndarray | None:
+        """The sampled models' returns at other thetas (``M x n``; the same models as
+        :meth:`model_based`'s curve), or ``None`` without a model."""
+        mb, est = self.model_based(history)
+        if mb is None:
+            return None
+        s = self.setting
+        samples = self._cache[("samples",) + tuple(r.id for r in history if r.kind == "identify")]
+        return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=s.mb_noise,
+                                noise_variance=est.output_noise_variance_).returns
 
     def model_free(self, history) -> list[ModelFreeEstimate]:
         """Model-free estimate (5.36) of every told query."""
@@ -430,15 +442,15 @@ class SafeSequential(Strategy):
             raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")
         self.n_mb = n_mb
         self.n_queries = (n - n_mb) // L
-        if surrogates is None:  # the model-prior surrogates are 1-D for now
-            surrogates = ("data", "discrepancy", "cokriging") if setting.box.shape[0] == 1 else ("data",)
+        if surrogates is None:
+            surrogates = ("data", "discrepancy", "cokriging")
         unknown = [c for c in surrogates if c not in SURROGATES]
         if unknown or not surrogates:
             raise MixtuneError(f"unknown surrogate(s) {unknown}; choose from {', '.join(SURROGATES)}")
         if acquisition not in ACQUISITIONS:
             raise MixtuneError(f"unknown acquisition {acquisition!r}; choose from {', '.join(ACQUISITIONS)}")
-        if setting.box.shape[0] != 1 and set(surrogates) != {"data"}:
-            raise MixtuneError("the model-prior surrogates need a scalar theta for now; use surrogates=('data',)")
+        if setting.box.shape[0] != 1 and "posterior" in surrogates:
+            raise MixtuneError("the 'posterior' surrogate needs a scalar theta; drop it from the surrogates for d > 1")
         self.surrogates = tuple(surrogates)
         self.acquisition = acquisition
         self.safety = Safety() if safety is None else safety
@@ -490,7 +502,7 @@ class SafeSequential(Strategy):
         surrogate, scores = select(sd, self.surrogates, fits, prefer=self.surrogates[0], rule=self.selection)
         # safety is judged by the surrogate that trusts the model no more than its prior allows
         guard = surrogate
-        if mb is not None and self.setting.box.shape[0] == 1:
+        if mb is not None:
             if ("discrepancy", sd.n_queries) not in fits:
                 fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
             guard = fits[("discrepancy", sd.n_queries)]
@@ -499,7 +511,7 @@ class SafeSequential(Strategy):
                            None if mb is None else mb.mean)
         safe = safe_set(cand, guard, self.safety, limit, mb)
         state = (data, surrogate, scores, safe, guard)
-        self._cache = {k: v for k, v in self._cache.items() if k[0] != "state"}
+        self._cache = {k: v for k, v in self._cache.items() if k[0] not in ("state", "theta*")}
         self._cache[key] = state
         return state
 
@@ -513,7 +525,7 @@ class SafeSequential(Strategy):
         return float(np.sqrt(data.estimator.output_noise_variance_ / vy)) if vy > 0 else 0.0
 
     def propose(self, history, step, budget_left):
-        from .acquisition import choose, propose
+        from .acquisition import propose, refine_safely
 
         if self.n_mb > 0 and not any(r.kind == "identify" for r in history):
             return self._identification(step, self.n_mb)
@@ -525,24 +537,47 @@ class SafeSequential(Strategy):
             return self._query(self.safety.theta0(self.setting.box))
         data, surrogate, _, safe, guard = state
         if n_done == 0:
-            return self._query(choose(surrogate, safe.theta, safe.mask))  # where the model puts the optimum
+            return self._query(self._theta_star(history, surrogate, guard, safe))  # where the model puts the optimum
         mb_mean = None if data.mb is None else data.mb.mean
         # where to learn is decided with the model's error bars (the discrepancy surrogate): a
         # surrogate that trusts the model has none, and would ask for the same theta again
         theta = propose(guard, safe.theta, safe.mask, kind=self.acquisition, rng=self._rng(_PROPOSE, step),
                         mb_mean=mb_mean)
+        if self.setting.box.shape[0] > 1 and self.acquisition in ("lcb", "logei"):
+            best = float(guard.predict_log(guard.data.q_theta)[0].min())
+            refined = refine_safely(guard, guard, safe, self.safety, self._returns_at(history), kind=self.acquisition,
+                                    best_log=best)
+            theta = theta if refined is None else refined
         return self._query(theta)
+
+    def _returns_at(self, history):
+        return None if self.model_based(history)[0] is None else (lambda th: self.model_returns(history, th))
+
+    def _theta_star(self, history, surrogate, guard, safe):
+        """The minimiser of the predicted plant cost over the safe set (in ``d > 1`` refined by
+        gradients from the best safe candidates, and checked for safety again)."""
+        from .acquisition import choose, refine_safely
+
+        th = choose(surrogate, safe.theta, safe.mask)
+        if self.setting.box.shape[0] == 1 or surrogate.task is not None:
+            return th
+        refined = refine_safely(surrogate, guard, safe, self.safety, self._returns_at(history), kind="mean")
+        if refined is None or surrogate.predict_log(refined[None, :])[0][0] > surrogate.predict_log(th[None, :])[0][0]:
+            return th
+        return refined
 
     def recommend(self, history, design: GPDesign | None = None) -> Recommendation | None:
         if design is not None:  # the thesis's fusion on the same data, for comparison
             return super().recommend(history, design)
-        from .acquisition import choose
 
         state = self._state(history)
         if state is None:
             return None
-        data, surrogate, scores, safe, _ = state
-        th = choose(surrogate, safe.theta, safe.mask)
+        data, surrogate, scores, safe, guard = state
+        key = ("theta*",) + tuple(r.id for r in history)
+        if key not in self._cache:
+            self._cache[key] = self._theta_star(history, surrogate, guard, safe)
+        th = self._cache[key]
         m, v = surrogate.predict_log(th[None, :])
         sd = float(np.sqrt(v[0]))
         details = {"surrogate": surrogate.name, "scores": {k: float(x) for k, x in scores.items()},

@@ -186,19 +186,57 @@ class Surrogate:
 def model_curve(data: SourceData):
     """The model-based ``log J`` as a function of theta: piecewise linear on the
     (dense) model-based grid in 1-D, constant beyond its ends; for ``d > 1`` the
-    value at the nearest model-based point (in the unit box), exact on the design."""
+    posterior mean of a GP fitted to the model-based points with their Monte Carlo
+    variances (:func:`smooth_curve`), smooth, so that an acquisition optimised by
+    gradients does not see the facets of an interpolation on scattered points."""
     if data.box.shape[0] != 1:
-        pts = data.unit(data.mb_theta)
-
-        def nearest(th):
-            x = data.unit(th)
-            return data.mb_log[np.argmin(((x[:, None, :] - pts[None]) ** 2).sum(-1), axis=1)]
-
-        return nearest
+        curve = smooth_curve(data)
+        return lambda th: curve.numpy(data.unit(th))
     gx = data.mb_theta[:, 0]
     order = np.argsort(gx)
     gx, gy = gx[order], data.mb_log[order]
     return lambda th: np.interp(np.asarray(th, dtype=float).reshape(-1), gx, gy)
+
+
+class _SmoothCurve:
+    """``log J_model`` on the unit box for ``d > 1``: a fitted :class:`~mixtune.fusion.FusionGP`'s
+    posterior mean, its hyperparameters frozen (a fixed function of ``x``, differentiable in ``x``)."""
+
+    def __init__(self, data: SourceData):
+        gp = FusionGP(data.box, GPDesign(warp="none", prior_mean="high", mf_variance="mean"), n_grid=4)
+        gp.fit(data.mb_theta, data.mb_log, data.mb_var)
+        for p in gp.model_.parameters():
+            p.requires_grad_(False)
+        self._model, self._scale = gp.model_, float(gp._scale)
+        self._const = float(gp._prior(data.mb_theta[:1])[0])
+
+    def torch(self, x):
+        import warnings as _w
+
+        from gpytorch.utils.warnings import GPInputWarning
+
+        with _w.catch_warnings():
+            _w.simplefilter("ignore", GPInputWarning)  # a candidate may be a model-based point itself
+            return self._model.posterior(x).mean.squeeze(-1) * self._scale + self._const
+
+    def numpy(self, x) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            return self.torch(torch.as_tensor(np.asarray(x, dtype=float), dtype=torch.float64)).numpy().reshape(-1)
+
+
+_CURVES: dict = {}
+
+
+def smooth_curve(data: SourceData) -> _SmoothCurve:
+    """The ``d > 1`` model curve of ``data`` (one fit per model-based curve, reused by every surrogate)."""
+    key = (data.box.tobytes(), data.mb_theta.tobytes(), data.mb_log.tobytes(), data.mb_var.tobytes())
+    if key not in _CURVES:
+        if len(_CURVES) >= 8:
+            _CURVES.pop(next(iter(_CURVES)))
+        _CURVES[key] = _SmoothCurve(data)
+    return _CURVES[key]
 
 
 def _torch_interp(gx, table, x):
@@ -216,16 +254,23 @@ def _torch_interp(gx, table, x):
 
 def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho: bool, learn_c: bool = True):
     """A GPyTorch mean ``rho * m(x) + c`` (scaled units) with ``m`` the model curve on the unit box."""
-    if data.box.shape[0] != 1:
-        raise MixtuneError("the model-prior surrogates need a 1-D theta for now; use surrogate='data' for d > 1")
     import torch
     from gpytorch.means import Mean
     from gpytorch.priors import NormalPrior
 
-    gx = torch.tensor(data.unit(data.mb_theta)[:, 0], dtype=torch.float64)
-    order = torch.argsort(gx)
-    gx = gx[order]
-    gy = torch.tensor((data.mb_log[order.numpy()] - offset) / scale, dtype=torch.float64)
+    if data.box.shape[0] == 1:
+        gx = torch.tensor(data.unit(data.mb_theta)[:, 0], dtype=torch.float64)
+        order = torch.argsort(gx)
+        gx = gx[order]
+        gy = torch.tensor((data.mb_log[order.numpy()] - offset) / scale, dtype=torch.float64)
+
+        def curve(x):
+            return _torch_interp(gx, gy, x)
+    else:
+        smooth = smooth_curve(data)
+
+        def curve(x):
+            return (smooth.torch(x) - offset) / scale
 
     class ModelMean(Mean):
         def __init__(self):
@@ -239,7 +284,7 @@ def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho:
                 self.register_prior("rho_prior", NormalPrior(1.0, 0.5), "rho")
 
         def curve(self, x):
-            return _torch_interp(gx, gy, x)
+            return curve(x)
 
         def forward(self, x):
             rho = self.rho if learn_rho else 1.0
@@ -286,7 +331,8 @@ def _fit_data(data: SourceData) -> Surrogate:
     # FusionGP takes costs; feed it exp(log) with the log variances mapped back (delta method)
     gp = FusionGP(data.box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=4)
     gp.fit(th, np.exp(y), v * np.exp(2 * y))
-    s = Surrogate("data", data, gp.model_, offset=0.0, scale=1.0)
+    # the BoTorch model's outcome is (log J - prior constant) / scale, as for the other surrogates
+    s = Surrogate("data", data, gp.model_, offset=float(gp._prior(th[:1])[0]), scale=gp._scale)
     s.predict_log = lambda theta, _gp=gp: _fusion_predict(_gp, theta)
     return s
 
@@ -402,6 +448,8 @@ def _fit_posterior(data: SourceData) -> Surrogate:
 
     if data.mb_samples is None:
         raise MixtuneError("the posterior surrogate needs the sampled models' returns (mb_returns)")
+    if data.box.shape[0] != 1:
+        raise MixtuneError("the posterior surrogate needs a scalar theta; for d > 1 use 'discrepancy' or 'cokriging'")
     # the mean is the log of the models' mean cost (what the plant's expected cost is
     # predicted to be), the covariance that of the models' log costs
     curve_data = data

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mixtune.acquisition import Safety, choose, propose, safe_set
+from mixtune.acquisition import Safety, check_points, choose, propose, safe_set
 from mixtune.errors import MixtuneError
 from mixtune.plants import make_plant
 from mixtune.strategies import Record, SafeSequential, Setting
@@ -140,19 +140,40 @@ def test_auto_splits_the_budget_and_validates_its_options():
         SafeSequential(replace(Setting(), n_total=100), n_mb=150)
 
 
-def test_auto_runs_a_two_parameter_pi_study_with_the_data_surrogate():
+def test_auto_runs_a_two_parameter_pi_study_with_the_model_prior_surrogates():
     from mixtune.policies import PI
     from mixtune.study import Study
 
-    setting = Setting(policy=PI(), bounds=((0.0, 0.1), (0.0, 0.05)), grid=np.array([[0.0, 0.0], [0.05, 0.02]]), n_mc=50)
-    strategy = SafeSequential(setting, safety=Safety(limit=20.2), seed=0)
-    assert strategy.surrogates == ("data",) and strategy.mb_grid.shape == (128, 2)
+    box = np.array([[-0.2, 0.2], [0.0, 0.2]])
+    setting = Setting(policy=PI(), bounds=box, grid=np.array([[0.0, 0.0], [0.05, 0.02]]), n_mc=200)
+    strategy = SafeSequential(setting, safety=Safety(limit=20.2, safe_theta=(0.0, 0.0)), seed=0)
+    assert strategy.surrogates == ("data", "discrepancy", "cokriging") and strategy.mb_grid.shape == (128, 2)
     with Study.simulated(strategy) as study:
         rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
-        queries = [r.theta for r in study.history() if r.kind == "query"]
-    assert len(queries) == 3 and np.all((rec.theta_star >= 0) & (rec.theta_star <= [0.1, 0.05]))
-    true = make_plant("prototype").expected_return(PI(), np.array(queries), setting.spec)
+        history = study.history()
+    queries = np.array([r.theta for r in history if r.kind == "query"])
+    assert queries.shape == (3, 2) and len({tuple(q) for q in queries.round(6)}) == 3  # three distinct queries
+    true = make_plant("prototype").expected_return(PI(), queries, setting.spec)
     assert np.all(true < 20.2) and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+    # theta* and the queries are refined off the 128 Sobol candidates, and theta* is checked for safety there
+    assert np.min(np.linalg.norm(strategy.mb_grid - rec.theta_star, axis=1)) > 1e-6
+    ok, exceed, _ = check_points(rec.theta_star, rec.details["surrogate_object"], strategy.safety, 20.2,
+                                 strategy.model_returns(history, rec.theta_star[None, :]))
+    assert ok[0] and exceed[0] <= 0.05
+    j_opt = 1.129  # tests/test_controllers.py: the true optimum of this box
+    assert make_plant("prototype").expected_return(PI(), rec.theta_star[None, :], setting.spec)[0] < 1.1 * j_opt  # J(0) = 10.1
+
+
+def test_a_refined_point_that_fails_the_safety_checks_is_refused():
+    from mixtune.acquisition import refine_safely
+
+    s = one_query_surrogate()
+    safe = safe_set(GRID, s, Safety(safe_theta=(0.1,)), 1e3)
+    th = refine_safely(s, s, safe, Safety(safe_theta=(0.1,)), kind="lcb", best_log=2.0)
+    assert th is not None and check_points(th, s, Safety(), 1e3)[0][0]
+    # every sampled model over the limit at every refined point: nothing passes
+    assert refine_safely(s, s, safe, Safety(), returns_at=lambda t: np.full((10, len(t)), 1e9), kind="lcb",
+                         best_log=2.0) is None
 
 
 def test_auto_without_identification_queries_a_two_parameter_box():

@@ -131,3 +131,42 @@ def test_the_model_check_is_chi_square_when_the_plant_is_one_of_the_sampled_mode
     assert select(ok, rule="check")[0].name == "data"
     with pytest.raises(MixtuneError, match="rule="):
         select(ok, rule="vote")
+
+
+BOX2 = np.array([[0.0, 1.0], [-1.0, 1.0]])
+
+
+def bowl2(th):
+    th = np.atleast_2d(th)
+    return 1.0 + 3.0 * (th[:, 0] - 0.6) ** 2 + 2.0 * (th[:, 1] + 0.2) ** 2
+
+
+def data2(plant, n=12, noise_sd=0.02, seed=0):
+    from scipy.stats import qmc
+
+    grid = BOX2[:, 0] + qmc.Sobol(2, seed=1).random(64) * (BOX2[:, 1] - BOX2[:, 0])
+    rng = np.random.default_rng(seed)
+    qt = BOX2[:, 0] + rng.uniform(size=(n, 2)) * (BOX2[:, 1] - BOX2[:, 0])
+    ql = plant(qt) + noise_sd * rng.standard_normal(n)
+    return SourceData(BOX2, grid, bowl2(grid), np.full(64, 1e-4), qt, ql, np.full(n, noise_sd**2))
+
+
+def test_in_two_dimensions_the_model_curve_is_a_smooth_interpolant_of_the_model_points():
+    from mixtune.surrogates import model_curve
+
+    d = data2(bowl2, n=0)
+    off = np.random.default_rng(3).uniform(size=(200, 2)) * [1.0, 2.0] + [0.0, -1.0]  # between the points
+    np.testing.assert_allclose(model_curve(d)(d.mb_theta), d.mb_log, atol=0.02)
+    np.testing.assert_allclose(model_curve(d)(off), bowl2(off), atol=0.05)
+
+
+def test_in_two_dimensions_the_model_prior_surrogates_learn_the_offset_and_the_slope():
+    d = data2(lambda t: bowl2(t) + 0.4)
+    s = fit_surrogate("discrepancy", d)
+    # the offset is shared between the learned constant and the smooth discrepancy GP
+    assert 0.2 < s.params["c"] < 0.6
+    np.testing.assert_allclose(s.discrepancy(d.mb_theta), 0.4, atol=0.05)
+    ck = fit_surrogate("cokriging", data2(lambda t: 0.5 * bowl2(t) + 0.3, n=20))
+    assert ck.params["rho"] == pytest.approx(0.5, abs=0.05) and ck.params["c"] == pytest.approx(0.3, abs=0.1)
+    with pytest.raises(MixtuneError, match="scalar theta"):
+        fit_surrogate("posterior", SourceData(**{**d.__dict__, "mb_samples": np.zeros((3, 64))}))
