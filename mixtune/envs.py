@@ -6,7 +6,9 @@ import numpy as np
 import gymnasium as gym
 from gymnasium import spaces
 
-from .plants import SteppedPlant
+from .closed_loop import Trajectory, reference_signal
+from .errors import MixtuneError
+from .plants import SteppedPlant, _one_theta
 
 __all__ = ["SwingUpPendulum", "GymPlant", "pendulum_dynamics", "ENV_ID"]
 
@@ -96,9 +98,43 @@ class GymPlant(SteppedPlant):
         self._first = True
         self.observations: list = []
 
-    def _y(self, obs) -> float:
+    def _y(self, obs):
         self.observations.append(np.asarray(obs, dtype=float))
+        if self.output is None:
+            return np.asarray(obs, dtype=float).reshape(-1)
         return self.output(obs) if callable(self.output) else np.asarray(obs, dtype=float).reshape(-1)[self.output]
+
+    def identify(self, u) -> np.ndarray:
+        if self.output is None:
+            raise MixtuneError("this plant measures its whole state (output=None): an open-loop identification "
+                               "needs one output; give a simulator as the model, or set output to an index")
+        return super().identify(u)
+
+    def run(self, policy, theta, L: int, reference=1.0) -> Trajectory:
+        """A closed-loop run; with ``output=None`` the policy sees the whole observation and
+        ``Trajectory.y`` is ``L x n`` (the observation at a termination is kept, then held)."""
+        if self.output is not None:
+            return super().run(policy, theta, L, reference)
+        theta = _one_theta(policy, theta)
+        L = int(L)
+        r = reference_signal(reference, L)
+        obs = self.reset()
+        y, u = np.zeros((L, obs.size)), np.zeros(L)
+        state = policy.initial_state((1,))
+        terminated = False
+        for t in range(L):
+            y[t] = obs
+            if terminated:
+                u[t] = u[t - 1]
+                continue
+            ut, state = policy.step(theta, obs[None, :], r[t], state)
+            u[t] = float(np.asarray(ut).reshape(-1)[0])
+            if t < L - 1:
+                nxt, _, terminated, _, _ = self.env.step(np.array([u[t]], dtype=np.float64))
+                obs = self._y(nxt)
+                if not np.all(np.isfinite(obs)):
+                    raise MixtuneError(f"the environment returned a non-finite observation {obs.tolist()}")
+        return Trajectory(y=y, u=u, x=y.copy(), r=r, terminated=bool(terminated))
 
     def reset(self) -> float:
         obs, _ = self.env.reset(seed=self.seed if self._first else None)

@@ -215,7 +215,8 @@ class FusionGP:
             return np.linspace(b[0, 0], b[0, 1], int(self.n_grid))[:, None]
         from scipy.stats import qmc
 
-        pts = qmc.Sobol(b.shape[0], seed=0).random(int(self.n_grid))
+        # a Sobol design of 2^m >= n_grid points (its balance properties need a power of 2)
+        pts = qmc.Sobol(b.shape[0], seed=0).random_base2(int(np.ceil(np.log2(max(int(self.n_grid), 2)))))
         return b[:, 0] + pts * (b[:, 1] - b[:, 0])
 
     def predict(self, theta, warped: bool = False):

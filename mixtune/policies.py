@@ -13,6 +13,8 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+from scipy import linalg
+
 from .errors import MixtuneError
 
 __all__ = [
@@ -23,6 +25,8 @@ __all__ = [
     "PI",
     "PID",
     "CallablePolicy",
+    "LQRPolicy",
+    "lqr_gain",
     "POLICIES",
     "get_policy",
 ]
@@ -180,6 +184,87 @@ class CallablePolicy(Policy):
         u = np.broadcast_to(np.asarray(self.fn(theta, y, r, state["u"]), dtype=float), np.shape(y)).copy()
         state["u"] = u
         return u, state
+
+
+def lqr_gain(A, B, theta, r: float = 1.0, index=None) -> np.ndarray:
+    """LQR state feedback ``u = -K x`` for weights ``Q = diag(q)``, ``R = r``, ``log10 q[index] = theta``.
+
+    ``theta`` holds ``log10`` of the diagonal entries ``index`` of ``Q`` (default: the
+    first ``len(theta)`` states); the other entries are 1. Solves the discrete
+    algebraic Riccati equation (scipy); ``K`` equals :func:`control.dlqr`'s.
+    """
+    A, B = np.atleast_2d(np.asarray(A, dtype=float)), np.asarray(B, dtype=float).reshape(np.shape(A)[0], -1)
+    th = np.asarray(theta, dtype=float).ravel()
+    n = A.shape[0]
+    idx = np.arange(th.size) if index is None else np.asarray(index, dtype=int).ravel()
+    if th.size > n or idx.size != th.size or np.any((idx < 0) | (idx >= n)) or not np.all(np.isfinite(th)):
+        raise MixtuneError(f"theta must hold at most {n} finite log10 weights (one per weighted state), "
+                           f"got {th.tolist()}")
+    q = np.ones(n)
+    q[idx] = 10.0**th
+    R = np.atleast_2d(float(r))
+    try:
+        P = linalg.solve_discrete_are(A, B, np.diag(q), R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise MixtuneError(f"no stabilising LQR solution for theta = {th.tolist()} ({exc}); is (A, B) stabilisable?") from None
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+class LQRPolicy(Policy):
+    """State feedback ``u = -K(theta) x`` with ``K`` the LQR gain of a design model ``(A, B)``.
+
+    ``theta`` holds ``log10`` of the weighted states' entries of ``Q`` (``index``, default
+    every state); ``R = r``. The policy measures the whole state: ``y`` has the batch
+    shape plus a last axis of ``n`` states, and ``u`` the batch shape (one input).
+    Gains are solved once per distinct theta (a Riccati equation each) and cached.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> pol = LQRPolicy(np.array([[1.1]]), np.array([[1.0]]))
+    >>> u, _ = pol.step(np.array([[0.0], [2.0]]), np.ones((2, 1)), 0.0, pol.initial_state((2,)))
+    >>> bool(abs(u[1]) > abs(u[0]))        # a heavier state weight acts harder
+    True
+    """
+
+    linear = False  # linear in the state, but not a SISO error-feedback transfer function
+    state_feedback = True
+    name = "lqr"
+
+    def __init__(self, A, B, index=None, r: float = 1.0, state_names=None):
+        self.A = np.atleast_2d(np.asarray(A, dtype=float))
+        n = self.A.shape[0]
+        self.B = np.asarray(B, dtype=float).reshape(n, -1)
+        if self.A.shape != (n, n) or self.B.shape[1] != 1:
+            raise MixtuneError(f"LQRPolicy needs a square A and a single-input B, got A {self.A.shape}, B {self.B.shape}")
+        self.index = tuple(range(n)) if index is None else tuple(int(i) for i in np.ravel(index))
+        self.r = float(r)
+        names = state_names or tuple(f"x{i}" for i in range(n))
+        self.n_params = len(self.index)
+        self.param_names = tuple(f"log10_q_{names[i]}" for i in self.index)
+        self.n_states = n
+        self._gains: dict = {}
+
+    def gains(self, theta) -> np.ndarray:
+        """``K x n`` gains, one row per theta."""
+        theta = self.check_theta(theta)
+        out = np.empty((theta.shape[0], self.n_states))
+        for i, th in enumerate(theta):
+            key = th.tobytes()
+            if key not in self._gains:
+                if len(self._gains) > 4096:
+                    self._gains.clear()
+                self._gains[key] = lqr_gain(self.A, self.B, th, self.r, self.index)[0]
+            out[i] = self._gains[key]
+        return out
+
+    def step(self, theta, y, r, state):
+        u = -np.einsum("kn,...kn->...k", self.gains(theta), np.asarray(y, dtype=float))
+        state["u"] = u
+        return u, state
+
+    def __repr__(self) -> str:
+        return f"LQRPolicy(n_states={self.n_states}, index={self.index}, r={self.r})"
 
 
 POLICIES = {

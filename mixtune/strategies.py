@@ -25,6 +25,7 @@ from .errors import MixtuneError
 from .estimate import ModelBasedCost, ModelFreeEstimate, model_based_cost, model_free_estimate
 from .fusion import FusionGP, GPDesign
 from .policies import Policy, SeedIntegrator
+from .simulators import simulator_cost
 from .sysid import ARX, PolynomialEstimator
 
 __all__ = [
@@ -70,6 +71,10 @@ class Setting:
     mb_noise: str = "exact"
     reference: float = 1.0
     input_std: float = 1.0
+    #: a simulator the user already has (:mod:`mixtune.simulators`) as the model-based source,
+    #: instead of identifying a model: no identification experiment is run, and its ``n_mc``
+    #: sampled variants give the model-based cost curve
+    simulator: object | None = None
 
     def __post_init__(self):
         if self.n_total < 0 or int(self.n_total) != self.n_total:
@@ -88,6 +93,8 @@ class Setting:
 
     def _check(self) -> "Setting":
         """Validate what ``__post_init__`` cannot see cheaply: the estimator's orders."""
+        if self.simulator is not None:
+            return self
         o = self.estimator._validated_orders()
         if o.nb == 0 and getattr(self.estimator, "n", 0) in (0, None):
             raise MixtuneError("the model has no input parameters (nb = 0); set nb (or n for FIR) >= 1")
@@ -256,12 +263,18 @@ class Strategy:
 
     def model_based(self, history) -> tuple[ModelBasedCost | None, PolynomialEstimator | None]:
         """Model posterior and model-based cost curve from the identification records (cached)."""
+        s = self.setting
+        if s.simulator is not None:
+            key = ("mb", "simulator")
+            if key not in self._cache:
+                self._cache[key] = (simulator_cost(s.simulator, s.policy, self.mb_grid, s.spec, s.reference_signal(),
+                                                   s.n_mc, self._simulator_seed()), None)
+            return self._cache[key]
         ident = [r for r in history if r.kind == "identify"]
         if not ident:
             return None, None
         key = ("mb",) + tuple(r.id for r in ident)
         if key not in self._cache:
-            s = self.setting
             # records from rest, one after the other (one record in the fixed splits)
             u = np.concatenate([r.u for r in ident])
             y = np.concatenate([r.y for r in ident])
@@ -280,9 +293,16 @@ class Strategy:
         if mb is None:
             return None
         s = self.setting
+        if s.simulator is not None:
+            return simulator_cost(s.simulator, s.policy, theta, s.spec, s.reference_signal(), s.n_mc,
+                                  self._simulator_seed()).returns
         samples = self._cache[("samples",) + tuple(r.id for r in history if r.kind == "identify")]
         return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=s.mb_noise,
                                 noise_variance=est.output_noise_variance_).returns
+
+    def _simulator_seed(self) -> int:
+        """One seed for every call of the simulator: the same variants at every theta."""
+        return int(self._rng(_MODELS, 0).integers(2**63 - 1))
 
     def model_free(self, history) -> list[ModelFreeEstimate]:
         """Model-free estimate (5.36) of every told query."""
@@ -338,7 +358,9 @@ class FixedSplit(Strategy):
             raise MixtuneError(f"{k} queries of L={L} samples do not fit a budget of {setting.n_total}; "
                                f"use at most {m} queries or raise the budget")
         if n_mb is None:
-            n_mb = setting.n_total - k * L if k < m else 0
+            n_mb = setting.n_total - k * L if k < m and setting.simulator is None else 0
+        if setting.simulator is not None and n_mb:
+            raise MixtuneError("with a simulator as the model nothing is identified; leave N_mb at 0")
         if n_mb < 0 or n_mb + k * L > setting.n_total:
             raise MixtuneError(f"N_mb = {n_mb} plus {k} queries of {L} exceed the budget of {setting.n_total}")
         self.n_queries, self.n_mb = k, int(n_mb)
@@ -347,7 +369,7 @@ class FixedSplit(Strategy):
     def name(self) -> str:
         if self.n_queries == 0:
             return "model-based"
-        if self.n_mb == 0:
+        if self.n_mb == 0 and self.setting.simulator is None:
             return "model-free"
         return f"mixed-{self.n_queries}"
 
@@ -437,6 +459,10 @@ class SafeSequential(Strategy):
 
         super().__init__(setting, DEFAULT_DESIGN, seed)
         L, n = setting.spec.L, setting.n_total
+        if setting.simulator is not None:
+            if n_mb:
+                raise MixtuneError("with a simulator as the model nothing is identified; leave N_mb at 0")
+            n_mb = 0
         n_mb = self.default_n_mb(n, L) if n_mb is None else int(n_mb)
         if not 0 <= n_mb <= n:
             raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")
@@ -488,12 +514,13 @@ class SafeSequential(Strategy):
         mb, mf = data.mb, data.mf
         if mb is None and not mf:
             return None
+        q_theta = np.array([e.theta for e in mf]).reshape(len(mf), self.setting.box.shape[0])
         sd = SourceData.from_costs(
             self.setting.box,
             None if mb is None else mb.theta, None if mb is None else np.maximum(mb.mean, 1e-300),
             None if mb is None else mb.var,
-            np.array([e.theta for e in mf]).reshape(len(mf), self.setting.box.shape[0]), [e.mean for e in mf],
-            [e.var_mean for e in mf], misfit=self._misfit(history, data),
+            q_theta, [e.mean for e in mf], self._query_variances(history, mb, mf, q_theta),
+            misfit=self._misfit(history, data),
             mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
         )
         ident = tuple(r.id for r in history if r.kind == "identify")
@@ -514,6 +541,20 @@ class SafeSequential(Strategy):
         self._cache = {k: v for k, v in self._cache.items() if k[0] not in ("state", "theta*")}
         self._cache[key] = state
         return state
+
+    def _query_variances(self, history, mb, mf, q_theta) -> np.ndarray:
+        """The variance of each query's return: its own estimate (5.36), and with a simulator
+        at least the spread of the simulator's episodes at that theta.
+
+        One run's windows share its initial state, so (5.36) misses the scatter from one
+        run to the next (on the cart-pole it is 10-30x too small); a simulator's sampled
+        episodes show that scatter (with the parameter uncertainty on top: a conservative
+        floor). An identified model's returns are expectations over the noise: no floor."""
+        var = np.array([e.var_mean for e in mf], dtype=float)
+        if mb is None or mb.noise != "simulator" or not mf:
+            return var
+        r = self.model_returns(history, q_theta)
+        return np.maximum(var, r.var(axis=0, ddof=1))
 
     @staticmethod
     def _misfit(history, data: SplitData) -> float:

@@ -43,11 +43,13 @@ def _seed_from_json(value):
     return int(value)
 
 
-def _finite(x, name: str) -> np.ndarray:
-    a = np.asarray(x, dtype=float).reshape(-1)
-    bad = np.flatnonzero(~np.isfinite(a))
+def _finite(x, name: str, rows: bool = False) -> np.ndarray:
+    """``x`` as a finite 1-D array; with ``rows``, a 2-D ``samples x n`` array (a measured state) is kept."""
+    a = np.asarray(x, dtype=float)
+    a = a if rows and a.ndim == 2 else a.reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(a).reshape(a.shape[0], -1).all(axis=1))
     if bad.size:
-        raise MixtuneError(f"column {name} has {bad.size} NaN/inf value(s) (first in row {bad[0] + 1}); "
+        raise MixtuneError(f"column {name} has {bad.size} row(s) with NaN/inf (first in row {bad[0] + 1}); "
                            "fix the record before telling it")
     return a
 
@@ -165,10 +167,10 @@ class Study:
             raise StoreError(f"there is no experiment {id} in {self.store.path}; see `mixtune study status` for the ids")
         if row.state != "pending":
             raise StoreError(f"experiment {id} is already {row.state}; only a pending experiment can be told")
-        u, y = _finite(u, "u"), _finite(y, "y")
-        if u.size != row.n_samples or y.size != row.n_samples:
+        u, y = _finite(u, "u"), _finite(y, "y", rows=row.kind == "query")
+        if u.size != row.n_samples or y.shape[0] != row.n_samples:
             raise MixtuneError(f"experiment {id} asked for {row.n_samples} samples but the record has {u.size} inputs "
-                               f"and {y.size} outputs; tell the whole record of that experiment")
+                               f"and {y.shape[0]} outputs; tell the whole record of that experiment")
         if row.kind == "identify":
             off = np.flatnonzero(~np.isclose(u, row.u_asked, rtol=1e-6, atol=1e-9))
             if off.size:
@@ -239,7 +241,8 @@ class Study:
         w.writerow(["id", "kind", "state", "n_samples", *[f"theta{i}" for i in range(d)], "J_mf", "asked_at",
                     "told_at", "cancelled_at"])
         s = csv.writer(smp_csv)
-        s.writerow(["id", "t", "u", "y", "r"])
+        ny = max([r.y.shape[1] for r in rows if r.y is not None and r.y.ndim == 2] or [0])
+        s.writerow(["id", "t", "u", *([f"y{i}" for i in range(ny)] if ny else ["y"]), "r"])
         records = []
         for r in rows:
             j = ""
@@ -251,7 +254,8 @@ class Study:
             if r.state == "told":
                 ref = r.reference if r.reference is not None else np.full(r.n_samples, np.nan)
                 for t in range(r.n_samples):
-                    s.writerow([r.id, t, repr(float(r.u[t])), repr(float(r.y[t])),
+                    ys = [repr(float(v)) for v in np.atleast_1d(r.y[t])]
+                    s.writerow([r.id, t, repr(float(r.u[t])), *ys, *[""] * (max(ny, 1) - len(ys)),
                                 "" if np.isnan(ref[t]) else repr(float(ref[t]))])
             records.append({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(r).items()})
         meta = self.store.meta()
