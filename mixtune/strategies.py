@@ -275,10 +275,8 @@ class Strategy:
             return None, None
         key = ("mb",) + tuple(r.id for r in ident)
         if key not in self._cache:
-            # records from rest, one after the other (one record in the fixed splits)
-            u = np.concatenate([r.u for r in ident])
-            y = np.concatenate([r.y for r in ident])
-            est = _clone(s.estimator).fit(u, y)
+            # each record was run from rest: the estimator stacks their regressors
+            est = _clone(s.estimator).fit([r.u for r in ident], [r.y for r in ident])
             samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
             mb = model_based_cost(samples, s.policy, self.mb_grid, s.spec, s.reference_signal(), noise=s.mb_noise,
                                   noise_variance=est.output_noise_variance_)

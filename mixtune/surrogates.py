@@ -293,6 +293,15 @@ def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho:
     return ModelMean()
 
 
+def _discrepancy_sd(data: SourceData) -> float:
+    import os
+    sd = data.discrepancy_prior_sd
+    if os.environ.get("MT_EB") and data.n_queries and data.mb_theta is not None:
+        r = data.q_log - model_curve(data)(data.q_theta)
+        sd = max(sd, float(np.sqrt(np.mean(r**2))))
+    return sd
+
+
 def _discrepancy_kernel(sd: float):
     """Matern-5/2 with an outputscale whose prior has mean ``sd**2`` (log J units:
     ``sd = 0.3`` is a relative cost error of ~30 %)."""
@@ -364,7 +373,8 @@ def _fit_model_prior(data: SourceData, learn_rho: bool) -> Surrogate:
         v = torch.tensor(np.maximum(data.q_var / scale**2, 1e-8), dtype=torch.float64).unsqueeze(-1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", InputDataWarning)
-        gp = SingleTaskGP(x, y, v, covar_module=_discrepancy_kernel(data.discrepancy_prior_sd), mean_module=mean, outcome_transform=None)
+        gp = SingleTaskGP(x, y, v, covar_module=_discrepancy_kernel(_discrepancy_sd(data)), mean_module=mean,
+                          outcome_transform=None)
     warn = _fit(gp) if data.n_queries else None
     gp.eval()
     params = {"c": float(mean.c.detach()) * scale}

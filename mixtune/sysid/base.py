@@ -72,10 +72,13 @@ class PolynomialEstimator(_LinearModelMixin):
         self.noise_variance_ = float(noise_variance)
         self.hyperparameters_ = dict(hyper or {})
         self.log_marginal_likelihood_ = None if lml is None else float(lml)
-        self.n_samples_ = int(u.size)
+        records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
+        self.n_samples_ = int(sum(r[0].size for r in records))
         for key, val in orders.unpack(self.parameters_).items():
             setattr(self, key + "_", val)
-        self.output_noise_variance_ = float(np.mean((y - self.simulate(u)) ** 2))
+        # each record is simulated from rest, as it was run
+        sq = sum(float(np.sum((yi - self.simulate(ui)) ** 2)) for ui, yi in records)
+        self.output_noise_variance_ = sq / self.n_samples_
         return self
 
     # --- posterior sampling, Eq. (5.10) ------------------------------------------------

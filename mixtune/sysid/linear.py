@@ -226,15 +226,33 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         return out
 
     def fit(self, u, y):
-        """Estimate the model from input ``u`` and output ``y``; returns ``self``."""
+        """Estimate the model from input ``u`` and output ``y``; returns ``self``.
+
+        ``u`` and ``y`` may also be lists of records (experiments each run from rest):
+        their regressors are stacked, each with its own zero initial conditions, which is
+        exact where concatenating the signals would not be.
+        """
         orders = self._validated_orders()
         kernel = get_kernel(self.kernel)
         n = orders.n_params
         if n == 0:
             raise MixtuneError("the model has no parameters; set a positive order (n or nb)")
-        u, y = check_io(u, y, min_length=2)
-        check_identifiable(u, y, orders.na, orders.nb, orders.nk)
-        phi = regressors(u, y, orders.na, orders.nb, orders.nk)
+        if isinstance(u, (list, tuple)) and len(u) and np.ndim(u[0]) == 1:
+            if not isinstance(y, (list, tuple)) or len(y) != len(u):
+                raise MixtuneError(f"{len(u)} input records need as many output records, got {type(y).__name__}")
+            recs = [check_io(ui, yi, min_length=1) for ui, yi in zip(u, y)]
+            u, y = [r[0] for r in recs], [r[1] for r in recs]
+            uc, yc = np.concatenate(u), np.concatenate(y)
+            check_io(uc, yc, min_length=2)
+            check_identifiable(uc, yc, orders.na, orders.nb, orders.nk)
+            phi = np.vstack([regressors(ui, yi, orders.na, orders.nb, orders.nk) for ui, yi in zip(u, y)])
+            if len(u) == 1:
+                u, y = u[0], y[0]
+        else:
+            u, y = check_io(u, y, min_length=2)
+            check_identifiable(u, y, orders.na, orders.nb, orders.nk)
+            uc, yc = u, y
+            phi = regressors(u, y, orders.na, orders.nb, orders.nk)
         if not np.any(phi):
             raise MixtuneError(
                 f"all regressors are zero: the delay nk={orders.nk} is not shorter than the "
@@ -243,8 +261,8 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         nv = self.noise_variance
         self.warnings_ = []
         if kernel is None:
-            return self._fit_ls(orders, phi, u, y, nv)
-        return self._fit_kernel(orders, kernel, phi, u, y, nv)
+            return self._fit_ls(orders, phi, u, y, yc, nv)
+        return self._fit_kernel(orders, kernel, phi, u, y, yc, nv)
 
     def _ls_noise_variance(self, ml, phi, y, n):
         nn = y.size
@@ -260,32 +278,32 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         theta, *_ = np.linalg.lstsq(phi, y, rcond=None)
         return float(np.sum((y - phi @ theta) ** 2) / (nn - n))
 
-    def _fit_ls(self, orders, phi, u, y, nv):
+    def _fit_ls(self, orders, phi, u, y, yc, nv):
         n = orders.n_params
-        if y.size <= n:
+        if yc.size <= n:
             raise MixtuneError(
                 f"{self.model_name.upper()} with {n} parameters needs more than {n} samples for least "
-                f"squares but the data have {y.size}; lower the orders or use a kernel (kernel='tc')"
+                f"squares but the data have {yc.size}; lower the orders or use a kernel (kernel='tc')"
             )
         self.kernel_name_ = "none"
-        theta, _, rank, _ = np.linalg.lstsq(phi, y, rcond=None)
+        theta, _, rank, _ = np.linalg.lstsq(phi, yc, rcond=None)
         if rank < n:
             raise MixtuneError(
                 f"the regressors are rank deficient (rank {rank} < {n} parameters): the input is not "
                 "persistently exciting for these orders; use a richer input, lower orders or a kernel"
             )
-        sigma2 = float(np.sum((y - phi @ theta) ** 2) / (y.size - n)) if nv in ("ls", "ml") else check_positive(nv, "noise_variance")
+        sigma2 = float(np.sum((yc - phi @ theta) ** 2) / (yc.size - n)) if nv in ("ls", "ml") else check_positive(nv, "noise_variance")
         cov = sigma2 * np.linalg.inv(phi.T @ phi)
         self.jitter_ = 0.0
         return self._finish(orders, theta, cov, sigma2, u, y)
 
-    def _fit_kernel(self, orders, kernel: Kernel, phi, u, y, nv):
+    def _fit_kernel(self, orders, kernel: Kernel, phi, u, y, yc, nv):
         self.kernel_name_ = kernel.name
         blocks = self._blocks(orders)
-        ml = MarginalLikelihood(phi, y)
+        ml = MarginalLikelihood(phi, yc)
         joint = nv == "ml"
         if nv == "ls":
-            sigma2 = self._ls_noise_variance(ml, phi, y, orders.n_params)
+            sigma2 = self._ls_noise_variance(ml, phi, yc, orders.n_params)
         elif joint:
             sigma2 = None
         else:
@@ -347,7 +365,7 @@ class _LinearRegressionEstimator(PolynomialEstimator):
             return minimize(lambda z: fun_grad(z)[0] / scale, z0, method="L-BFGS-B", bounds=bounds)
 
         scales = self._lambda_scale(ml, blocks)
-        var_y = float(np.var(y)) + 1e-12
+        var_y = float(np.var(yc)) + 1e-12
         fixed = self.hyperparameters
         if fixed is not None:
             params = [kernel.validate(fixed)] * len(blocks) if isinstance(fixed, dict) else [kernel.validate(p) for p in fixed]

@@ -68,6 +68,11 @@ class _PEMEstimator(PolynomialEstimator):
 
     def fit(self, u, y):
         """Estimate the model by PEM from ``u`` and ``y``; returns ``self``."""
+        if isinstance(u, (list, tuple)) and len(u) > 1 and np.ndim(u[0]) == 1:
+            raise MixtuneError(f"{self.model_name.upper()} by PEM fits one record, got {len(u)}; identify in one "
+                               "experiment, or use ARX / FIR, which fit several records run from rest")
+        if isinstance(u, (list, tuple)) and len(u) == 1 and np.ndim(u[0]) == 1:
+            u, y = u[0], y[0]
         orders = self._validated_orders()
         if orders.nb == 0:
             raise MixtuneError("nb must be >= 1: a model without input coefficients cannot be identified")
