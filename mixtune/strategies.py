@@ -15,6 +15,7 @@ model-free: ``N_mb + k L <= N_tot``, queries uniform in ``Theta``);
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -187,6 +188,14 @@ class Recommendation:
         return out
 
 
+def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
+    """Two model-based costs of the same sampled models at different thetas, as one."""
+    return ModelBasedCost(theta=np.concatenate([a.theta, b.theta]), mean=np.concatenate([a.mean, b.mean]),
+                          var=np.concatenate([a.var, b.var]), returns=np.concatenate([a.returns, b.returns], axis=1),
+                          unstable_fraction=np.concatenate([a.unstable_fraction, b.unstable_fraction]),
+                          open_loop_unstable_fraction=a.open_loop_unstable_fraction, noise=a.noise)
+
+
 def training_points(data: SplitData, design: GPDesign):
     """``(theta, y, var)`` of the fusion GP from a strategy's data (``theta``: ``n x d``)."""
     th, y, v = [], [], []
@@ -262,41 +271,76 @@ class Strategy:
         return self._query(self._rng(_PROPOSE, step).uniform(box[:, 0], box[:, 1]))
 
     def model_based(self, history) -> tuple[ModelBasedCost | None, PolynomialEstimator | None]:
-        """Model posterior and model-based cost curve from the identification records (cached)."""
+        """Model posterior and model-based cost curve from the identification records (cached).
+
+        The curve is evaluated on :attr:`mb_grid`; for ``d > 1`` it is then refined where the
+        model puts the optimum (:meth:`_local_design`): a space-filling design of a few
+        hundred points leaves the minimiser of a GP through them far from the minimiser of
+        the model's cost (PID, d = 3: 8 % regret from 128 points, 0.9 % at a dense argmin).
+        """
         s = self.setting
         if s.simulator is not None:
             key = ("mb", "simulator")
-            if key not in self._cache:
-                self._cache[key] = (simulator_cost(s.simulator, s.policy, self.mb_grid, s.spec, s.reference_signal(),
-                                                   s.n_mc, self._simulator_seed()), None)
-            return self._cache[key]
-        ident = [r for r in history if r.kind == "identify"]
-        if not ident:
-            return None, None
-        key = ("mb",) + tuple(r.id for r in ident)
+        else:
+            ident = [r for r in history if r.kind == "identify"]
+            if not ident:
+                return None, None
+            key = ("mb",) + tuple(r.id for r in ident)
         if key not in self._cache:
-            # each record was run from rest: the estimator stacks their regressors
-            est = _clone(s.estimator).fit([r.u for r in ident], [r.y for r in ident])
-            samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
-            mb = model_based_cost(samples, s.policy, self.mb_grid, s.spec, s.reference_signal(), noise=s.mb_noise,
-                                  noise_variance=est.output_noise_variance_)
+            if s.simulator is not None:
+                at, est = self._simulator_costs, None
+            else:
+                # each record was run from rest: the estimator stacks their regressors
+                est = _clone(s.estimator).fit([r.u for r in ident], [r.y for r in ident])
+                samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
+                at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_)
+            mb = at(self.mb_grid)
+            if s.box.shape[0] > 1:
+                mb = self._local_design(mb, at)
             self._cache[key] = (mb, est)
-            self._cache[("samples",) + key[1:]] = samples
+            self._cache[("cost-at",) + key[1:]] = at
         return self._cache[key]
+
+    def _sampled_costs(self, samples, noise_variance, theta) -> ModelBasedCost:
+        s = self.setting
+        return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=s.mb_noise,
+                                noise_variance=noise_variance)
+
+    def _simulator_costs(self, theta) -> ModelBasedCost:
+        s = self.setting
+        return simulator_cost(s.simulator, s.policy, theta, s.spec, s.reference_signal(), s.n_mc,
+                              self._simulator_seed())
+
+    #: local refinement of the model-based design for d > 1: rounds x (half-width as a share of
+    #: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser
+    LOCAL_ROUNDS = (0.125, 0.04)
+
+    def _local_design(self, mb: ModelBasedCost, at) -> ModelBasedCost:
+        from scipy.stats import qmc
+
+        box = self.setting.box
+        d = box.shape[0]
+        width = box[:, 1] - box[:, 0]
+        for r, share in enumerate(self.LOCAL_ROUNDS):
+            gp = FusionGP(box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=1024)
+            gp.fit(mb.theta, np.maximum(mb.mean, 1e-300), mb.var)
+            centre = np.asarray(gp.theta_star_, dtype=float)
+            lo = np.clip(centre - share * width, box[:, 0], box[:, 1])
+            hi = np.clip(centre + share * width, box[:, 0], box[:, 1])
+            pts = lo + qmc.Sobol(d, seed=100 + r).random_base2(d + 3) * (hi - lo)
+            mb = _join(mb, at(pts))
+        return mb
 
     def model_returns(self, history, theta) -> np.ndarray | None:
         """The sampled models' returns at other thetas (``M x n``; the same models as
         :meth:`model_based`'s curve), or ``None`` without a model."""
-        mb, est = self.model_based(history)
+        mb, _ = self.model_based(history)
         if mb is None:
             return None
         s = self.setting
-        if s.simulator is not None:
-            return simulator_cost(s.simulator, s.policy, theta, s.spec, s.reference_signal(), s.n_mc,
-                                  self._simulator_seed()).returns
-        samples = self._cache[("samples",) + tuple(r.id for r in history if r.kind == "identify")]
-        return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=s.mb_noise,
-                                noise_variance=est.output_noise_variance_).returns
+        key = ("cost-at", "simulator") if s.simulator is not None else \
+            ("cost-at",) + tuple(r.id for r in history if r.kind == "identify")
+        return self._cache[key](theta).returns
 
     def _simulator_seed(self) -> int:
         """One seed for every call of the simulator: the same variants at every theta."""
@@ -425,6 +469,11 @@ def next_query(gp: FusionGP, n_grid: int = 501) -> np.ndarray:
 #: prototype; measured against 100 + 2 x 50, README "When the model is wrong").
 AUTO_SPLIT = 0.25
 
+#: The adaptive split identifies the rest of the budget only if the model reproduces its own
+#: identification data this well (simulation residual sd / output sd) and the queries so far
+#: do not contradict it (:func:`mixtune.surrogates.model_check`).
+ADAPTIVE_MISFIT = 0.2
+
 
 class SafeSequential(Strategy):
     """Identify, then query one theta at a time where the acquisition says, inside the safe set.
@@ -451,7 +500,7 @@ class SafeSequential(Strategy):
 
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
-                 selection: str = "prequential"):
+                 selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -461,7 +510,14 @@ class SafeSequential(Strategy):
             if n_mb:
                 raise MixtuneError("with a simulator as the model nothing is identified; leave N_mb at 0")
             n_mb = 0
-        n_mb = self.default_n_mb(n, L) if n_mb is None else int(n_mb)
+        if split not in ("fixed", "adaptive"):
+            raise MixtuneError(f"split={split!r} must be 'fixed' or 'adaptive'")
+        if not 0 < check_level < 1:
+            raise MixtuneError(f"check_level={check_level} must lie in (0, 1)")
+        self.split, self.check_level = split, float(check_level)
+        if n_mb is None:
+            n_mb = self.default_n_mb(n, L)
+        n_mb = int(n_mb)
         if not 0 <= n_mb <= n:
             raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")
         self.n_mb = n_mb
@@ -531,11 +587,11 @@ class SafeSequential(Strategy):
             if ("discrepancy", sd.n_queries) not in fits:
                 fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
             guard = fits[("discrepancy", sd.n_queries)]
-        cand = self.mb_grid
+        cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
         limit = cost_limit(self.safety, self.setting.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean)
         safe = safe_set(cand, guard, self.safety, limit, mb)
-        state = (data, surrogate, scores, safe, guard)
+        state = (data, surrogate, scores, safe, guard, sd)
         self._cache = {k: v for k, v in self._cache.items() if k[0] not in ("state", "theta*")}
         self._cache[key] = state
         return state
@@ -566,15 +622,25 @@ class SafeSequential(Strategy):
     def propose(self, history, step, budget_left):
         from .acquisition import propose, refine_safely
 
-        if self.n_mb > 0 and not any(r.kind == "identify" for r in history):
+        n_ident = sum(r.kind == "identify" for r in history)
+        if self.n_mb > 0 and n_ident == 0:
             return self._identification(step, self.n_mb)
         n_done = sum(r.kind == "query" for r in history)
+        if n_ident > 1:  # the adaptive split spent the rest on identification
+            return None
+        if self.split == "adaptive" and n_ident == 1 and n_done >= 1 and budget_left > 0:
+            from .surrogates import model_check
+
+            sd = self._state(history)[5]
+            if sd.misfit <= ADAPTIVE_MISFIT and model_check(sd)[2] >= self.check_level:
+                # the queries confirm the model: more data sharpens it more than another query would
+                return self._identification(step, budget_left)
         if n_done >= self.n_queries or budget_left < self.setting.spec.L:
             return None
         state = self._state(history)
         if state is None:  # model-free, nothing told yet: start at the declared safe theta
             return self._query(self.safety.theta0(self.setting.box))
-        data, surrogate, _, safe, guard = state
+        data, surrogate, _, safe, guard, sd = state
         if n_done == 0:
             return self._query(self._theta_star(history, surrogate, guard, safe))  # where the model puts the optimum
         mb_mean = None if data.mb is None else data.mb.mean
@@ -612,7 +678,7 @@ class SafeSequential(Strategy):
         state = self._state(history)
         if state is None:
             return None
-        data, surrogate, scores, safe, guard = state
+        data, surrogate, scores, safe, guard, _ = state
         key = ("theta*",) + tuple(r.id for r in history)
         if key not in self._cache:
             self._cache[key] = self._theta_star(history, surrogate, guard, safe)

@@ -294,9 +294,13 @@ def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho:
 
 
 def _discrepancy_sd(data: SourceData) -> float:
-    import os
+    """Amplitude of the discrepancy GP: the prior's (:attr:`SourceData.discrepancy_prior_sd`), or
+    the root mean square of the discrepancies the queries show, when larger. A model the plant
+    has already contradicted by more than the prior expected is not trusted to know the shape of
+    the cost either: the wider bound makes the acquisition look beyond the model's optimum
+    (measured on the cart-pole: median regret 39 % -> 21 % over 6 runs; no change in 1-D)."""
     sd = data.discrepancy_prior_sd
-    if os.environ.get("MT_EB") and data.n_queries and data.mb_theta is not None:
+    if data.n_queries and data.mb_theta is not None:
         r = data.q_log - model_curve(data)(data.q_theta)
         sd = max(sd, float(np.sqrt(np.mean(r**2))))
     return sd

@@ -77,10 +77,10 @@ def test_safe_set_rules():
         propose(s, GRID, np.zeros(101, bool))
 
 
-def _run_safe(seed, setting, safety):
+def _run_safe(seed, setting, safety, split="fixed", plant=None):
     """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
-    strategy = SafeSequential(setting, safety=safety, seed=seed)
-    plant = make_plant("prototype", random_state=seed)
+    strategy = SafeSequential(setting, safety=safety, seed=seed, split=split)
+    plant = make_plant("prototype", random_state=seed) if plant is None else plant
     history, step = [], 0
     while True:
         exp = strategy.propose(tuple(history), step, setting.n_total - sum(r.n_samples for r in history))
@@ -105,20 +105,37 @@ def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confir
     theta_opt = 0.1307
     j_grid = true.expected_return(setting.policy, GRID[:, 0], setting.spec)
     for seed in range(3):
-        for history, (data, surrogate, scores, safe, guard), exp in _run_safe(seed, setting, safety):
+        for history, (data, surrogate, scores, safe, guard, _), exp in _run_safe(seed, setting, safety):
             assert np.all(j_grid[safe.mask] < limit), "a theta whose true cost exceeds the limit is in the safe set"
             if exp is not None and exp.kind == "query":
                 assert safe.mask[np.argmin(np.abs(GRID[:, 0] - exp.theta[0]))]
         assert sum(r.kind == "query" for r in history) == 3
         assert safe.mask[np.argmin(np.abs(GRID[:, 0] - theta_opt))]
-        rec = SafeSequential(setting, safety=safety, seed=seed).recommend(history)
+        rec = SafeSequential(setting, safety=safety, seed=seed, split="fixed").recommend(history)
         assert abs(rec.theta_star[0] - theta_opt) < 0.011 and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+
+
+def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
+    """A right model (ARX(10,10)) reproduces its data and agrees with the first query: the rest
+    of the budget identifies. ARX(2,2) misses the prototype's resonance: all of it is queried."""
+    from mixtune.sysid import ARX
+
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    right = Setting(n_mc=200)
+    *_, (history, state, _) = list(_run_safe(1, right, safety, split="adaptive"))
+    assert [r.kind for r in history] == ["identify", "query", "identify"] and sum(r.n_samples for r in history) == 200
+    assert state[5].misfit < 0.2
+    biased = Setting(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    *_, (history, state, _) = list(_run_safe(1, biased, safety, split="adaptive"))
+    assert [r.kind for r in history] == ["identify", "query", "query", "query"] and state[5].misfit > 0.5
+    with pytest.raises(MixtuneError, match="'fixed' or 'adaptive'"):
+        SafeSequential(right, split="sometimes")
 
 
 def test_the_model_check_alone_would_refuse_what_the_sampled_models_call_ruinous():
     setting = Setting(n_mc=200)
     safety = Safety(safe_theta=(0.0,), limit=20.2, beta=float("inf"))  # no plant check: the models decide
-    history, (data, surrogate, scores, safe, guard), exp = next(_run_safe(0, setting, safety))
+    history, (data, surrogate, scores, safe, guard, _), exp = next(_run_safe(0, setting, safety))
     assert exp.kind == "query"
     assert np.all(safe.exceed_fraction[safe.mask] <= 0.05) and not safe.mask[GRID[:, 0] >= 0.3].any()
     # theta = 0.13, the optimum, is asymptotically unstable for every sampled model, yet safe
@@ -146,7 +163,7 @@ def test_auto_runs_a_two_parameter_pi_study_with_the_model_prior_surrogates():
 
     box = np.array([[-0.2, 0.2], [0.0, 0.2]])
     setting = Setting(policy=PI(), bounds=box, grid=np.array([[0.0, 0.0], [0.05, 0.02]]), n_mc=200)
-    strategy = SafeSequential(setting, safety=Safety(limit=20.2, safe_theta=(0.0, 0.0)), seed=0)
+    strategy = SafeSequential(setting, safety=Safety(limit=20.2, safe_theta=(0.0, 0.0)), seed=0, split="fixed")
     assert strategy.surrogates == ("data", "discrepancy", "cokriging") and strategy.mb_grid.shape == (128, 2)
     with Study.simulated(strategy) as study:
         rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
@@ -156,7 +173,9 @@ def test_auto_runs_a_two_parameter_pi_study_with_the_model_prior_surrogates():
     true = make_plant("prototype").expected_return(PI(), queries, setting.spec)
     assert np.all(true < 20.2) and rec.band[0] <= rec.predicted_cost <= rec.band[1]
     # theta* and the queries are refined off the 128 Sobol candidates, and theta* is checked for safety there
-    assert np.min(np.linalg.norm(strategy.mb_grid - rec.theta_star, axis=1)) > 1e-6
+    mb = strategy.model_based(history)[0]
+    assert mb.theta.shape == (128 + 2 * 32, 2)  # the Sobol design and two local rounds around the optimum
+    assert np.min(np.linalg.norm(mb.theta - rec.theta_star, axis=1)) > 1e-6
     ok, exceed, _ = check_points(rec.theta_star, rec.details["surrogate_object"], strategy.safety, 20.2,
                                  strategy.model_returns(history, rec.theta_star[None, :]))
     assert ok[0] and exceed[0] <= 0.05

@@ -25,7 +25,7 @@ def test_one_run_writes_the_regret_and_the_contour(tmp_path):
         assert len(s["theta_star"]) == 1 and len(s["theta_star"][0]) == 2
         assert s["regret"][0] >= -1e-9  # nothing beats the true optimum
     assert res["strategies"]["model-based"]["queries"] == [[]]
-    assert len(res["strategies"]["auto"]["queries"][0]) == 3 and res["strategies"]["auto"]["unsafe_queries"] == 0
+    assert 1 <= len(res["strategies"]["auto"]["queries"][0]) <= 3 and res["strategies"]["auto"]["unsafe_queries"] == 0
     saved = json.loads((tmp_path / "c" / "results.json").read_text())
     assert saved["theta_opt"] == res["theta_opt"]
     assert (tmp_path / "c" / "regret.png").exists() and (tmp_path / "c" / "contour.png").exists()
@@ -36,3 +36,19 @@ def test_cli_refuses_an_unknown_task(tmp_path):
                         str(tmp_path / "x")], capture_output=True, text=True)
     assert r.returncode == 2 and "--task 'lqr'" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_one_cartpole_run_tunes_lqr_weights_with_the_design_simulator(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    import mixtune.experiments.controllers as C
+
+    monkeypatch.setitem(C.TASKS, "cartpole", replace(C.TASKS["cartpole"], n_true=50))
+    res = run_controllers(ControllersConfig(task="cartpole", runs=1, n_mc=20), tmp_path / "c")
+    assert res["settings"]["N_tot"] == 500 and res["settings"]["L"] == 100
+    assert res["strategies"]["model-based"]["queries"] == [[]]  # the simulator alone
+    assert len(res["strategies"]["bo-plant"]["queries"][0]) == 5 and len(res["strategies"]["auto"]["queries"][0]) == 5
+    assert res["strategies"]["auto"]["unsafe_queries"] == 0
+    for s in res["strategies"].values():
+        assert s["regret"][0] > -0.05  # the true cost is a Monte Carlo mean of 50 runs here
+    assert (tmp_path / "c" / "contour.png").exists()

@@ -167,6 +167,8 @@ def test_in_two_dimensions_the_model_prior_surrogates_learn_the_offset_and_the_s
     assert 0.2 < s.params["c"] < 0.6
     np.testing.assert_allclose(s.discrepancy(d.mb_theta), 0.4, atol=0.05)
     ck = fit_surrogate("cokriging", data2(lambda t: 0.5 * bowl2(t) + 0.3, n=20))
-    assert ck.params["rho"] == pytest.approx(0.5, abs=0.05) and ck.params["c"] == pytest.approx(0.3, abs=0.1)
+    assert ck.params["rho"] == pytest.approx(0.5, abs=0.05)
+    inner = d.mb_theta[np.all((d.mb_theta > [0.1, -0.8]) & (d.mb_theta < [0.9, 0.8]), axis=1)]
+    np.testing.assert_allclose(ck.predict_log(inner)[0], 0.5 * bowl2(inner) + 0.3, atol=0.05)
     with pytest.raises(MixtuneError, match="scalar theta"):
         fit_surrogate("posterior", SourceData(**{**d.__dict__, "mb_samples": np.zeros((3, 64))}))

@@ -75,7 +75,7 @@ CASES = {
 STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mixed-1", "mixed-2", "mixed-3", "auto",
               "auto-n100", "auto-density")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
-VARIANTS = ("auto-logei", "auto-n150", "auto-n100-logei", "auto-check")
+VARIANTS = ("auto-logei", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-fixed")
 
 
 @dataclass
@@ -156,6 +156,8 @@ def _strategy(name: str, setting: Setting, limit: float, seed):
         return SafeSequential(setting, safety=safety, seed=seed)
     if name == "auto-density":
         return SafeSequential(setting, safety=safety, acquisition="model-density", seed=seed, name=name)
+    if name in ("auto-adaptive", "auto-fixed"):
+        return SafeSequential(setting, safety=safety, seed=seed, name=name, split=name[5:])
     if name == "auto-check":
         return SafeSequential(setting, safety=safety, seed=seed, name=name, selection="check")
     if name in VARIANTS + ("auto-n100",):

@@ -53,7 +53,8 @@ def test_stopping_and_resuming_changes_nothing(tmp_path, small_config):
             b.tell(exp.id, *_answer(b, exp, plant_b), recommend=False)
     with Study.open(tmp_path / "a.db") as a, Study.open(tmp_path / "b.db") as b:
         ha, hb = a.history(), b.history()
-        assert len(ha) == len(hb) == 4  # auto: identify, then three safe queries
+        # auto: identify, a safe query, then the rest identified (the model confirmed) or queried
+        assert [r.kind for r in ha] == [r.kind for r in hb] and len(ha) >= 3 and ha[1].kind == "query"
         for ra, rb in zip(ha, hb):
             np.testing.assert_array_equal(ra.u, rb.u)
             np.testing.assert_array_equal(ra.y, rb.y)
@@ -85,7 +86,7 @@ def test_export_holds_every_sample(tmp_path, small_config):
         np.testing.assert_array_equal([float(r["y"]) for r in mine], rec.y)
         np.testing.assert_array_equal([float(r["u"]) for r in mine], rec.u)
     doc = json.loads(paths[2].read_text())
-    assert doc["budget"]["used"] == 200 and len(doc["experiments"]) == 4
+    assert doc["budget"]["used"] == 200 and len(doc["experiments"]) == len(hist) >= 3
     exps = list(csv.DictReader(open(paths[0])))
     q = [e for e in exps if e["kind"] == "query"]
     assert all(float(e["J_mf"]) > 0 for e in q)
