@@ -266,7 +266,7 @@ def reproduce_mismatch(
     runs: int = typer.Option(200, "--runs", help="Independent repetitions."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
     mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
-    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-n100, auto-density; also auto-logei, auto-n150, auto-n100-logei)."),
+    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check)."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
@@ -295,22 +295,24 @@ def reproduce_mismatch(
 @reproduce_app.command("controllers")
 @user_errors
 def reproduce_controllers(
-    task: str = typer.Option("pi", "--task", help="pi (d = 2) or pid (d = 3), velocity form, on the prototype plant."),
+    task: str = typer.Option("pi", "--task", help="pi (d = 2) or pid (d = 3), velocity form, on the prototype plant; "
+                             "cartpole: LQR weights (d = 2) on a cart-pole, the design model's pole 30 % short."),
     runs: int = typer.Option(100, "--runs", help="Independent repetitions."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
-    mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
+    mc: Optional[int] = typer.Option(None, "--mc", help="Sampled models (simulator variants) per run; default 1000 "
+                                     "for pi / pid, 200 for cartpole."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/controllers-TASK[-N]."),
 ):
-    """PI / PID with a vector theta: model-based only, BO on the plant only and auto (JSON + PNG)."""
+    """Vector theta (PI, PID, LQR weights): model-based only, BO on the plant only and auto (JSON + PNG)."""
     import numpy as np
 
     from .experiments.controllers import TASKS, ControllersConfig, run_controllers
 
     if task not in TASKS:
         raise UserError(f"--task {task!r} is not a task; choose from {', '.join(TASKS)}")
-    _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
+    _at_least(("--runs", runs, 1), ("--mc", 2 if mc is None else mc, 2), ("--workers", workers, 1))
     res = run_controllers(ControllersConfig(task=task, runs=runs, seed=seed, n_mc=mc), out, workers=workers,
                           scheduler=scheduler)
     st = res["settings"]

@@ -171,7 +171,7 @@ TASKS = {
     "cartpole": CartPoleTask("cartpole", "LQR on the cart-pole, theta = (log10 q_x, log10 q_angle), design pole "
                              "30 % short", _cartpole_policy(), ((-2.0, 4.0), (-2.0, 4.0))),
 }
-STRATEGIES = ("model-based", "bo-plant", "auto")
+STRATEGIES = ("model-based", "bo-plant", "auto", "auto-fixed")
 
 
 def true_cost(task: Task, theta) -> np.ndarray:
@@ -211,15 +211,20 @@ class ControllersConfig:
     #: sampled models (variants of the simulator) per run; ``None``: the task's default (1000 identified
     #: models for PI / PID, 200 simulator variants for the cart-pole)
     n_mc: int | None = None
-    strategies: tuple = STRATEGIES
+    #: ``None``: all of :data:`STRATEGIES` (without ``auto-fixed`` for the cart-pole, where nothing
+    #: is identified and it is ``auto``)
+    strategies: tuple | None = None
     #: cost limit of the safe queries (set by :func:`run_controllers`)
     limit: float | None = None
 
     def check(self) -> "ControllersConfig":
         if self.task not in TASKS:
             raise MixtuneError(f"unknown task {self.task!r}; choose from {', '.join(TASKS)}")
+        cart = isinstance(TASKS[self.task], CartPoleTask)
         if self.n_mc is None:
-            self.n_mc = 200 if isinstance(TASKS[self.task], CartPoleTask) else 1000
+            self.n_mc = 200 if cart else 1000
+        if self.strategies is None:
+            self.strategies = tuple(s for s in STRATEGIES if not (cart and s == "auto-fixed"))
         if self.n_mc < 2:
             raise MixtuneError(f"n_mc={self.n_mc} must be >= 2")
         if self.runs < 1:
@@ -235,7 +240,9 @@ def _strategy(name, setting, task, limit, seed):
         return FixedSplit(setting, 0, seed=seed)
     if name == "bo-plant":
         return BOPlant(setting, seed=seed)
-    return SafeSequential(setting, safety=Safety(safe_theta=tuple(task.safe_theta), limit=limit), seed=seed)
+    split = "fixed" if name == "auto-fixed" else "adaptive"
+    return SafeSequential(setting, safety=Safety(safe_theta=tuple(task.safe_theta), limit=limit), seed=seed, split=split,
+                          name=name)
 
 
 def _one_run(item):
@@ -317,11 +324,11 @@ def _figures(results, task, out):
     g1, g2 = (np.linspace(lo[i], hi[i], task.contour_points) for i in range(2))
     T1, T2 = np.meshgrid(g1, g2, indexing="ij")
     J = true_cost(task, np.column_stack([T1.ravel(), T2.ravel()])).reshape(T1.shape)
-    fig, ax = plt.subplots(figsize=(7, 5.5))
+    fig, ax = plt.subplots(figsize=(7, 6.5))
     cs = ax.contourf(T1, T2, np.log10(np.minimum(J, 1e4)), levels=30, cmap="viridis")
     fig.colorbar(cs, label="log10 true cost (clipped at 1e4)")
     ax.contour(T1, T2, J, levels=[results["settings"]["cost_limit"]], colors="r", linewidths=1)
-    colors = {"model-based": "C0", "bo-plant": "C1", "auto": "C3"}
+    colors = {"model-based": "C0", "bo-plant": "C1", "auto": "C3", "auto-fixed": "C4"}
     for name, s in results["strategies"].items():
         ts = np.array(s["theta_star"])
         ax.plot(ts[:, 0], ts[:, 1], ".", ms=3, color=colors.get(name, "k"), alpha=0.6, label=f"theta* of {name} (all runs)")
@@ -334,7 +341,7 @@ def _figures(results, task, out):
     ax.plot(*task.safe_theta, "^", color="w", mec="k", label="safe theta")
     ax.set(xlabel=task.labels[0], ylabel=task.labels[1],
            title=f"{task.name}: true cost, the cost limit (red), theta* of every run")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)  # below: the optimum stays visible
     fig.tight_layout()
     out.figure(fig, "contour.png", dpi=110)
     plt.close(fig)

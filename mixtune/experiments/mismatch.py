@@ -73,9 +73,9 @@ CASES = {
 
 #: Strategies compared in every run.
 STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mixed-1", "mixed-2", "mixed-3", "auto",
-              "auto-n100", "auto-density")
+              "auto-fixed", "auto-density")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
-VARIANTS = ("auto-logei", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-fixed")
+VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive")
 
 
 @dataclass
@@ -164,7 +164,7 @@ def _strategy(name: str, setting: Setting, limit: float, seed):
         parts = name.split("-")[1:]
         n_mb = next((int(p[1:]) for p in parts if p.startswith("n")), None)
         acq = "logei" if "logei" in parts else "lcb"
-        return SafeSequential(setting, n_mb=n_mb, acquisition=acq, safety=safety, seed=seed, name=name)
+        return SafeSequential(setting, n_mb=n_mb, acquisition=acq, safety=safety, seed=seed, name=name, split="fixed")
     raise MixtuneError(f"unknown strategy {name!r}")  # pragma: no cover - checked by MismatchConfig
 
 
