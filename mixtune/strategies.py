@@ -478,16 +478,23 @@ ADAPTIVE_MISFIT = 0.2
 class SafeSequential(Strategy):
     """Identify, then query one theta at a time where the acquisition says, inside the safe set.
 
-    After the identification experiment (``n_mb`` samples; 0 for none) the
-    model-based cost is computed on ``n_candidates`` thetas (the candidates of
-    the acquisition and of the safe set). Before each query every surrogate of
+    After the identification experiment (``n_mb`` samples; 0 for none, and none
+    with a simulator) the model-based cost is computed on ``n_candidates``
+    thetas (the candidates of the acquisition and of the safe set; for ``d > 1``
+    a Sobol design refined around the model's optimum). With
+    ``split='adaptive'`` (the default) the budget left after the first query goes
+    to one more identification record when the model reproduces its own data
+    (misfit <= :data:`ADAPTIVE_MISFIT`) and the queries do not contradict it
+    (:func:`mixtune.surrogates.model_check` at ``check_level``); otherwise, and
+    with ``split='fixed'``, to queries. Before each query every surrogate of
     ``surrogates`` is scored by the prequential density of the queries so far
     and the best is refitted (:func:`mixtune.surrogates.select`); the first
     query goes where the model puts the optimum, each later one maximises the
     acquisition over the safe set (:mod:`mixtune.acquisition`). The safe set and
-    the acquisition use the ``discrepancy`` surrogate (1-D), which keeps the
-    model's error bars. ``theta*`` is the minimiser of the selected surrogate's
-    predicted plant cost over the safe set.
+    the acquisition use the ``discrepancy`` surrogate, which keeps the model's
+    error bars. ``theta*`` is the minimiser of the selected surrogate's
+    predicted plant cost over the safe set; for ``d > 1`` queries and ``theta*``
+    are refined by gradients and checked for safety again at the refined point.
     """
 
     @staticmethod

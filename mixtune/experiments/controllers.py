@@ -245,6 +245,26 @@ def _strategy(name, setting, task, limit, seed):
                           name=name)
 
 
+def predicted_example(config, index: int = 0, n: int = 41) -> dict:
+    """Run ``auto`` of run ``index`` again (deterministic: the same theta* as in the sweep) and
+    keep its predicted plant cost on an ``n x n`` grid of ``Theta`` (d = 2), with its queries."""
+    task = TASKS[config.task]
+    seed_seq = np.random.SeedSequence([config.seed, list(TASKS).index(config.task)]).spawn(config.runs)[index]
+    child = seed_seq.spawn(len(config.strategies))[list(config.strategies).index("auto")]
+    plant_ss, strat_ss = child.spawn(2)
+    strategy = _strategy("auto", task.setting(config.n_mc), task, config.limit, strat_ss)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(task.plant(np.random.default_rng(plant_ss)), progress=False)
+        history = study.history()
+    lo, hi = np.array(task.box).T
+    g1, g2 = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing="ij")
+    pred = rec.details["surrogate_object"].predict_log(np.column_stack([g1.ravel(), g2.ravel()]))[0]
+    return {"run": index, "surrogate": rec.details["surrogate"], "grid_1": g1[:, 0].tolist(),
+            "grid_2": g2[0].tolist(), "predicted_log_cost": pred.reshape(n, n).tolist(),
+            "theta_star": rec.theta_star.tolist(),
+            "queries": [r.theta.tolist() for r in history if r.kind == "query"]}
+
+
 def _one_run(item):
     config, index, seed_seq = item
     task = TASKS[config.task]
@@ -300,6 +320,8 @@ def _run(config, out, workers, scheduler):
                             "runs": config.runs, "seed": config.seed, "n_mc": config.n_mc, "cost_limit": limit,
                             "model_based_points": 2 ** (4 + task.d), "workers": workers, "wall_time_s": wall},
                "theta_opt": theta_opt.tolist(), "j_opt": j_opt, "strategies": strategies, "auto_less_than_p": tests}
+    if task.d == 2 and "auto" in config.strategies:
+        results["example"] = predicted_example(config)
     out.write("results.json", json.dumps(results, indent=1))
     _figures(results, task, out)
     return results | {"out_dir": str(out.path)}
@@ -324,9 +346,12 @@ def _figures(results, task, out):
     g1, g2 = (np.linspace(lo[i], hi[i], task.contour_points) for i in range(2))
     T1, T2 = np.meshgrid(g1, g2, indexing="ij")
     J = true_cost(task, np.column_stack([T1.ravel(), T2.ravel()])).reshape(T1.shape)
-    fig, ax = plt.subplots(figsize=(7, 6.5))
-    cs = ax.contourf(T1, T2, np.log10(np.minimum(J, 1e4)), levels=30, cmap="viridis")
-    fig.colorbar(cs, label="log10 true cost (clipped at 1e4)")
+    ex = results.get("example")
+    fig, axes = plt.subplots(1, 2 if ex else 1, figsize=(13 if ex else 7, 6.5), squeeze=False)
+    ax = axes[0, 0]
+    levels = np.linspace(np.log10(J.min()), np.log10(min(J.max(), 1e4)), 30)
+    cs = ax.contourf(T1, T2, np.log10(np.minimum(J, 1e4)), levels=levels, cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="log10 true cost (clipped at 1e4)")
     ax.contour(T1, T2, J, levels=[results["settings"]["cost_limit"]], colors="r", linewidths=1)
     colors = {"model-based": "C0", "bo-plant": "C1", "auto": "C3", "auto-fixed": "C4"}
     for name, s in results["strategies"].items():
@@ -341,7 +366,23 @@ def _figures(results, task, out):
     ax.plot(*task.safe_theta, "^", color="w", mec="k", label="safe theta")
     ax.set(xlabel=task.labels[0], ylabel=task.labels[1],
            title=f"{task.name}: true cost, the cost limit (red), theta* of every run")
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)  # below: the optimum stays visible
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, facecolor="0.8")  # below: the optimum stays visible
+    if ex:
+        bx = axes[0, 1]
+        P = np.asarray(ex["predicted_log_cost"]) / np.log(10)
+        cs = bx.contourf(ex["grid_1"], ex["grid_2"], np.clip(P, levels[0], levels[-1]).T, levels=levels, cmap="viridis")
+        fig.colorbar(cs, ax=bx, label="log10 predicted plant cost")
+        bx.contour(ex["grid_1"], ex["grid_2"], P.T, levels=[np.log10(results["settings"]["cost_limit"])], colors="r",
+                   linewidths=1)
+        q = np.array(ex["queries"]).reshape(-1, 2)
+        bx.plot(q[:, 0], q[:, 1], "s", mfc="none", color="w", ms=8, label="queries, in order")
+        for i, p in enumerate(q, 1):
+            bx.annotate(str(i), p, textcoords="offset points", xytext=(5, 5), color="w", fontsize=9)
+        bx.plot(*ex["theta_star"], "o", color="C3", mec="w", ms=8, label="theta*")
+        bx.plot(*results["theta_opt"], "*", color="yellow", ms=14, mec="k", label="true optimum")
+        bx.set(xlabel=task.labels[0], ylabel=task.labels[1],
+               title=f"auto, run {ex['run']}: predicted plant cost ({ex['surrogate']}), limit (red)")
+        bx.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, facecolor="0.8")
     fig.tight_layout()
     out.figure(fig, "contour.png", dpi=110)
     plt.close(fig)
