@@ -194,8 +194,13 @@ def test_real_cli_interrupted_at_random_moments_20_times(tmp_path):
         time.sleep(rng.uniform(0.0, 4.0))
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=300)
-        assert p.returncode in (0, 130) and "Traceback" not in err, err
+        # a Ctrl-C that lands while the interpreter shuts down, after the run has finished, meets the
+        # default handler Python restores then: the process dies of SIGINT (a shell shows 130 too)
+        assert p.returncode in (0, 130, -signal.SIGINT) and "Traceback" not in err, err
         state = _marker(d)["state"]
+        if p.returncode == -signal.SIGINT:
+            assert state == "complete", "SIGINT killed the process before its results were complete"
+            continue
         assert (state == "complete") == (p.returncode == 0)
         if state != "complete":
             assert "is incomplete" in err
