@@ -649,7 +649,7 @@ class SafeSequential(Strategy):
             return self._query(self.safety.theta0(self.setting.box))
         data, surrogate, _, safe, guard, sd = state
         if n_done == 0:
-            return self._query(self._theta_star(history, surrogate, guard, safe))  # where the model puts the optimum
+            return self._query(self._theta_star(history, state))  # where the model puts the optimum
         mb_mean = None if data.mb is None else data.mb.mean
         # where to learn is decided with the model's error bars (the discrepancy surrogate): a
         # surrogate that trusts the model has none, and would ask for the same theta again
@@ -665,9 +665,16 @@ class SafeSequential(Strategy):
     def _returns_at(self, history):
         return None if self.model_based(history)[0] is None else (lambda th: self.model_returns(history, th))
 
-    def _theta_star(self, history, surrogate, guard, safe):
+    def _theta_star(self, history, state):
         """The minimiser of the predicted plant cost over the safe set (in ``d > 1`` refined by
-        gradients from the best safe candidates, and checked for safety again)."""
+        gradients from the best safe candidates, and checked for safety again); cached per history,
+        for the first query and the recommendation alike."""
+        key = ("theta*",) + tuple(r.id for r in history)
+        if key not in self._cache:
+            self._cache[key] = self._refined_theta_star(history, *state[1:5])
+        return self._cache[key]
+
+    def _refined_theta_star(self, history, surrogate, scores, safe, guard):
         from .acquisition import choose, refine_safely
 
         th = choose(surrogate, safe.theta, safe.mask)
@@ -686,10 +693,7 @@ class SafeSequential(Strategy):
         if state is None:
             return None
         data, surrogate, scores, safe, guard, _ = state
-        key = ("theta*",) + tuple(r.id for r in history)
-        if key not in self._cache:
-            self._cache[key] = self._theta_star(history, surrogate, guard, safe)
-        th = self._cache[key]
+        th = self._theta_star(history, state)
         m, v = surrogate.predict_log(th[None, :])
         sd = float(np.sqrt(v[0]))
         details = {"surrogate": surrogate.name, "scores": {k: float(x) for k, x in scores.items()},
