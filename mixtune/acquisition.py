@@ -181,24 +181,13 @@ def refine(surrogate, starts, kind: str = "lcb", best_log: float = 0.0, beta: fl
     first) and the acquisition values. A candidate set alone pins every query and
     ``theta*`` to its points, which in ``d > 1`` are far apart.
     """
-    import warnings
-
-    import torch
-    from botorch.optim import optimize_acqf
+    from .fusion import local_optima
 
     data = surrogate.data
     box = data.box
     if surrogate.task is not None:
         raise MixtuneError("refine needs a single-output surrogate; the two-task GP's candidates are not refined")
-    x0 = torch.tensor(data.unit(starts), dtype=torch.float64).unsqueeze(1)
-    unit = torch.stack([torch.zeros(box.shape[0]), torch.ones(box.shape[0])]).to(torch.float64)
-    acq = _acquisition(surrogate, kind, best_log, beta)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # optimizer chatter on flat regions; the caller checks the result
-        x, vals = optimize_acqf(acq, bounds=unit, q=1, num_restarts=x0.shape[0], batch_initial_conditions=x0,
-                                return_best_only=False)
-    x = x.detach().numpy().reshape(x0.shape[0], -1)
-    vals = vals.detach().numpy().reshape(-1)
+    x, vals = local_optima(_acquisition(surrogate, kind, best_log, beta), data.unit(starts))
     order = np.argsort(-vals)
     return box[:, 0] + x[order] * (box[:, 1] - box[:, 0]), vals[order]
 

@@ -44,6 +44,19 @@ class ModelBasedCost:
     open_loop_unstable_fraction: float
     noise: str = "none"
 
+    @classmethod
+    def from_returns(cls, theta, returns, unstable_fraction, open_loop_unstable_fraction: float,
+                     noise: str) -> "ModelBasedCost":
+        """Mean and sample variance (5.34) of an ``M x K`` array of returns. Overflow of strongly
+        unstable sampled loops is kept, at the largest finite value divided by 1e6."""
+        big = np.finfo(float).max / 1e6
+        returns = np.where(np.isfinite(returns), np.minimum(returns, big), big)
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = returns.mean(axis=0)
+            var = returns.var(axis=0, ddof=1) if returns.shape[0] > 1 else np.zeros(returns.shape[1])
+        return cls(theta=theta, mean=mean, var=var, returns=returns, unstable_fraction=unstable_fraction,
+                   open_loop_unstable_fraction=open_loop_unstable_fraction, noise=noise)
+
 
 def model_based_cost(
     samples: ModelSamples,
@@ -76,23 +89,8 @@ def model_based_cost(
         r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv)
         returns.append(r)
         stable.append(s)
-    returns = np.concatenate(returns)
-    # Overflow of strongly unstable sampled loops: keep them, at the largest finite value.
-    big = np.finfo(float).max / 1e6
-    returns = np.where(np.isfinite(returns), np.minimum(returns, big), big)
-    with np.errstate(over="ignore", invalid="ignore"):
-        mean = returns.mean(axis=0)
-        var = returns.var(axis=0, ddof=1) if returns.shape[0] > 1 else np.zeros(returns.shape[1])
     unstable = 1.0 - np.concatenate(stable).mean(axis=0) if policy.linear else np.full(theta.shape[0], np.nan)
-    return ModelBasedCost(
-        theta=theta,
-        mean=mean,
-        var=var,
-        returns=returns,
-        unstable_fraction=unstable,
-        open_loop_unstable_fraction=samples.unstable_fraction,
-        noise=noise,
-    )
+    return ModelBasedCost.from_returns(theta, np.concatenate(returns), unstable, samples.unstable_fraction, noise)
 
 
 #: Largest trajectory array (models x thetas x L numbers, 16 MB) the cost engine builds at once (larger

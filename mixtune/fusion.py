@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from .errors import MixtuneError
 
-__all__ = ["FusionGP", "GPDesign", "SEED_DESIGN", "fit_seeded"]
+__all__ = ["FusionGP", "GPDesign", "SEED_DESIGN", "fit_seeded", "local_optima"]
 
 
 def fit_seeded(model) -> str | None:
@@ -43,6 +43,23 @@ def fit_seeded(model) -> str | None:
         msg = f"hyperparameter fit failed ({type(exc).__name__}); prior hyperparameters kept"
     model.eval()
     return msg
+
+
+def local_optima(acqf, x0) -> tuple[np.ndarray, np.ndarray]:
+    """Local maxima of a BoTorch acquisition on the unit box by ``optimize_acqf`` (L-BFGS-B),
+    one from each start of ``x0`` (``n x d``, unit box): ``(n x d optima, n values)``.
+    The optimiser's chatter on flat regions is silenced; callers check what they get."""
+    import torch
+    from botorch.optim import optimize_acqf
+
+    x0 = torch.as_tensor(np.asarray(x0, dtype=float), dtype=torch.float64).unsqueeze(1)
+    d = x0.shape[-1]
+    unit = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        x, vals = optimize_acqf(acqf, bounds=unit, q=1, num_restarts=x0.shape[0], batch_initial_conditions=x0,
+                                return_best_only=False)
+    return x.detach().numpy().reshape(x0.shape[0], d), vals.detach().numpy().reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -173,18 +190,11 @@ class FusionGP:
         """For d > 1, the minimiser of the posterior mean by BoTorch's ``optimize_acqf`` (L-BFGS-B in
         the box) from the best ``n_starts`` candidates: a Sobol set alone pins ``theta*`` to its points.
         The prior mean is constant here, so the GP's own posterior mean has the same minimiser."""
-        import torch
         from botorch.acquisition import PosteriorMean
-        from botorch.optim import optimize_acqf
 
         starts = grid[np.argsort(mean)[:n_starts]]
-        x0 = torch.tensor((starts - b[:, 0]) / (b[:, 1] - b[:, 0]), dtype=torch.float64).unsqueeze(1)
-        unit = torch.stack([torch.zeros(b.shape[0]), torch.ones(b.shape[0])]).to(torch.float64)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # optimizer chatter on flat regions; the check below decides
-            x, _ = optimize_acqf(PosteriorMean(self.model_, maximize=False), bounds=unit, q=1, num_restarts=n_starts,
-                                 batch_initial_conditions=x0)
-        theta = b[:, 0] + x.detach().numpy().reshape(-1) * (b[:, 1] - b[:, 0])
+        x, vals = local_optima(PosteriorMean(self.model_, maximize=False), (starts - b[:, 0]) / (b[:, 1] - b[:, 0]))
+        theta = b[:, 0] + x[int(np.argmax(vals))] * (b[:, 1] - b[:, 0])
         refined, _ = self.predict(theta[None, :], warped=True)
         return theta if refined[0] <= mean.min() else grid[int(np.argmin(mean))]
 

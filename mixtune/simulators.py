@@ -57,14 +57,8 @@ def simulator_cost(sim: Simulator, policy: Policy, theta, spec: ReturnSpec, refe
     if returns.ndim != 2 or returns.shape[1] != theta.shape[0] or returns.shape[0] < 1:
         raise MixtuneError(f"{type(sim).__name__}.returns gave an array of shape {returns.shape}; "
                            f"it must be (samples, {theta.shape[0]} thetas)")
-    big = np.finfo(float).max / 1e6
-    returns = np.where(np.isfinite(returns), np.minimum(returns, big), big)
-    with np.errstate(over="ignore", invalid="ignore"):
-        mean = returns.mean(axis=0)
-        var = returns.var(axis=0, ddof=1) if returns.shape[0] > 1 else np.zeros(returns.shape[1])
     unstable = np.full(theta.shape[0], np.nan) if stable is None else 1.0 - np.asarray(stable, dtype=float).mean(axis=0)
-    return ModelBasedCost(theta=theta, mean=mean, var=var, returns=returns, unstable_fraction=unstable,
-                          open_loop_unstable_fraction=float("nan"), noise="simulator")
+    return ModelBasedCost.from_returns(theta, returns, unstable, float("nan"), "simulator")
 
 
 class _Polynomials:
