@@ -86,6 +86,7 @@ class SafeSet:
     exceed_fraction: np.ndarray  # sampled models over the limit (NaN: no model)
     unstable_fraction: np.ndarray  # asymptotically unstable sampled loops (reported beside it)
     ucb: np.ndarray  # upper confidence bound of the predicted plant cost
+    guard: object = None  # the surrogate whose confidence bound decided
 
     @property
     def size(self) -> float:
@@ -129,7 +130,7 @@ def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSe
     t0 = safety.theta0(guard.data.box)
     mask[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))] = True  # the declared safe theta
     return SafeSet(theta=cand, mask=mask, limit=float(limit), exceed_fraction=exceed, unstable_fraction=unstable,
-                   ucb=ucb)
+                   ucb=ucb, guard=guard)
 
 
 def check_points(theta, guard, safety: Safety, limit: float, returns=None):

@@ -490,10 +490,12 @@ class SafeSequential(Strategy):
     ``surrogates`` is scored by the prequential density of the queries so far
     and the best is refitted (:func:`mixtune.surrogates.select`); the first
     query goes where the model puts the optimum, each later one maximises the
-    acquisition over the safe set (:mod:`mixtune.acquisition`). The safe set and
-    the acquisition use the ``discrepancy`` surrogate, which keeps the model's
-    error bars. ``theta*`` is the minimiser of the selected surrogate's
-    predicted plant cost over the safe set; for ``d > 1`` queries and ``theta*``
+    acquisition over the safe set (:mod:`mixtune.acquisition`). The acquisition
+    uses the ``discrepancy`` surrogate, which keeps the model's error bars; the
+    safe set a discrepancy GP whose amplitude counts how the discrepancy varies
+    between the queries, not its level (``guard='shape'``; ``'total'``: the
+    acquisition's GP, whose amplitude counts the level too). ``theta*`` is the
+    minimiser of the selected surrogate's predicted plant cost over the safe set; for ``d > 1`` queries and ``theta*``
     are refined by gradients and checked for safety again at the refined point.
     """
 
@@ -507,7 +509,8 @@ class SafeSequential(Strategy):
 
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
-                 selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05):
+                 selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
+                 guard: str = "shape"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -522,6 +525,9 @@ class SafeSequential(Strategy):
         if not 0 < check_level < 1:
             raise MixtuneError(f"check_level={check_level} must lie in (0, 1)")
         self.split, self.check_level = split, float(check_level)
+        if guard not in ("shape", "total"):
+            raise MixtuneError(f"guard={guard!r} must be 'shape' or 'total'")
+        self.guard = guard
         if n_mb is None:
             n_mb = self.default_n_mb(n, L)
         n_mb = int(n_mb)
@@ -594,10 +600,17 @@ class SafeSequential(Strategy):
             if ("discrepancy", sd.n_queries) not in fits:
                 fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
             guard = fits[("discrepancy", sd.n_queries)]
+            safe_guard = guard
+            if self.guard == "shape":
+                if ("guard", sd.n_queries) not in fits:
+                    fits[("guard", sd.n_queries)] = fit_surrogate("guard", sd)
+                safe_guard = fits[("guard", sd.n_queries)]
+        else:
+            safe_guard = guard
         cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
         limit = cost_limit(self.safety, self.setting.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean)
-        safe = safe_set(cand, guard, self.safety, limit, mb)
+        safe = safe_set(cand, safe_guard, self.safety, limit, mb)
         state = (data, surrogate, scores, safe, guard, sd)
         self._cache = {k: v for k, v in self._cache.items() if k[0] not in ("state", "theta*")}
         self._cache[key] = state
@@ -657,7 +670,7 @@ class SafeSequential(Strategy):
                         mb_mean=mb_mean)
         if self.setting.box.shape[0] > 1 and self.acquisition in ("lcb", "logei"):
             best = float(guard.predict_log(guard.data.q_theta)[0].min())
-            refined = refine_safely(guard, guard, safe, self.safety, self._returns_at(history), kind=self.acquisition,
+            refined = refine_safely(guard, safe.guard, safe, self.safety, self._returns_at(history), kind=self.acquisition,
                                     best_log=best)
             theta = theta if refined is None else refined
         return self._query(theta)
@@ -680,7 +693,7 @@ class SafeSequential(Strategy):
         th = choose(surrogate, safe.theta, safe.mask)
         if self.setting.box.shape[0] == 1 or surrogate.task is not None:
             return th
-        refined = refine_safely(surrogate, guard, safe, self.safety, self._returns_at(history), kind="mean")
+        refined = refine_safely(surrogate, safe.guard, safe, self.safety, self._returns_at(history), kind="mean")
         if refined is None or surrogate.predict_log(refined[None, :])[0][0] > surrogate.predict_log(th[None, :])[0][0]:
             return th
         return refined

@@ -54,6 +54,16 @@ SURROGATES = ("data", "posterior", "discrepancy", "cokriging", "two-task")
 POSTERIOR_DISCREPANCY_SD = 0.02
 
 
+#: Prior sd of the discrepancy ``log J_plant - log J_model`` of a model that reproduces its data.
+DISCREPANCY_SD = 0.4
+#: How much each unit of misfit widens it (the level of the discrepancy is learned apart, by
+#: the mean's constant ``c``: a model whose cost is off by a constant factor still knows where
+#: the optimum is). Chosen on 40-run pilots with their own seeds: on the ARX(2,2) case (misfit
+#: ~0.9) gains 0.25 / 0.5 / 1.0 gave median regrets of 3.2 / 2.0 / 7.1 %, all with no query over
+#: the limit; the previous rule, 0.3 + 2 x misfit, gave 14.5 %.
+MISFIT_GAIN = 0.5
+
+
 @dataclass(frozen=True)
 class SourceData:
     """Both sources in log scale, theta in a ``d x 2`` box.
@@ -81,8 +91,9 @@ class SourceData:
 
     @property
     def discrepancy_prior_sd(self) -> float:
-        """Prior standard deviation of ``log J_plant - log J_model``: 0.3 plus 2 x the misfit."""
-        return 0.3 + 2.0 * float(self.misfit)
+        """Prior standard deviation of ``log J_plant - log J_model``: :data:`DISCREPANCY_SD` plus
+        :data:`MISFIT_GAIN` x the misfit."""
+        return DISCREPANCY_SD + MISFIT_GAIN * float(self.misfit)
 
     @classmethod
     def from_costs(cls, box, mb_theta, mb_mean, mb_var, q_theta, q_mean, q_var, misfit: float = 0.0,
@@ -293,29 +304,45 @@ def _model_mean_module(data: SourceData, offset: float, scale: float, learn_rho:
     return ModelMean()
 
 
-def _discrepancy_sd(data: SourceData) -> float:
+def _discrepancy_sd(data: SourceData, centred: bool = False) -> float:
     """Amplitude of the discrepancy GP: the prior's (:attr:`SourceData.discrepancy_prior_sd`), or
-    the root mean square of the discrepancies the queries show, when larger. A model the plant
-    has already contradicted by more than the prior expected is not trusted to know the shape of
-    the cost either: the wider bound makes the acquisition look beyond the model's optimum
-    (measured on the cart-pole: median regret 39 % -> 21 % over 6 runs; no change in 1-D)."""
+    the root mean square of the discrepancies the queries show, when larger.
+
+    ``centred=False`` (the acquisition's GP): the RMS about zero. A model the plant has already
+    contradicted by more than the prior expected is not trusted to know where the optimum is
+    either: the wider bound makes the acquisition look beyond the model's optimum (cart-pole,
+    30 pilot runs: median regret 32.6 % with the centred RMS, 18.9 % with this one).
+    ``centred=True`` (the safety guard's GP, ``guard``): the RMS about the queries' mean. How
+    far the cost may rise between and beyond the queries depends on how the discrepancy varies,
+    not on its level, which the mean's constant learns; counting the level made a model whose
+    cost is 4x too high (ARX(2,2)) confine the safe set to a few hundredths around each query.
+    """
     sd = data.discrepancy_prior_sd
     if data.n_queries and data.mb_theta is not None:
         r = data.q_log - model_curve(data)(data.q_theta)
+        if centred:
+            r = r - r.mean()
         sd = max(sd, float(np.sqrt(np.mean(r**2))))
     return sd
 
 
-def _discrepancy_kernel(sd: float):
+#: Largest lengthscale of the safety guard's GP (unit box): the prior's median. Learned freely
+#: from two or three queries that agree, it grows, and the safe set with it (ARX(2,2) case, 40
+#: pilot runs: the safe set reached theta = 0.21, the limit is crossed at 0.222; in a test run
+#: it crossed). Capped, the guard may still learn that the discrepancy varies faster.
+GUARD_LENGTHSCALE = 0.25
+
+
+def _discrepancy_kernel(sd: float, max_lengthscale: float | None = None):
     """Matern-5/2 with an outputscale whose prior has mean ``sd**2`` (log J units:
-    ``sd = 0.3`` is a relative cost error of ~30 %)."""
-    from gpytorch.constraints import GreaterThan
+    ``sd = 0.3`` is a relative cost error of ~30 %); the lengthscale at most ``max_lengthscale``."""
+    from gpytorch.constraints import GreaterThan, Interval
     from gpytorch.kernels import MaternKernel, ScaleKernel
     from gpytorch.priors import LogNormalPrior
 
-    base = MaternKernel(nu=2.5, lengthscale_prior=LogNormalPrior(math.log(0.25), 0.75),
-                        lengthscale_constraint=GreaterThan(0.02))
-    base.lengthscale = 0.25
+    bound = GreaterThan(0.02) if max_lengthscale is None else Interval(0.02, max_lengthscale)
+    base = MaternKernel(nu=2.5, lengthscale_prior=LogNormalPrior(math.log(0.25), 0.75), lengthscale_constraint=bound)
+    base.lengthscale = 0.25 if max_lengthscale is None else 0.9 * max_lengthscale
     k = ScaleKernel(base)
     k.outputscale = sd**2
     # the amplitude is not learned: from a handful of queries its MAP estimate collapses
@@ -355,7 +382,7 @@ def _fusion_predict(gp: FusionGP, theta):
     return m, np.maximum(v, 0.0)
 
 
-def _fit_model_prior(data: SourceData, learn_rho: bool) -> Surrogate:
+def _fit_model_prior(data: SourceData, learn_rho: bool, centred: bool = False) -> Surrogate:
     import torch
     from botorch.exceptions.warnings import InputDataWarning
     from botorch.models import SingleTaskGP
@@ -364,7 +391,7 @@ def _fit_model_prior(data: SourceData, learn_rho: bool) -> Surrogate:
         raise MixtuneError("the discrepancy and co-kriging surrogates need a model-based curve")
     # log units as they are: the discrepancy prior (sd ~ 0.3) is a relative cost error of ~30 %
     offset, scale = _scale(data)[0], 1.0
-    name = "cokriging" if learn_rho else "discrepancy"
+    name = "cokriging" if learn_rho else ("guard" if centred else "discrepancy")
     mean = _model_mean_module(data, offset, scale, learn_rho)
     if data.n_queries == 0:
         # no plant data yet: the prior (model curve + discrepancy prior), conditioned on nothing
@@ -377,7 +404,7 @@ def _fit_model_prior(data: SourceData, learn_rho: bool) -> Surrogate:
         v = torch.tensor(np.maximum(data.q_var / scale**2, 1e-8), dtype=torch.float64).unsqueeze(-1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", InputDataWarning)
-        gp = SingleTaskGP(x, y, v, covar_module=_discrepancy_kernel(_discrepancy_sd(data)), mean_module=mean,
+        gp = SingleTaskGP(x, y, v, covar_module=_discrepancy_kernel(_discrepancy_sd(data, centred), GUARD_LENGTHSCALE if centred else None), mean_module=mean,
                           outcome_transform=None)
     warn = _fit(gp) if data.n_queries else None
     gp.eval()
@@ -494,6 +521,8 @@ def fit_surrogate(name: str, data: SourceData) -> Surrogate:
         return _fit_model_prior(data, learn_rho=False)
     if name == "cokriging":
         return _fit_model_prior(data, learn_rho=True)
+    if name == "guard":  # the safety guard of SafeSequential, not a candidate of the selection
+        return _fit_model_prior(data, learn_rho=False, centred=True)
     if name == "two-task":
         return _fit_two_task(data)
     raise MixtuneError(f"unknown surrogate {name!r}; choose from {', '.join(SURROGATES)}")

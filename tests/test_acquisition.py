@@ -77,9 +77,9 @@ def test_safe_set_rules():
         propose(s, GRID, np.zeros(101, bool))
 
 
-def _run_safe(seed, setting, safety, split="fixed", plant=None):
+def _run_safe(seed, setting, safety, split="fixed", plant=None, guard="shape"):
     """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
-    strategy = SafeSequential(setting, safety=safety, seed=seed, split=split)
+    strategy = SafeSequential(setting, safety=safety, seed=seed, split=split, guard=guard)
     plant = make_plant("prototype", random_state=seed) if plant is None else plant
     history, step = [], 0
     while True:
@@ -113,6 +113,32 @@ def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confir
         assert safe.mask[np.argmin(np.abs(GRID[:, 0] - theta_opt))]
         rec = SafeSequential(setting, safety=safety, seed=seed, split="fixed").recommend(history)
         assert abs(rec.theta_star[0] - theta_opt) < 0.011 and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+
+
+def test_with_a_biased_model_the_shape_guard_stays_safe_and_lets_the_queries_go_further():
+    """ARX(2,2) puts the prototype's cost ~4x too high: a level the mean's constant learns.
+    Counting that level in the guard's amplitude ('total') pins the queries to a few
+    hundredths around theta = 0; the shape guard lets them go further, and its safe set never
+    holds a theta whose true cost exceeds the limit (the 'total' guard's learned lengthscale
+    let one in, in one of these runs: that is not asserted for it)."""
+    from mixtune.sysid import ARX
+
+    setting = Setting(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    true = make_plant("prototype")
+    limit = 2 * float(true.expected_return(setting.policy, [0.0], setting.spec)[0])
+    safety = Safety(safe_theta=(0.0,), limit=limit)
+    j_grid = true.expected_return(setting.policy, GRID[:, 0], setting.spec)
+    reach = {}
+    for guard in ("shape", "total"):
+        for seed in range(3):
+            for history, state, exp in _run_safe(seed, setting, safety, guard=guard):
+                safe = state[3]
+                if guard == "shape":
+                    assert np.all(j_grid[safe.mask] < limit), "an unsafe theta is in the safe set"
+            reach[guard, seed] = max(r.theta[0] for r in history if r.kind == "query")
+            assert safe.guard.name == ("guard" if guard == "shape" else "discrepancy")
+    assert all(reach["shape", seed] >= reach["total", seed] for seed in range(3))
+    assert np.mean([reach["shape", s] - reach["total", s] for s in range(3)]) > 0.01
 
 
 def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():

@@ -45,7 +45,24 @@ def test_without_queries_the_discrepancy_prior_is_the_model_with_its_prior_sprea
     m, v = s.predict_log(GRID)
     np.testing.assert_allclose(m, model(GRID), atol=1e-9)
     np.testing.assert_allclose(np.sqrt(v), d.discrepancy_prior_sd, rtol=1e-6)
-    assert d.discrepancy_prior_sd == pytest.approx(0.3 + 2 * 0.2)
+    assert d.discrepancy_prior_sd == pytest.approx(0.4 + 0.5 * 0.2)
+
+
+def test_the_guard_amplitude_counts_how_the_discrepancy_varies_not_its_level():
+    """A plant whose cost is the model's times exp(-1.4) everywhere: the acquisition's GP widens
+    to the queries' RMS discrepancy (1.4), the safety guard's keeps the prior (0.4), and both
+    learn the level and predict the plant at the queries."""
+    d = data(lambda t: model(t) - 1.4, n=4, noise_sd=0.01)
+    wide, guard = fit_surrogate("discrepancy", d), fit_surrogate("guard", d)
+    assert wide.params["discrepancy_sd"] == pytest.approx(1.4, abs=0.02)
+    assert guard.params["discrepancy_sd"] == pytest.approx(0.4, abs=1e-6)
+    for s in (wide, guard):
+        np.testing.assert_allclose(s.predict_log(d.q_theta)[0], model(d.q_theta) - 1.4, atol=0.03)
+    assert guard.params["c"] == pytest.approx(-1.4, abs=0.3)  # the level is the constant's
+    # queries that agree lengthen a learned lengthscale; the guard's is capped at the prior's median
+    ls = {s.name: float(s.model.covar_module.base_kernel.lengthscale) for s in (wide, guard)}
+    assert ls["guard"] <= 0.25 + 1e-9 < ls["discrepancy"]
+    assert 0.3 < np.sqrt(guard.predict_log(np.array([[0.5]]))[1][0]) <= 0.4 + 1e-6  # far from the queries: the prior
 
 
 def test_the_prequential_score_is_the_sum_of_one_step_predictive_log_densities():
