@@ -60,7 +60,7 @@ def test_the_guard_amplitude_counts_how_the_discrepancy_varies_not_its_level():
         np.testing.assert_allclose(s.predict_log(d.q_theta)[0], model(d.q_theta) - 1.4, atol=0.03)
     assert guard.params["c"] == pytest.approx(-1.4, abs=0.3)  # the level is the constant's
     # queries that agree lengthen a learned lengthscale; the guard's is capped at the prior's median
-    ls = {s.name: float(s.model.covar_module.base_kernel.lengthscale) for s in (wide, guard)}
+    ls = {s.name: float(s.model.covar_module.base_kernel.lengthscale.detach()) for s in (wide, guard)}
     assert ls["guard"] <= 0.25 + 1e-9 < ls["discrepancy"]
     assert 0.3 < np.sqrt(guard.predict_log(np.array([[0.5]]))[1][0]) <= 0.4 + 1e-6  # far from the queries: the prior
 
