@@ -594,19 +594,15 @@ class SafeSequential(Strategy):
         qids = tuple(r.id for r in history if r.kind == "query")
         fits = _PrefixFits(self._cache, ident, qids)
         surrogate, scores = select(sd, self.surrogates, fits, prefer=self.surrogates[0], rule=self.selection)
-        # safety is judged by the surrogate that trusts the model no more than its prior allows
-        guard = surrogate
+        # where to query is decided by the surrogate that trusts the model no more than its prior
+        # allows (``guard``), whether it is safe by the shape guard (``safe_guard``)
+        guard = safe_guard = surrogate
         if mb is not None:
-            if ("discrepancy", sd.n_queries) not in fits:
-                fits[("discrepancy", sd.n_queries)] = fit_surrogate("discrepancy", sd)
+            for name in ("discrepancy", "guard") if self.guard == "shape" else ("discrepancy",):
+                if (name, sd.n_queries) not in fits:
+                    fits[(name, sd.n_queries)] = fit_surrogate(name, sd)
             guard = fits[("discrepancy", sd.n_queries)]
-            safe_guard = guard
-            if self.guard == "shape":
-                if ("guard", sd.n_queries) not in fits:
-                    fits[("guard", sd.n_queries)] = fit_surrogate("guard", sd)
-                safe_guard = fits[("guard", sd.n_queries)]
-        else:
-            safe_guard = guard
+            safe_guard = fits[("guard" if self.guard == "shape" else "discrepancy", sd.n_queries)]
         cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
         limit = cost_limit(self.safety, self.setting.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean)

@@ -2,7 +2,7 @@
 
 What ``auto`` does after each new plant query, with the model-based curve already computed
 (the Monte Carlo engine is timed by ``mc-engine``): fit the three surrogates to the new data
-(the fits on the earlier queries are cached, as in a study), select one, fit the guard, the
+(the fits on the earlier queries are cached, as in a study), select one, fit the shape guard, the
 safe set on ``2^(4 + d)`` candidates (101 in 1-D), the LCB over the safe candidates, its
 refinement by ``optimize_acqf`` with the exceed-fraction check of the refined points, and the
 refined ``theta*``. The peer is the thesis's fusion on the same points: one
@@ -66,12 +66,12 @@ def query_time(d: int, n_queries: int = 3, seed: int = 0, repeat: int = 3) -> tu
             f = dict(fits)
             surrogate, _ = select(data, names, f)
             guard = f.get(("discrepancy", n_queries)) or fit_surrogate("discrepancy", data)
-            safe = safe_set(data.mb_theta, guard, safety, 50.0, mb)
+            safe = safe_set(data.mb_theta, fit_surrogate("guard", data), safety, 50.0, mb)  # the shape guard
             th = propose(guard, safe.theta, safe.mask, kind="lcb")
             if d > 1:
                 best = float(guard.predict_log(data.q_theta)[0].min())
-                refine_safely(guard, guard, safe, safety, returns_at, kind="lcb", best_log=best)
-                refine_safely(surrogate, guard, safe, safety, returns_at, kind="mean")
+                refine_safely(guard, safe.guard, safe, safety, returns_at, kind="lcb", best_log=best)
+                refine_safely(surrogate, safe.guard, safe, safety, returns_at, kind="mean")
             return th
 
         return timed(work, repeat)[0]
