@@ -181,6 +181,8 @@ def test_auto_splits_the_budget_and_validates_its_options():
         SafeSequential(Setting(), safety=Safety(safe_theta=(1.0,)))
     with pytest.raises(MixtuneError, match="between 0 and the budget"):
         SafeSequential(replace(Setting(), n_total=100), n_mb=150)
+    with pytest.raises(MixtuneError, match="'shape' or 'total'"):
+        SafeSequential(Setting(), guard="level")
 
 
 def test_auto_runs_a_two_parameter_pi_study_with_the_model_prior_surrogates():
