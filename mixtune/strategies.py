@@ -495,8 +495,9 @@ class SafeSequential(Strategy):
     safe set a discrepancy GP whose amplitude counts how the discrepancy varies
     between the queries, not its level (``guard='shape'``; ``'total'``: the
     acquisition's GP, whose amplitude counts the level too). ``theta*`` is the
-    minimiser of the selected surrogate's predicted plant cost over the safe set; for ``d > 1`` queries and ``theta*``
-    are refined by gradients and checked for safety again at the refined point.
+    minimiser of the selected surrogate's predicted plant cost over the safe set;
+    for ``d > 1`` queries and ``theta*`` are refined by gradients and checked for
+    safety again at the refined point.
     """
 
     @staticmethod
@@ -680,10 +681,10 @@ class SafeSequential(Strategy):
         for the first query and the recommendation alike."""
         key = ("theta*",) + tuple(r.id for r in history)
         if key not in self._cache:
-            self._cache[key] = self._refined_theta_star(history, *state[1:5])
+            self._cache[key] = self._refined_theta_star(history, state[1], state[3])
         return self._cache[key]
 
-    def _refined_theta_star(self, history, surrogate, scores, safe, guard):
+    def _refined_theta_star(self, history, surrogate, safe):
         from .acquisition import choose, refine_safely
 
         th = choose(surrogate, safe.theta, safe.mask)

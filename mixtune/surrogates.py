@@ -404,8 +404,8 @@ def _fit_model_prior(data: SourceData, learn_rho: bool, centred: bool = False) -
         v = torch.tensor(np.maximum(data.q_var / scale**2, 1e-8), dtype=torch.float64).unsqueeze(-1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", InputDataWarning)
-        gp = SingleTaskGP(x, y, v, covar_module=_discrepancy_kernel(_discrepancy_sd(data, centred), GUARD_LENGTHSCALE if centred else None), mean_module=mean,
-                          outcome_transform=None)
+        covar = _discrepancy_kernel(_discrepancy_sd(data, centred), GUARD_LENGTHSCALE if centred else None)
+        gp = SingleTaskGP(x, y, v, covar_module=covar, mean_module=mean, outcome_transform=None)
     warn = _fit(gp) if data.n_queries else None
     gp.eval()
     params = {"c": float(mean.c.detach()) * scale}
