@@ -19,6 +19,7 @@ import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy import stats
 
 from .closed_loop import reference_signal
 from .costs import ReturnSpec
@@ -53,6 +54,9 @@ DEFAULT_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
 
 # purposes of the random streams derived from a strategy's seed
 _PROPOSE, _MODELS = 0, 1
+#: surrogates that take the model's curve for data about the plant: not chosen once the plant
+#: contradicts the model (:meth:`SafeSequential.model_checks`)
+_TRUSTING = ("data",)
 
 
 @dataclass
@@ -182,7 +186,7 @@ class Recommendation:
     def to_dict(self) -> dict:
         out = {"theta_star": self.theta_star.tolist(), "predicted_cost": float(self.predicted_cost),
                "band": [float(self.band[0]), float(self.band[1])]}
-        for k in ("surrogate", "scores", "trust", "cost_limit", "safe_interval"):
+        for k in ("surrogate", "scores", "trust", "cost_limit", "safe_interval", "model_checks"):
             if k in self.details:
                 out[k] = self.details[k]
         return out
@@ -293,6 +297,7 @@ class Strategy:
                 # each record was run from rest: the estimator stacks their regressors
                 est = _clone(s.estimator).fit([r.u for r in ident], [r.y for r in ident])
                 samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
+                self._cache[("samples",) + key[1:]] = (samples, est.output_noise_variance_)
                 at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_)
             mb = at(self.mb_grid)
             if s.box.shape[0] > 1:
@@ -511,7 +516,7 @@ class SafeSequential(Strategy):
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
-                 guard: str = "shape"):
+                 guard: str = "shape", check: str = "cost"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -529,6 +534,9 @@ class SafeSequential(Strategy):
         if guard not in ("shape", "total"):
             raise MixtuneError(f"guard={guard!r} must be 'shape' or 'total'")
         self.guard = guard
+        if check not in ("trajectory", "cost"):
+            raise MixtuneError(f"check={check!r} must be 'trajectory' or 'cost'")
+        self.check = check
         if n_mb is None:
             n_mb = self.default_n_mb(n, L)
         n_mb = int(n_mb)
@@ -594,7 +602,11 @@ class SafeSequential(Strategy):
         ident = tuple(r.id for r in history if r.kind == "identify")
         qids = tuple(r.id for r in history if r.kind == "query")
         fits = _PrefixFits(self._cache, ident, qids)
-        surrogate, scores = select(sd, self.surrogates, fits, prefer=self.surrogates[0], rule=self.selection)
+        candidates = self.surrogates
+        if self.check == "trajectory" and sd.n_queries and self._model_rejected(history, sd):
+            # the plant contradicts the model: no surrogate that takes its curve for plant data
+            candidates = tuple(c for c in candidates if c not in _TRUSTING) or candidates
+        surrogate, scores = select(sd, candidates, fits, prefer=candidates[0], rule=self.selection)
         # where to query is decided by the surrogate that trusts the model no more than its prior
         # allows (``guard``), whether it is safe by the shape guard (``safe_guard``)
         guard = safe_guard = surrogate
@@ -612,6 +624,37 @@ class SafeSequential(Strategy):
         self._cache = {k: v for k, v in self._cache.items() if k[0] not in ("state", "theta*")}
         self._cache[key] = state
         return state
+
+    def model_checks(self, history, sd=None) -> dict:
+        """What the plant's data say of the model: the identification misfit, the cost check
+        (:func:`mixtune.surrogates.model_check`: the queries' costs against the sampled models')
+        and the simulation check (:func:`mixtune.sysid.simulation_check`: the queries' outputs
+        against the sampled models' outputs on the same inputs); ``{}`` without an identified
+        model or before a query."""
+        from .sysid import simulation_check
+        from .surrogates import model_check
+
+        ident = tuple(r.id for r in history if r.kind == "identify")
+        queries = [r for r in history if r.kind == "query"]
+        key = ("checks", ident, tuple(r.id for r in queries))
+        if key not in self._cache:
+            out = {}
+            if ident and queries:
+                self.model_based(history)  # the sampled models, if this strategy has not drawn them yet
+            if ident and queries and ("samples",) + ident in self._cache:
+                sd = self._state(history)[5] if sd is None else sd
+                samples, noise_variance = self._cache[("samples",) + ident]
+                out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
+                       "simulation_p": simulation_check(samples, [(r.u, r.y) for r in queries], noise_variance)[2]}
+                # Fisher's combination (the two use the same runs, so it errs towards rejecting)
+                fisher = -2.0 * (np.log(max(out["cost_p"], 1e-300)) + np.log(max(out["simulation_p"], 1e-300)))
+                out["p"] = float(stats.chi2.sf(fisher, 4))
+            self._cache[key] = out
+        return self._cache[key]
+
+    def _model_rejected(self, history, sd) -> bool:
+        c = self.model_checks(history, sd)
+        return bool(c) and (c["misfit"] > ADAPTIVE_MISFIT or c["p"] < self.check_level)
 
     def _query_variances(self, history, mb, mf, q_theta) -> np.ndarray:
         """The variance of each query's return: its own estimate (5.36), and with a simulator
@@ -649,7 +692,11 @@ class SafeSequential(Strategy):
             from .surrogates import model_check
 
             sd = self._state(history)[5]
-            if sd.misfit <= ADAPTIVE_MISFIT and model_check(sd)[2] >= self.check_level:
+            if self.check == "trajectory":
+                confirmed = not self._model_rejected(history, sd)
+            else:
+                confirmed = sd.misfit <= ADAPTIVE_MISFIT and model_check(sd)[2] >= self.check_level
+            if confirmed:
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)
         if n_done >= self.n_queries or budget_left < self.setting.spec.L:
@@ -708,7 +755,8 @@ class SafeSequential(Strategy):
         sd = float(np.sqrt(v[0]))
         details = {"surrogate": surrogate.name, "scores": {k: float(x) for k, x in scores.items()},
                    "trust": dict(surrogate.params), "cost_limit": safe.limit,
-                   "safe_interval": safe.interval(), "safe_set": safe, "surrogate_object": surrogate}
+                   "safe_interval": safe.interval(), "safe_set": safe, "surrogate_object": surrogate,
+                   "model_checks": self.model_checks(history)}
         return Recommendation(theta_star=th, predicted_cost=float(np.exp(m[0])),
                               band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
                               gp=surrogate, data=data, details=details)

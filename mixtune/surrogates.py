@@ -181,6 +181,16 @@ class Surrogate:
             v = post.variance.reshape(-1).numpy() * self.scale**2
         return m, np.maximum(v, 0.0)
 
+    def predict_log_joint(self, theta) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and covariance matrix of ``log J_plant`` at the rows of ``theta``."""
+        import torch
+
+        with torch.no_grad():
+            post = self.model.posterior(self._x(theta))
+            m = post.mean.reshape(-1).numpy() * self.scale + self.offset
+            c = post.mvn.covariance_matrix.numpy() * self.scale**2
+        return m, c
+
     def discrepancy(self, theta) -> np.ndarray | None:
         """Predicted ``log J_plant - log J_model`` at ``theta`` (``None`` without a model curve)."""
         if self.data.mb_theta is None:

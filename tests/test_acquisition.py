@@ -77,9 +77,9 @@ def test_safe_set_rules():
         propose(s, GRID, np.zeros(101, bool))
 
 
-def _run_safe(seed, setting, safety, split="fixed", plant=None, guard="shape"):
+def _run_safe(seed, setting, safety, split="fixed", plant=None, guard="shape", check="cost"):
     """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
-    strategy = SafeSequential(setting, safety=safety, seed=seed, split=split, guard=guard)
+    strategy = SafeSequential(setting, safety=safety, seed=seed, split=split, guard=guard, check=check)
     plant = make_plant("prototype", random_state=seed) if plant is None else plant
     history, step = [], 0
     while True:
@@ -156,6 +156,32 @@ def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
     assert [r.kind for r in history] == ["identify", "query", "query", "query"] and state[5].misfit > 0.5
     with pytest.raises(MixtuneError, match="'fixed' or 'adaptive'"):
         SafeSequential(right, split="sometimes")
+
+
+def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not():
+    """After identification the plant's gain grows by 30 %: at the model's optimum that moves the
+    cost by 7 %, about one query's noise, and the cost check confirms the stale model. The
+    queries' outputs contradict it (check='trajectory'): the rest of the budget is queried and
+    theta* comes from a surrogate that learns the model's error, never from 'data'."""
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant
+
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    kinds = {}
+    for seed in range(3):
+        for check in ("cost", "trajectory"):
+            plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, seed)
+            *_, (history, state, _) = list(_run_safe(seed, Setting(n_mc=200), safety, split="adaptive", plant=plant,
+                                                      check=check))
+            kinds[seed, check] = [r.kind for r in history]
+            if check == "trajectory":
+                strategy = SafeSequential(Setting(n_mc=200), safety=safety, seed=seed, check=check)
+                c = strategy.model_checks(history)
+                assert c["simulation_p"] < 0.01 and c["p"] < 0.05 and set(c) == {"misfit", "cost_p", "simulation_p", "p"}
+                assert state[1].name != "data"
+    assert all(kinds[s, "cost"] == ["identify", "query", "identify"] for s in range(3))
+    assert all(kinds[s, "trajectory"] == ["identify", "query", "query", "query"] for s in range(3))
+    with pytest.raises(MixtuneError, match="'trajectory' or 'cost'"):
+        SafeSequential(Setting(), check="outputs")
 
 
 def test_the_model_check_alone_would_refuse_what_the_sampled_models_call_ruinous():

@@ -73,7 +73,7 @@ CASES = {
 
 #: Strategies compared in every run.
 STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mixed-1", "mixed-2", "mixed-3", "auto",
-              "auto-fixed", "auto-density", "auto-total")
+              "auto-fixed", "auto-density", "auto-total", "auto-sim")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive")
 
@@ -160,6 +160,8 @@ def _strategy(name: str, setting: Setting, limit: float, seed):
         return SafeSequential(setting, safety=safety, seed=seed, name=name, split=name[5:])
     if name == "auto-total":  # the safe set judged by the acquisition's GP (the previous default)
         return SafeSequential(setting, safety=safety, seed=seed, name=name, guard="total")
+    if name == "auto-sim":  # the model judged by the queries' outputs too (the simulation check)
+        return SafeSequential(setting, safety=safety, seed=seed, name=name, check="trajectory")
     if name == "auto-check":
         return SafeSequential(setting, safety=safety, seed=seed, name=name, selection="check")
     if name in VARIANTS + ("auto-n100",):

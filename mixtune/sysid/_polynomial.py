@@ -341,6 +341,11 @@ class ModelSamples:
         imp[0] = 1.0
         return batched_lfilter(num, den, imp)
 
+    def simulate(self, u) -> np.ndarray:
+        """Noise-free output ``B/(A F) u`` of every sampled model from rest, shape ``(size, N)``."""
+        num, den = self.input_polynomials()
+        return batched_lfilter(num, den, check_signal(u, "u"))
+
     @property
     def stable(self) -> np.ndarray:
         """Boolean mask of the samples whose input-to-output model is stable."""

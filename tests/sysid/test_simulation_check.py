@@ -1,0 +1,76 @@
+"""The simulation check: do later records contradict the sampled models?"""
+
+import numpy as np
+import pytest
+
+from mixtune.errors import MixtuneError
+from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, LTIPlant
+from mixtune.policies import SeedIntegrator
+from mixtune.sysid import ARX, ModelSamples, simulation_check
+
+NOISE = 0.01
+
+
+def _posterior(n=100, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(n)
+    y = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, rng).identify(u)
+    return ARX(na=4, nb=4, nk=1, kernel=None).fit(u, y)
+
+
+def test_sampled_models_simulate_as_their_polynomials():
+    est = _posterior()
+    s = est.sample(3, random_state=1)
+    u = np.random.default_rng(2).standard_normal(40)
+    one = ModelSamples(s.parameters[1:2], s.orders)
+    from scipy.signal import lfilter
+
+    num, den = one.input_polynomials()
+    np.testing.assert_allclose(s.simulate(u)[1], lfilter(num[0], den[0], u), atol=1e-12)
+
+
+def test_the_check_is_chi_square_when_the_plant_is_one_of_the_sampled_models():
+    est = _posterior()
+    samples = est.sample(2000, random_state=0)
+    rng = np.random.default_rng(5)
+    p = []
+    for i in range(300):
+        truth = est.sample(1, random_state=rng)  # the plant: a fresh draw from the same posterior
+        u = rng.standard_normal(30)
+        y = truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(30)
+        d2, n, pi = simulation_check(samples, [(u, y)], NOISE)
+        assert n == 30
+        p.append(pi)
+    rate = np.mean(np.array(p) < 0.05)
+    assert abs(rate - 0.05) < 4 * np.sqrt(0.05 * 0.95 / 300)
+    # and the p-values are uniform, not only right at 5 %
+    assert np.mean(np.array(p) < 0.5) == pytest.approx(0.5, abs=0.1)
+
+
+def test_a_closed_loop_run_of_the_right_plant_passes_and_a_drifted_gain_does_not():
+    # a well-identified model (2000 samples): its spread is small, the residual is the noise
+    rng = np.random.default_rng(1)
+    u = rng.standard_normal(2000)
+    plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, rng)
+    est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.identify(u))
+    samples = est.sample(1000, random_state=0)
+    policy = SeedIntegrator()
+    runs = [plant.run(policy, np.array([[0.13]]), 50) for _ in range(3)]
+    d2, n, p = simulation_check(samples, [(r.u, r.y) for r in runs], est.output_noise_variance_)
+    assert n == 150 and p > 0.01 and d2 / n == pytest.approx(1.0, abs=0.35)
+    # the same loop after the plant's gain grew by 30 %: the cost moves a few per cent, the outputs do not lie
+    drifted = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, NOISE, rng)
+    r = drifted.run(policy, np.array([[0.13]]), 50)
+    assert simulation_check(samples, [(r.u, r.y)], est.output_noise_variance_)[2] < 1e-6
+
+
+def test_bad_arguments_are_refused():
+    samples = _posterior().sample(10, random_state=0)
+    u = np.ones(20)
+    with pytest.raises(MixtuneError, match="noise_variance=0.0 must be a positive"):
+        simulation_check(samples, [(u, u)], 0.0)
+    with pytest.raises(MixtuneError, match="at least 2 sampled models"):
+        simulation_check(ModelSamples(samples.parameters[:1], samples.orders), [(u, u)], NOISE)
+    with pytest.raises(ValueError, match="20 samples but `y` has 19"):
+        simulation_check(samples, [(u, u[:-1])], NOISE)
+    assert simulation_check(samples, [], NOISE) == (0.0, 0, 1.0)
