@@ -66,6 +66,7 @@ def model_based_cost(
     reference=1.0,
     noise: str = "none",
     noise_variance: float | None = None,
+    actuator=None,
 ) -> ModelBasedCost:
     """Closed-loop return of every sampled model under every theta, Eqs. (5.34)-(5.35).
 
@@ -73,12 +74,15 @@ def model_based_cost(
     ``L`` time steps). With ``noise='exact'`` the expected contribution of white
     output noise of variance ``noise_variance`` (default: the samples' noise
     variance) is added in closed form; the policy must then be linear and the
-    cost quadratic.
+    cost quadratic. ``actuator`` (e.g. :class:`mixtune.plants.Saturation`): a static input
+    nonlinearity every sampled model receives its input through (noise-free returns only).
     """
     theta = policy.check_theta(theta)
     num, den = samples.input_polynomials()
     if noise not in ("none", "exact"):
         raise MixtuneError(f"noise={noise!r} is not valid; use 'none' or 'exact'")
+    if actuator is not None and noise == "exact":
+        raise MixtuneError("the exact noise term needs a linear loop; with an actuator use noise='none'")
     if noise == "exact" and spec.cost.__name__ != "quadratic_cost":
         raise MixtuneError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
     nv = samples.noise_variance if noise_variance is None else float(noise_variance)
@@ -86,7 +90,8 @@ def model_based_cost(
     block = max(1, _BLOCK_ELEMENTS // max(theta.shape[0] * spec.L, 1))
     returns, stable = [], []
     for lo in range(0, num.shape[0], block):
-        r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv)
+        r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv,
+                              actuator)
         returns.append(r)
         stable.append(s)
     unstable = 1.0 - np.concatenate(stable).mean(axis=0) if policy.linear else np.full(theta.shape[0], np.nan)
@@ -98,12 +103,13 @@ def model_based_cost(
 _BLOCK_ELEMENTS = 2**21
 
 
-def _returns_block(num, den, policy, theta, spec, reference, noise, nv):
-    """Returns (``models x K``) and closed-loop stability of one block of models."""
+def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None):
+    """Returns (``models x K``) and closed-loop stability of one block of models (the stability
+    of the linear loop, without the actuator)."""
     stable = None
     if noise == "none":
         quadratic = spec.cost is quadratic_cost  # it ignores u: the loop may skip it
-        traj = simulate(num, den, policy, theta, spec.L, reference, inputs=not quadratic)
+        traj = simulate(num, den, policy, theta, spec.L, reference, inputs=not quadratic, actuator=actuator)
         with np.errstate(over="ignore", invalid="ignore"):
             if quadratic:  # sum_t w_t (y_t - r_t)^2 in one pass over the time-major signal
                 e = np.moveaxis(traj.y, -1, 0)  # this block's own buffer: squared in place

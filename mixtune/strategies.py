@@ -80,6 +80,11 @@ class Setting:
     #: instead of identifying a model: no identification experiment is run, and its ``n_mc``
     #: sampled variants give the model-based cost curve
     simulator: object | None = None
+    #: a static input nonlinearity the user knows, e.g. the actuator's limits
+    #: (:class:`mixtune.plants.Saturation`): the model is identified from what the plant
+    #: received, ``actuator(u)``, and its sampled models are simulated behind it (noise-free
+    #: returns: ``mb_noise='none'``)
+    actuator: object | None = None
 
     def __post_init__(self):
         if self.n_total < 0 or int(self.n_total) != self.n_total:
@@ -92,6 +97,13 @@ class Setting:
                 f"Theta has {box.shape[0]} dimension(s) but the policy {self.policy.name} has "
                 f"{self.policy.n_params} parameter(s) ({', '.join(self.policy.param_names)})"
             )
+        if self.actuator is not None:
+            if not callable(self.actuator):
+                raise MixtuneError(f"actuator={self.actuator!r} must be callable, e.g. Saturation(-0.3, 0.3)")
+            if self.mb_noise != "none":
+                raise MixtuneError("with an actuator the model-based return is noise-free: set mb_noise='none'")
+            if self.simulator is not None:
+                raise MixtuneError("an actuator belongs in the simulator; do not set both")
         g = np.asarray(self.grid, dtype=float).reshape(-1, box.shape[0])
         if g.size == 0 or np.any(g < box[:, 0]) or np.any(g > box[:, 1]):
             raise MixtuneError(f"the model-based grid must be non-empty and inside Theta = {box.tolist()}")
@@ -295,7 +307,7 @@ class Strategy:
                 at, est = self._simulator_costs, None
             else:
                 # each record was run from rest: the estimator stacks their regressors
-                est = _clone(s.estimator).fit([r.u for r in ident], [r.y for r in ident])
+                est = _clone(s.estimator).fit([self._received(r.u) for r in ident], [r.y for r in ident])
                 samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
                 self._cache[("samples",) + key[1:]] = (samples, est.output_noise_variance_)
                 at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_)
@@ -309,7 +321,11 @@ class Strategy:
     def _sampled_costs(self, samples, noise_variance, theta) -> ModelBasedCost:
         s = self.setting
         return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=s.mb_noise,
-                                noise_variance=noise_variance)
+                                noise_variance=noise_variance, actuator=s.actuator)
+
+    def _received(self, u) -> np.ndarray:
+        """What the plant received of the input ``u``: ``actuator(u)`` when one is declared."""
+        return u if self.setting.actuator is None else np.asarray(self.setting.actuator(u), dtype=float)
 
     def _simulator_costs(self, theta) -> ModelBasedCost:
         s = self.setting
@@ -644,8 +660,9 @@ class SafeSequential(Strategy):
             if ident and queries and ("samples",) + ident in self._cache:
                 sd = self._state(history)[5] if sd is None else sd
                 samples, noise_variance = self._cache[("samples",) + ident]
+                records = [(self._received(r.u), r.y) for r in queries]
                 out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
-                       "simulation_p": simulation_check(samples, [(r.u, r.y) for r in queries], noise_variance)[2]}
+                       "simulation_p": simulation_check(samples, records, noise_variance)[2]}
                 # Fisher's combination (the two use the same runs, so it errs towards rejecting)
                 fisher = -2.0 * (np.log(max(out["cost_p"], 1e-300)) + np.log(max(out["simulation_p"], 1e-300)))
                 out["p"] = float(stats.chi2.sf(fisher, 4))

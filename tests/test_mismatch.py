@@ -55,6 +55,63 @@ def test_a_saturating_actuator_moves_the_optimum_to_the_edge():
     np.testing.assert_allclose(plant.identify(u), LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, 0).identify(0.3 * u))
 
 
+def test_sampled_models_behind_a_declared_actuator_cost_what_the_clipped_loop_costs():
+    from mixtune.estimate import model_based_cost
+    from mixtune.sysid import ARX, ModelSamples
+
+    spec, pol, act = Setting().spec, SeedIntegrator(), Saturation(-0.3, 0.3)
+    # noise-free data: ARX(4,4) recovers the prototype exactly; three copies of it as "samples"
+    u = np.random.default_rng(0).standard_normal(400)
+    est = ARX(na=4, nb=4, nk=1, kernel=None).fit(u, LTIPlant(PROTOTYPE_B, PROTOTYPE_A).identify(u))
+    est_like = ModelSamples(np.tile(est.parameters_, (3, 1)), est.orders_)
+    th = np.array([0.1, 0.3, 0.5])
+    clipped = model_based_cost(est_like, pol, th, spec, 1.0, actuator=act).mean
+    noise_free = HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, act, 0.0).monte_carlo_return(pol, th, spec, 2, seed=0)[0]
+    np.testing.assert_allclose(clipped, noise_free, rtol=1e-10)
+    linear = model_based_cost(est_like, pol, th, spec, 1.0).mean
+    assert linear[2] > 1e3 * clipped[2]  # the linear loop at theta = 0.5 diverges; the clipped one does not
+    with pytest.raises(MixtuneError, match="with an actuator use noise='none'"):
+        model_based_cost(est_like, pol, th, spec, 1.0, noise="exact", actuator=act)
+
+
+def test_told_the_actuator_s_limits_the_model_finds_the_optimum_at_the_edge():
+    """The saturation case's plant, identified from what it received (``actuator(u)``) and
+    simulated behind the same clip: the model-based optimum moves towards the edge of Theta with the
+    true one (regret under 2 %), where the linear model's stays near the local minimum (over 30 %)."""
+    from dataclasses import replace
+
+    from mixtune.strategies import FixedSplit
+    from mixtune.study import Study
+
+    case = CASES["saturation"]
+    base = replace(case.setting(n_mc=200), grid=np.linspace(0.0, 0.5, 51))
+    told = replace(base, actuator=case.actuator, mb_noise="none")
+    from scipy.signal import lfilter
+
+    impulse = np.zeros(30)
+    impulse[0] = 1.0
+    g = lfilter(PROTOTYPE_B, PROTOTYPE_A, impulse)
+    found, error = {}, {}
+    for name, setting in (("linear", base), ("told", told)):
+        strategy = FixedSplit(setting, 0, seed=0)
+        with Study.simulated(strategy) as study:
+            found[name] = float(study.optimize(case.plant(np.random.default_rng(1)), progress=False).theta_star[0])
+            est = strategy.model_based(study.history())[1]
+        error[name] = np.linalg.norm(est.impulse_response(30) - g) / np.linalg.norm(g)
+    # identified from what the plant received, the linear part is recovered (0.10 against 0.38)
+    assert error["told"] < 0.15 < 0.3 < error["linear"]
+    true = TrueCost(case, base, n_grid=51, n_runs=500)
+    j_opt = true.optimum()[1]
+    regret = {k: float(true(v)[0]) / j_opt - 1 for k, v in found.items()}
+    assert found["told"] > 0.4 and regret["told"] < 0.02 and found["linear"] < 0.3 and regret["linear"] > 0.3
+    with pytest.raises(MixtuneError, match="set mb_noise='none'"):
+        replace(base, actuator=case.actuator)
+    with pytest.raises(MixtuneError, match="must be callable"):
+        replace(told, actuator=0.3)
+    with pytest.raises(MixtuneError, match="--case saturation"):
+        MismatchConfig(case="drift", strategies=("auto-limits",)).check()
+
+
 def test_a_drifting_plant_is_identified_nominal_and_queried_with_the_new_gain():
     d = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain=1.3, noise_variance=0.0)
     nominal = LTIPlant(PROTOTYPE_B, PROTOTYPE_A)

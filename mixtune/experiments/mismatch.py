@@ -54,10 +54,15 @@ class Case:
 
     def plant(self, random_state=None) -> LTIPlant:
         if self.name == "saturation":
-            return HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Saturation(-0.3, 0.3), NOISE, random_state)
+            return HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, self.actuator, NOISE, random_state)
         if self.name == "drift":
             return DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, NOISE, random_state)
         return LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, random_state)
+
+    @property
+    def actuator(self):
+        """The actuator's limits, for strategies told them (``*-limits``); ``None`` if it has none."""
+        return Saturation(-0.3, 0.3) if self.name == "saturation" else None
 
     def setting(self, n_mc: int = 1000) -> Setting:
         return Setting(estimator=ARX(na=self.na, nb=self.nb, nk=1, kernel="tc"), input_std=self.input_std, n_mc=n_mc)
@@ -76,6 +81,8 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
               "auto-fixed", "auto-density", "auto-total", "auto-sim")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive")
+#: Strategies told the actuator's limits (``Setting.actuator``): only for a case with an actuator.
+LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 
 
 @dataclass
@@ -91,9 +98,13 @@ class MismatchConfig:
             raise MixtuneError(f"unknown case {self.case!r}; choose from {', '.join(CASES)}")
         if self.runs < 1:
             raise MixtuneError(f"runs={self.runs} must be >= 1")
-        bad = [s for s in self.strategies if s not in STRATEGIES + VARIANTS]
+        bad = [s for s in self.strategies if s not in STRATEGIES + VARIANTS + LIMITS]
         if bad:
-            raise MixtuneError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES + VARIANTS)}")
+            raise MixtuneError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES + VARIANTS + LIMITS)}")
+        told = [s for s in self.strategies if s in LIMITS]
+        if told and CASES[self.case].actuator is None:
+            raise MixtuneError(f"{', '.join(told)} declare the actuator's limits, and case {self.case!r} has none; "
+                               "use them with --case saturation")
         return self
 
 
@@ -139,7 +150,10 @@ def cost_limit(case: Case, setting: Setting) -> float:
     return LIMIT_FACTOR * j0
 
 
-def _strategy(name: str, setting: Setting, limit: float, seed):
+def _strategy(name: str, setting: Setting, limit: float, seed, actuator=None):
+    if name in LIMITS:  # told the actuator's limits: identified from, and simulated behind, them
+        setting = replace(setting, actuator=actuator, mb_noise="none")
+        name = name[: -len("-limits")]
     dense = replace(setting, grid=np.linspace(*setting.bounds, 101))
     safety = Safety(safe_theta=(0.0,), limit=limit)
     if name == "model-based":
@@ -181,7 +195,7 @@ def _one_run(task):
     for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
         plant_ss, strat_ss = child.spawn(2)
         plant = case.plant(np.random.default_rng(plant_ss))
-        strategy = _strategy(name, setting, limit, strat_ss)
+        strategy = _strategy(name, setting, limit, strat_ss, case.actuator)
         with Study.simulated(strategy) as study:
             rec = study.optimize(plant, progress=False)
             history = study.history()
