@@ -118,7 +118,30 @@ class ModelSection(_Section):
     n_mc: int = Field(default=1000, ge=2)
     grid_points: int = Field(default=6, ge=2)
     input_std: float = Field(default=1.0, gt=0)
-    mb_noise: Literal["exact", "none"] = "exact"
+    #: default: "exact", or "none" with input_limits (the clipped loop has no closed-form noise term)
+    mb_noise: Literal["exact", "none"] | None = None
+    input_limits: list[float] | None = Field(default=None, min_length=2, max_length=2)
+
+    @model_validator(mode="after")
+    def _limits(self):
+        if self.input_limits is None:
+            return self
+        low, high = self.input_limits
+        if not (np.isfinite(low) and np.isfinite(high) and low < high):
+            raise MixtuneError(f"input_limits = {self.input_limits} must be [low, high], finite, with low < high")
+        if self.mb_noise == "exact":
+            raise MixtuneError('mb_noise = "exact" needs a linear loop; with input_limits leave mb_noise out '
+                               'or set it to "none"')
+        return self
+
+    @property
+    def noise(self) -> str:
+        return self.mb_noise or ("exact" if self.input_limits is None else "none")
+
+    def actuator(self):
+        from ..plants import Saturation
+
+        return None if self.input_limits is None else Saturation(*self.input_limits)
 
 
 class PrototypePlant(_Section):
@@ -235,8 +258,8 @@ class StudyConfig(_Section):
         return Setting(
             n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
             policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),
-            grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.mb_noise, reference=self.task.reference,
-            input_std=m.input_std)
+            grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.noise, reference=self.task.reference,
+            input_std=m.input_std, actuator=m.actuator())
 
     def strategy_object(self, seed=0):
         """The sequential strategy of this config."""
@@ -362,6 +385,8 @@ nk = 1
 n_mc = 1000            # sampled models for the model-based cost
 grid_points = 6        # model-based points in Theta
 input_std = 1.0        # standard deviation of the white-noise identification input
+# input_limits = [-0.3, 0.3]  # the actuator's limits, if the plant clips its input: the model is
+                       # identified from the clipped input and simulated behind the same clip
 
 [plant]                # only for `mixtune study simulate` and `mixtune run`
 kind = "prototype"     # plant (5.37); or "tf" with num, den (z^-k) and noise_variance; or "gym" with id

@@ -44,11 +44,24 @@ def test_the_template_is_the_prototype(tmp_path):
     ({("strategy", "name"): "best"}, r"\[strategy\] name: Input should be"),
     ({("plant", "kind"): "tf", ("plant", "num"): [1.0, 0.5], ("plant", "den"): [1.0, -0.5]}, r"\[plant\]: num\[0\] must be 0"),
     ({("task", "L"): 5}, "must be >= T"),
+    ({("model", "input_limits"): [0.3, -0.3]}, r"\[model\]: input_limits = \[0.3, -0.3\] must be \[low, high\]"),
+    ({("model", "input_limits"): [-0.3, 0.3], ("model", "mb_noise"): "exact"},
+     r'\[model\]: mb_noise = "exact" needs a linear loop; with input_limits leave mb_noise out'),
+    ({("model", "input_limits"): [0.3]}, r"\[model\] input_limits: List should have at least 2 items"),
 ])
 def test_a_bad_config_is_one_line_naming_the_key(changes, message):
     with pytest.raises(MixtuneError, match=message) as exc:
         parse_config(config_dict(changes), "study.toml")
     assert "\n" not in str(exc.value) and str(exc.value).startswith("study.toml: ")
+
+
+def test_declared_input_limits_reach_the_model():
+    from mixtune.plants import Saturation
+
+    st = parse_config(config_dict({("model", "input_limits"): [-0.3, 0.3]})).setting()
+    assert st.actuator == Saturation(-0.3, 0.3) and st.mb_noise == "none"
+    assert parse_config(config_dict({})).setting().actuator is None
+    assert parse_config(config_dict({})).setting().mb_noise == "exact"
 
 
 def test_files_that_are_not_configs(tmp_path):
