@@ -52,8 +52,12 @@ def study_figure(study: Study, path) -> Path:
         ax.set(xlabel=names[k], ylabel="return J", yscale="log" if positive else "linear")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.suptitle(f"{study.strategy.name}: {budget['used']} of {budget['n_tot']} samples used, "
-                 f"predicted J(theta*) = {rec.predicted_cost:.4g} [{rec.band[0]:.4g}, {rec.band[1]:.4g}]")
+    title = (f"{study.strategy.name}: {budget['used']} of {budget['n_tot']} samples used, "
+             f"predicted J(theta*) = {rec.predicted_cost:.4g} [{rec.band[0]:.4g}, {rec.band[1]:.4g}]")
+    checks = rec.details.get("model_checks")
+    if checks:
+        title += "\n" + model_check_line(checks)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     buf = io.BytesIO()
     with ctrl_c_deferred():
@@ -62,3 +66,12 @@ def study_figure(study: Study, path) -> Path:
     path = Path(path)
     write_atomic(path, buf.getvalue())
     return path
+
+
+def model_check_line(checks: dict, level: float = 0.05) -> str:
+    """One line on what the plant's queries say of the model (``Recommendation.details['model_checks']``)."""
+    from ..strategies import ADAPTIVE_MISFIT
+
+    verdict = "contradict" if checks["p"] < level or checks["misfit"] > ADAPTIVE_MISFIT else "agree with"
+    return (f"the queries {verdict} the model: costs p = {checks['cost_p']:.2g}, outputs p = {checks['simulation_p']:.2g}, "
+            f"combined p = {checks['p']:.2g}; misfit {checks['misfit']:.2f}")

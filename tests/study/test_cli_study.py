@@ -87,6 +87,9 @@ def test_simulate_report_and_run(tmp_path):
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["true_cost"] >= 8.0139 and 0 <= out["theta_star"][0] <= 0.5
+    # what the plant's queries said of the model comes with the recommendation
+    assert set(out["model_checks"]) == {"misfit", "cost_p", "simulation_p", "p"}
+    assert all(0 <= out["model_checks"][k] <= 1 for k in ("cost_p", "simulation_p", "p"))
     assert mt("study", "report", db, "--out", tmp_path / "rep").returncode == 0
     assert (tmp_path / "rep" / "study.png").stat().st_size > 10_000
     r = mt("run", cfg, "--runs", "2", "--out", tmp_path / "run")

@@ -141,3 +141,12 @@ def test_tf_plants_take_num_then_den_everywhere():
     q = LTIPlant([0.0, 0.5], [1.0, -0.5])
     np.testing.assert_allclose(p.identify(np.ones(5)), q.identify(np.ones(5)))
     np.testing.assert_allclose(q.identify(np.ones(4)), [0.0, 0.5, 0.75, 0.875])  # y_t = 0.5 y_{t-1} + 0.5 u_{t-1}
+
+
+def test_the_model_check_line_says_whether_the_queries_contradict_the_model():
+    from mixtune.study.report import model_check_line
+
+    ok = {"misfit": 0.07, "cost_p": 0.4, "simulation_p": 0.3, "p": 0.35}
+    assert model_check_line(ok).startswith("the queries agree with the model: costs p = 0.4, outputs p = 0.3")
+    assert "contradict" in model_check_line({**ok, "simulation_p": 1e-5, "p": 3e-4})
+    assert "contradict" in model_check_line({**ok, "misfit": 0.6})  # the model misses its own data
