@@ -33,7 +33,7 @@ def study_figure(study: Study, path) -> Path:
         m, v = rec.gp.predict(pts, warped=True)
         sd = np.sqrt(np.maximum(v, 0))
         back = np.exp if rec.gp.design.warp == "log" else (lambda z: z)
-        ax.plot(grid, back(m), "k-", lw=1.5, label="fusion GP (median)")
+        ax.plot(grid, back(m), "k-", lw=1.5, label="fusion GP (median)", zorder=4)
         ax.fill_between(grid, back(m - 1.96 * sd), back(m + 1.96 * sd), color="k", alpha=0.15, label="95 % band")
         mb = rec.data.mb
         if mb is not None:
@@ -57,7 +57,7 @@ def study_figure(study: Study, path) -> Path:
     checks = rec.details.get("model_checks")
     if checks:
         title += "\n" + model_check_line(checks)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
     with ctrl_c_deferred():
@@ -73,5 +73,5 @@ def model_check_line(checks: dict, level: float = 0.05) -> str:
     from ..strategies import ADAPTIVE_MISFIT
 
     verdict = "contradict" if checks["p"] < level or checks["misfit"] > ADAPTIVE_MISFIT else "agree with"
-    return (f"the queries {verdict} the model: costs p = {checks['cost_p']:.2g}, outputs p = {checks['simulation_p']:.2g}, "
-            f"combined p = {checks['p']:.2g}; misfit {checks['misfit']:.2f}")
+    return (f"the queries {verdict} the model (p = {checks['p']:.2g}: costs {checks['cost_p']:.2g}, "
+            f"outputs {checks['simulation_p']:.2g}; misfit {checks['misfit']:.2f})")
