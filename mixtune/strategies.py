@@ -309,7 +309,7 @@ class Strategy:
                 # each record was run from rest: the estimator stacks their regressors
                 est = _clone(s.estimator).fit([self._received(r.u) for r in ident], [r.y for r in ident])
                 samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
-                self._cache[("samples",) + key[1:]] = (samples, est.output_noise_variance_)
+                self._cache[("samples",) + key[1:]] = (samples, est)
                 at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_)
             mb = at(self.mb_grid)
             if s.box.shape[0] > 1:
@@ -519,6 +519,14 @@ class SafeSequential(Strategy):
     minimiser of the selected surrogate's predicted plant cost over the safe set;
     for ``d > 1`` queries and ``theta*`` are refined by gradients and checked for
     safety again at the refined point.
+
+    ``check='trajectory'`` also judges the model by the queries' outputs
+    (:func:`mixtune.sysid.simulation_check`, combined with the cost check by Fisher's
+    method, :meth:`model_checks`): when the plant contradicts the model, the adaptive
+    split queries and ``theta*`` is never taken from ``data``. Its noise variance is
+    the larger of the estimator's simulation residual and innovation variance
+    (``check_noise='larger'``) or the simulation residual alone (``'residual'``,
+    sharper and with about 4x the false alarms of a right 50-sample model).
     """
 
     @staticmethod
@@ -532,7 +540,7 @@ class SafeSequential(Strategy):
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
-                 guard: str = "shape", check: str = "cost"):
+                 guard: str = "shape", check: str = "cost", check_noise: str = "larger"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -553,6 +561,9 @@ class SafeSequential(Strategy):
         if check not in ("trajectory", "cost"):
             raise MixtuneError(f"check={check!r} must be 'trajectory' or 'cost'")
         self.check = check
+        if check_noise not in ("larger", "residual"):
+            raise MixtuneError(f"check_noise={check_noise!r} must be 'larger' or 'residual'")
+        self.check_noise = check_noise
         if n_mb is None:
             n_mb = self.default_n_mb(n, L)
         n_mb = int(n_mb)
@@ -659,7 +670,12 @@ class SafeSequential(Strategy):
                 self.model_based(history)  # the sampled models, if this strategy has not drawn them yet
             if ident and queries and ("samples",) + ident in self._cache:
                 sd = self._state(history)[5] if sd is None else sd
-                samples, noise_variance = self._cache[("samples",) + ident]
+                samples, est = self._cache[("samples",) + ident]
+                # the in-sample simulation residual underestimates the noise of a small record (50
+                # samples: 22 % false alarms on a right model, 8 % with the larger of the two)
+                noise_variance = est.output_noise_variance_
+                if self.check_noise == "larger":
+                    noise_variance = max(noise_variance, est.noise_variance_)
                 records = [(self._received(r.u), r.y) for r in queries]
                 out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
                        "simulation_p": simulation_check(samples, records, noise_variance)[2]}
