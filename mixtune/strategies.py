@@ -53,7 +53,7 @@ __all__ = [
 DEFAULT_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
 
 # purposes of the random streams derived from a strategy's seed
-_PROPOSE, _MODELS = 0, 1
+_PROPOSE, _MODELS, _QUERY_VARIANCE = 0, 1, 2
 #: surrogates that take the model's curve for data about the plant: not chosen once the plant
 #: contradicts the model (:meth:`SafeSequential.model_checks`)
 _TRUSTING = ("data",)
@@ -540,7 +540,8 @@ class SafeSequential(Strategy):
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
-                 guard: str = "shape", check: str = "cost", check_noise: str = "larger"):
+                 guard: str = "shape", check: str = "cost", check_noise: str = "larger",
+                 query_variance: str = "own"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -564,6 +565,9 @@ class SafeSequential(Strategy):
         if check_noise not in ("larger", "residual"):
             raise MixtuneError(f"check_noise={check_noise!r} must be 'larger' or 'residual'")
         self.check_noise = check_noise
+        if query_variance not in ("own", "model"):
+            raise MixtuneError(f"query_variance={query_variance!r} must be 'own' or 'model'")
+        self.query_variance = query_variance
         if n_mb is None:
             n_mb = self.default_n_mb(n, L)
         n_mb = int(n_mb)
@@ -622,7 +626,7 @@ class SafeSequential(Strategy):
             self.setting.box,
             None if mb is None else mb.theta, None if mb is None else np.maximum(mb.mean, 1e-300),
             None if mb is None else mb.var,
-            q_theta, [e.mean for e in mf], self._query_variances(history, mb, mf, q_theta),
+            q_theta, [e.mean for e in mf], self._query_variances(history, mb, mf, q_theta, data),
             misfit=self._misfit(history, data),
             mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
         )
@@ -689,19 +693,47 @@ class SafeSequential(Strategy):
         c = self.model_checks(history, sd)
         return bool(c) and (c["misfit"] > ADAPTIVE_MISFIT or c["p"] < self.check_level)
 
-    def _query_variances(self, history, mb, mf, q_theta) -> np.ndarray:
+    def _query_variances(self, history, mb, mf, q_theta, data=None) -> np.ndarray:
         """The variance of each query's return: its own estimate (5.36), and with a simulator
         at least the spread of the simulator's episodes at that theta.
 
         One run's windows share its initial state, so (5.36) misses the scatter from one
-        run to the next (on the cart-pole it is 10-30x too small); a simulator's sampled
-        episodes show that scatter (with the parameter uncertainty on top: a conservative
-        floor). An identified model's returns are expectations over the noise: no floor."""
+        run to the next (on the cart-pole it is 10-30x too small; on the prototype at
+        theta = 0.13, 0.021 against 0.038 in ``log J``); a simulator's sampled episodes show
+        that scatter (with the parameter uncertainty on top: a conservative floor). An
+        identified model's returns are expectations over the noise; with
+        ``query_variance='model'`` the floor is the spread of one noisy run's return under
+        the identified model (:meth:`_model_run_variance`), when the model reproduces its
+        own data (misfit <= :data:`ADAPTIVE_MISFIT`: a biased model's residual is model
+        error, not noise)."""
         var = np.array([e.var_mean for e in mf], dtype=float)
-        if mb is None or mb.noise != "simulator" or not mf:
+        if mb is None or not mf:
+            return var
+        if mb.noise != "simulator":
+            if self.query_variance == "model" and data is not None and self._misfit(history, data) <= ADAPTIVE_MISFIT:
+                return np.maximum(var, self._model_run_variance(data.estimator, q_theta))
             return var
         r = self.model_returns(history, q_theta)
         return np.maximum(var, r.var(axis=0, ddof=1))
+
+    #: noisy runs of the identified model per query for the ``query_variance='model'`` floor
+    QUERY_VARIANCE_RUNS = 200
+
+    def _model_run_variance(self, est, q_theta) -> np.ndarray:
+        """Variance of one run's return at each theta: :attr:`QUERY_VARIANCE_RUNS` runs of the
+        identified (posterior mean) model, with white output noise of the larger of its
+        simulation residual and innovation variance, through the same loop and cost."""
+        from .closed_loop import simulate
+
+        s = self.setting
+        num, den = est.input_polynomials()
+        sd = np.sqrt(max(est.output_noise_variance_, est.noise_variance_))
+        rng = self._rng(_QUERY_VARIANCE, 0)  # the same noise at every theta and history
+        e = sd * rng.standard_normal((self.QUERY_VARIANCE_RUNS, q_theta.shape[0], s.spec.L))
+        tr = simulate(num, den, s.policy, q_theta, s.spec.L, s.reference_signal(), noise=e, actuator=s.actuator)
+        with np.errstate(over="ignore", invalid="ignore"):
+            r = s.spec.returns(s.spec.stage_costs(tr.y, tr.u, tr.r))
+        return np.nan_to_num(r.var(axis=0, ddof=1), nan=0.0, posinf=0.0)
 
     @staticmethod
     def _misfit(history, data: SplitData) -> float:

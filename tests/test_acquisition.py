@@ -264,3 +264,40 @@ def test_auto_without_identification_queries_a_two_parameter_box():
         queries = np.array([r.theta for r in study.history() if r.kind == "query"])
     assert queries.shape == (4, 2) and np.all(queries[0] == 0.0)  # starts at the safe corner
     assert rec.theta_star.shape == (2,) and np.all((queries >= 0) & (queries <= [0.1, 0.05]))
+
+
+def test_the_model_floor_of_a_query_s_variance_is_the_plant_s_run_to_run_spread():
+    """(5.36) sees one run's windows, which share its noise: at theta = 0.13 it gives about half
+    the sd of the return from one run to the next. query_variance='model' floors it by the
+    spread of noisy runs of the identified model, which matches the plant's own spread; a model
+    that misses its own data (ARX(2,2)) gets no floor: its residual is model error, not noise."""
+    from mixtune.estimate import model_free_estimate
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
+    from mixtune.sysid import ARX
+
+    setting = Setting(n_mc=50)
+    rng = np.random.default_rng(4)
+    plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, rng)
+    theta = np.array([[0.13]])
+    runs = [plant.run(setting.policy, theta, 50) for _ in range(600)]
+    ests = [model_free_estimate(setting.spec.stage_costs(r.y, r.u, r.r), setting.spec, theta[0]) for r in runs]
+    spread = np.var([e.mean for e in ests], ddof=1)
+    assert np.median([e.var_mean for e in ests]) < 0.5 * spread  # (5.36) misses most of it
+
+    u = rng.standard_normal(1000)
+    ident = Record(1, "identify", 1000, u, plant.identify(u))
+    query = Record(2, "query", 50, runs[0].u, runs[0].y, theta[0], runs[0].r)
+    history = (ident, query)
+    floored = SafeSequential(setting, seed=0, query_variance="model")
+    floor = floored._state(history)[5]
+    own = SafeSequential(setting, seed=0)._state(history)[5]
+    # the floor is the plant's spread, on the safe side: its noise is the larger of the model's two
+    # noise estimates, and an ARX model's innovation variance exceeds this output-error plant's noise
+    var_log = spread / ests[0].mean**2
+    assert 0.8 * var_log < floor.q_var[0] < 1.8 * var_log and own.q_var[0] < 0.6 * floor.q_var[0]
+    biased = replace(setting, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    a = SafeSequential(biased, seed=0, query_variance="model")._state(history)[5]
+    b = SafeSequential(biased, seed=0)._state(history)[5]
+    assert a.misfit > 0.2 and a.q_var[0] == b.q_var[0]
+    with pytest.raises(MixtuneError, match="'own' or 'model'"):
+        SafeSequential(setting, query_variance="simulated")
