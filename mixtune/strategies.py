@@ -551,23 +551,16 @@ class SafeSequential(Strategy):
             if n_mb:
                 raise MixtuneError("with a simulator as the model nothing is identified; leave N_mb at 0")
             n_mb = 0
-        if split not in ("fixed", "adaptive"):
-            raise MixtuneError(f"split={split!r} must be 'fixed' or 'adaptive'")
+        for option, value, choices in (("split", split, ("fixed", "adaptive")), ("guard", guard, ("shape", "total")),
+                                       ("check", check, ("trajectory", "cost")),
+                                       ("check_noise", check_noise, ("larger", "residual")),
+                                       ("query_variance", query_variance, ("own", "model"))):
+            if value not in choices:
+                raise MixtuneError(f"{option}={value!r} must be {choices[0]!r} or {choices[1]!r}")
+            setattr(self, option, value)
         if not 0 < check_level < 1:
             raise MixtuneError(f"check_level={check_level} must lie in (0, 1)")
-        self.split, self.check_level = split, float(check_level)
-        if guard not in ("shape", "total"):
-            raise MixtuneError(f"guard={guard!r} must be 'shape' or 'total'")
-        self.guard = guard
-        if check not in ("trajectory", "cost"):
-            raise MixtuneError(f"check={check!r} must be 'trajectory' or 'cost'")
-        self.check = check
-        if check_noise not in ("larger", "residual"):
-            raise MixtuneError(f"check_noise={check_noise!r} must be 'larger' or 'residual'")
-        self.check_noise = check_noise
-        if query_variance not in ("own", "model"):
-            raise MixtuneError(f"query_variance={query_variance!r} must be 'own' or 'model'")
-        self.query_variance = query_variance
+        self.check_level = float(check_level)
         if n_mb is None:
             n_mb = self.default_n_mb(n, L)
         n_mb = int(n_mb)
