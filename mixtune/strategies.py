@@ -615,12 +615,13 @@ class SafeSequential(Strategy):
         if mb is None and not mf:
             return None
         q_theta = np.array([e.theta for e in mf]).reshape(len(mf), self.setting.box.shape[0])
+        misfit = self._misfit(history, data)
         sd = SourceData.from_costs(
             self.setting.box,
             None if mb is None else mb.theta, None if mb is None else np.maximum(mb.mean, 1e-300),
             None if mb is None else mb.var,
-            q_theta, [e.mean for e in mf], self._query_variances(history, mb, mf, q_theta, data),
-            misfit=self._misfit(history, data),
+            q_theta, [e.mean for e in mf], self._query_variances(history, mb, mf, q_theta, data.estimator, misfit),
+            misfit=misfit,
             mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
         )
         ident = tuple(r.id for r in history if r.kind == "identify")
@@ -670,9 +671,7 @@ class SafeSequential(Strategy):
                 samples, est = self._cache[("samples",) + ident]
                 # the in-sample simulation residual underestimates the noise of a small record (50
                 # samples: 22 % false alarms on a right model, 8 % with the larger of the two)
-                noise_variance = est.output_noise_variance_
-                if self.check_noise == "larger":
-                    noise_variance = max(noise_variance, est.noise_variance_)
+                noise_variance = _larger_noise(est) if self.check_noise == "larger" else est.output_noise_variance_
                 records = [(self._received(r.u), r.y) for r in queries]
                 out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
                        "simulation_p": simulation_check(samples, records, noise_variance)[2]}
@@ -686,7 +685,7 @@ class SafeSequential(Strategy):
         c = self.model_checks(history, sd)
         return bool(c) and (c["misfit"] > ADAPTIVE_MISFIT or c["p"] < self.check_level)
 
-    def _query_variances(self, history, mb, mf, q_theta, data=None) -> np.ndarray:
+    def _query_variances(self, history, mb, mf, q_theta, est=None, misfit: float = 0.0) -> np.ndarray:
         """The variance of each query's return: its own estimate (5.36), and with a simulator
         at least the spread of the simulator's episodes at that theta.
 
@@ -703,8 +702,8 @@ class SafeSequential(Strategy):
         if mb is None or not mf:
             return var
         if mb.noise != "simulator":
-            if self.query_variance == "model" and data is not None and self._misfit(history, data) <= ADAPTIVE_MISFIT:
-                return np.maximum(var, self._model_run_variance(data.estimator, q_theta))
+            if self.query_variance == "model" and est is not None and misfit <= ADAPTIVE_MISFIT:
+                return np.maximum(var, self._model_run_variance(est, q_theta))
             return var
         r = self.model_returns(history, q_theta)
         return np.maximum(var, r.var(axis=0, ddof=1))
@@ -720,8 +719,8 @@ class SafeSequential(Strategy):
 
         s = self.setting
         num, den = est.input_polynomials()
-        sd = np.sqrt(max(est.output_noise_variance_, est.noise_variance_))
-        rng = self._rng(_QUERY_VARIANCE, 0)  # the same noise at every theta and history
+        sd = np.sqrt(_larger_noise(est))
+        rng = self._rng(_QUERY_VARIANCE, 0)  # the same draws for every history
         e = sd * rng.standard_normal((self.QUERY_VARIANCE_RUNS, q_theta.shape[0], s.spec.L))
         tr = simulate(num, den, s.policy, q_theta, s.spec.L, s.reference_signal(), noise=e, actuator=s.actuator)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -818,6 +817,12 @@ class SafeSequential(Strategy):
         return Recommendation(theta_star=th, predicted_cost=float(np.exp(m[0])),
                               band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
                               gp=surrogate, data=data, details=details)
+
+
+def _larger_noise(est) -> float:
+    """The larger of an estimator's two noise estimates: its in-sample simulation residual
+    (too small for a short record) and its innovation variance."""
+    return max(est.output_noise_variance_, est.noise_variance_)
 
 
 class _PrefixFits:
