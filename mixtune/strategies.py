@@ -527,6 +527,11 @@ class SafeSequential(Strategy):
     the larger of the estimator's simulation residual and innovation variance
     (``check_noise='larger'``) or the simulation residual alone (``'residual'``,
     sharper and with about 4x the false alarms of a right 50-sample model).
+
+    Each query's variance is floored by the spread of one noisy run's return under the
+    identified model (``query_variance='model'``, the default, when the model
+    reproduces its data; :meth:`_query_variances`); ``'own'`` keeps the query's own
+    estimate (5.36), which misses the run-to-run scatter.
     """
 
     @staticmethod
@@ -541,7 +546,7 @@ class SafeSequential(Strategy):
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
                  guard: str = "shape", check: str = "cost", check_noise: str = "larger",
-                 query_variance: str = "own"):
+                 query_variance: str = "model"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -554,7 +559,7 @@ class SafeSequential(Strategy):
         for option, value, choices in (("split", split, ("fixed", "adaptive")), ("guard", guard, ("shape", "total")),
                                        ("check", check, ("trajectory", "cost")),
                                        ("check_noise", check_noise, ("larger", "residual")),
-                                       ("query_variance", query_variance, ("own", "model"))):
+                                       ("query_variance", query_variance, ("model", "own"))):
             if value not in choices:
                 raise MixtuneError(f"{option}={value!r} must be {choices[0]!r} or {choices[1]!r}")
             setattr(self, option, value)
@@ -653,10 +658,12 @@ class SafeSequential(Strategy):
     def model_checks(self, history, sd=None) -> dict:
         """What the plant's data say of the model: the identification misfit, the cost check
         (:func:`mixtune.surrogates.model_check`: the queries' costs against the sampled models')
-        and the simulation check (:func:`mixtune.sysid.simulation_check`: the queries' outputs
-        against the sampled models' outputs on the same inputs); ``{}`` without an identified
-        model or before a query."""
-        from .sysid import simulation_check
+        the simulation check (:func:`mixtune.sysid.simulation_check`: the queries' outputs
+        against the sampled models' outputs on the same inputs), the gain check
+        (:func:`mixtune.sysid.gain_check`: the relative gain error ``gain`` those outputs
+        show, and its ``gain_p``) and Fisher's combination ``p`` of the three p-values;
+        ``{}`` without an identified model or before a query."""
+        from .sysid import gain_check, simulation_check
         from .surrogates import model_check
 
         ident = tuple(r.id for r in history if r.kind == "identify")
@@ -673,17 +680,40 @@ class SafeSequential(Strategy):
                 # samples: 22 % false alarms on a right model, 8 % with the larger of the two)
                 noise_variance = _larger_noise(est) if self.check_noise == "larger" else est.output_noise_variance_
                 records = [(self._received(r.u), r.y) for r in queries]
+                gain, _, gain_p = gain_check(samples, records, noise_variance)
                 out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
-                       "simulation_p": simulation_check(samples, records, noise_variance)[2]}
-                # Fisher's combination (the two use the same runs, so it errs towards rejecting)
-                fisher = -2.0 * (np.log(max(out["cost_p"], 1e-300)) + np.log(max(out["simulation_p"], 1e-300)))
-                out["p"] = float(stats.chi2.sf(fisher, 4))
+                       "simulation_p": simulation_check(samples, records, noise_variance)[2],
+                       "gain": gain, "gain_p": gain_p}
+                # Fisher's combination (they use the same runs, so it errs towards rejecting)
+                ps = [out[k] for k in ("cost_p", "simulation_p", "gain_p")]
+                fisher = -2.0 * float(np.sum(np.log(np.maximum(ps, 1e-300))))
+                out["p"] = float(stats.chi2.sf(fisher, 2 * len(ps)))
             self._cache[key] = out
         return self._cache[key]
 
-    def _model_rejected(self, history, sd) -> bool:
-        c = self.model_checks(history, sd)
-        return bool(c) and (c["misfit"] > ADAPTIVE_MISFIT or c["p"] < self.check_level)
+    def _model_rejected(self, history, sd=None) -> bool:
+        """Whether the plant has contradicted the model at any query so far: once rejected, a
+        model stays rejected (a later check that passes does not undo what an earlier one saw,
+        and the adaptive split does not go back to identification after it queried instead)."""
+        ends = [i + 1 for i, r in enumerate(history) if r.kind == "query"]
+        return any(self._rejected_at(history[:e], sd if e == len(history) else None) for e in ends)
+
+    def _rejected_at(self, history, sd=None) -> bool:
+        """Whether the checks of this history alone reject the model (cached per history)."""
+        from .surrogates import model_check
+
+        key = ("rejected",) + tuple(r.id for r in history)
+        if key not in self._cache:
+            if not any(r.kind == "identify" for r in history):
+                self._cache[key] = False
+            else:
+                sd = self._state(history)[5] if sd is None else sd
+                if self.check == "trajectory":
+                    c = self.model_checks(history, sd)
+                    self._cache[key] = bool(c) and (c["misfit"] > ADAPTIVE_MISFIT or c["p"] < self.check_level)
+                else:
+                    self._cache[key] = sd.misfit > ADAPTIVE_MISFIT or model_check(sd)[2] < self.check_level
+        return self._cache[key]
 
     def _query_variances(self, history, mb, mf, q_theta, est=None, misfit: float = 0.0) -> np.ndarray:
         """The variance of each query's return: its own estimate (5.36), and with a simulator
@@ -746,14 +776,7 @@ class SafeSequential(Strategy):
         if n_ident > 1:  # the adaptive split spent the rest on identification
             return None
         if self.split == "adaptive" and n_ident == 1 and n_done >= 1 and budget_left > 0:
-            from .surrogates import model_check
-
-            sd = self._state(history)[5]
-            if self.check == "trajectory":
-                confirmed = not self._model_rejected(history, sd)
-            else:
-                confirmed = sd.misfit <= ADAPTIVE_MISFIT and model_check(sd)[2] >= self.check_level
-            if confirmed:
+            if not self._model_rejected(history, self._state(history)[5]):
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)
         if n_done >= self.n_queries or budget_left < self.setting.spec.L:

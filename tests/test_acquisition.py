@@ -162,7 +162,8 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
     """After identification the plant's gain grows by 30 %: at the model's optimum that moves the
     cost by 7 %, about one query's noise, and the cost check confirms the stale model. In these
     two runs the queries' outputs contradict it (check='trajectory'): the rest of the budget is
-    queried and theta* comes from a surrogate that learns the model's error, never from 'data'."""
+    queried and theta* comes from a surrogate that learns the model's error, never from 'data'.
+    A model once rejected stays rejected, though a later check may pass."""
     from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant
 
     safety = Safety(safe_theta=(0.0,), limit=20.2)
@@ -176,12 +177,20 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
             if check == "trajectory":
                 strategy = SafeSequential(Setting(n_mc=200), safety=safety, seed=seed, check=check)
                 c = strategy.model_checks(history)
-                assert c["simulation_p"] < 0.05 and c["p"] < 0.05 and set(c) == {"misfit", "cost_p", "simulation_p", "p"}
+                assert c["simulation_p"] < 0.05 and c["p"] < 0.05 and set(c) == {"misfit", "cost_p", "simulation_p", "gain", "gain_p", "p"}
                 assert state[1].name != "data"
+                assert 0.15 < c["gain"] < 0.45  # the gain check measures the 30 % drift
                 # the in-sample residual as the noise variance makes the check sharper still
                 sharp = SafeSequential(Setting(n_mc=200), safety=safety, seed=seed, check=check, check_noise="residual")
                 assert sharp.model_checks(history)["simulation_p"] <= c["simulation_p"]
         assert kinds == {"cost": ["identify", "query", "identify"], "trajectory": ["identify", "query", "query", "query"]}
+    # here the cost check rejects the model at the first query only; it stays rejected
+    plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, 7)
+    *_, (history, _, _) = list(_run_safe(7, Setting(n_mc=200), safety, split="adaptive", plant=plant))
+    strategy = SafeSequential(Setting(n_mc=200), safety=safety, seed=7)
+    assert [r.kind for r in history] == ["identify", "query", "query", "query"]
+    assert [strategy._rejected_at(history[:e]) for e in (2, 3, 4)] == [True, False, False]
+    assert strategy._model_rejected(history)
     with pytest.raises(MixtuneError, match="'trajectory' or 'cost'"):
         SafeSequential(Setting(), check="outputs")
     with pytest.raises(MixtuneError, match="'larger' or 'residual'"):
@@ -288,16 +297,15 @@ def test_the_model_floor_of_a_query_s_variance_is_the_plant_s_run_to_run_spread(
     ident = Record(1, "identify", 1000, u, plant.identify(u))
     query = Record(2, "query", 50, runs[0].u, runs[0].y, theta[0], runs[0].r)
     history = (ident, query)
-    floored = SafeSequential(setting, seed=0, query_variance="model")
-    floor = floored._state(history)[5]
-    own = SafeSequential(setting, seed=0)._state(history)[5]
+    floor = SafeSequential(setting, seed=0)._state(history)[5]  # the default
+    own = SafeSequential(setting, seed=0, query_variance="own")._state(history)[5]
     # the floor is the plant's spread, on the safe side: its noise is the larger of the model's two
     # noise estimates, and an ARX model's innovation variance exceeds this output-error plant's noise
     var_log = spread / ests[0].mean**2
     assert 0.8 * var_log < floor.q_var[0] < 1.8 * var_log and own.q_var[0] < 0.6 * floor.q_var[0]
     biased = replace(setting, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
-    a = SafeSequential(biased, seed=0, query_variance="model")._state(history)[5]
-    b = SafeSequential(biased, seed=0)._state(history)[5]
+    a = SafeSequential(biased, seed=0)._state(history)[5]
+    b = SafeSequential(biased, seed=0, query_variance="own")._state(history)[5]
     assert a.misfit > 0.2 and a.q_var[0] == b.q_var[0]
-    with pytest.raises(MixtuneError, match="'own' or 'model'"):
+    with pytest.raises(MixtuneError, match="'model' or 'own'"):
         SafeSequential(setting, query_variance="simulated")

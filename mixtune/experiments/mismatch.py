@@ -81,7 +81,7 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
               "auto-fixed", "auto-density", "auto-total", "auto-sim")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim-larger",
-            "auto-qvar")
+            "auto-own")
 #: Strategies told the actuator's limits (``Setting.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 
@@ -173,8 +173,8 @@ def _strategy(name: str, setting: Setting, limit: float, seed, actuator=None):
         return SafeSequential(setting, safety=safety, acquisition="model-density", seed=seed, name=name)
     if name in ("auto-adaptive", "auto-fixed"):
         return SafeSequential(setting, safety=safety, seed=seed, name=name, split=name[5:])
-    if name == "auto-qvar":  # each query's variance floored by the identified model's run-to-run spread
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, query_variance="model")
+    if name == "auto-own":  # each query's variance its own estimate (5.36) alone (the previous default)
+        return SafeSequential(setting, safety=safety, seed=seed, name=name, query_variance="own")
     if name == "auto-total":  # the safe set judged by the acquisition's GP (the previous default)
         return SafeSequential(setting, safety=safety, seed=seed, name=name, guard="total")
     if name in ("auto-sim", "auto-sim-larger"):  # the model judged by the queries' outputs too (simulation check)

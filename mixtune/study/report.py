@@ -74,4 +74,5 @@ def model_check_line(checks: dict, level: float = 0.05) -> str:
 
     verdict = "contradict" if checks["p"] < level or checks["misfit"] > ADAPTIVE_MISFIT else "agree with"
     return (f"the queries {verdict} the model (p = {checks['p']:.2g}: costs {checks['cost_p']:.2g}, "
-            f"outputs {checks['simulation_p']:.2g}; misfit {checks['misfit']:.2f})")
+            f"outputs {checks['simulation_p']:.2g}, gain {checks['gain']:+.0%} at {checks['gain_p']:.2g}; "
+            f"misfit {checks['misfit']:.2f})")

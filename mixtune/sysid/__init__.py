@@ -6,11 +6,11 @@ from .io import ESTIMATORS, make_estimator, read_io_csv
 from .kernels import DC, DI, KERNELS, SS, TC, Kernel, get_kernel
 from .linear import ARX, FIR, MarginalLikelihood, regressors
 from .pem import ARMAX, BJ, OE, prediction_errors
-from .validation import simulation_check
+from .validation import gain_check, simulation_check
 
 __all__ = [
     "ARMAX", "ARX", "BJ", "DC", "DI", "ESTIMATORS", "FIR", "KERNELS", "Kernel", "MarginalLikelihood",
     "ModelSamples", "OE", "Orders", "PolynomialEstimator", "PolynomialModel", "SS", "TC",
-    "from_transfer_function", "get_kernel", "make_estimator", "prediction_errors", "read_io_csv",
+    "from_transfer_function", "gain_check", "get_kernel", "make_estimator", "prediction_errors", "read_io_csv",
     "regressors", "sample_gaussian", "simulation_check",
 ]

@@ -62,10 +62,12 @@ def test_a_whole_study_through_the_cli(tmp_path):
             assert safe[0] - 1e-12 <= exp["theta"][0] <= safe[1] + 1e-12
         safe = (lo, hi)
         n_exp += 1
-    assert n_exp == 4  # auto: identify 50, then 3 queries of 50
+    # auto: identify 50, query where the model puts the optimum; the query confirms the model,
+    # so the other 100 samples identify it further
+    assert n_exp == 3
     status = json.loads(mt("study", "status", db).stdout)
     assert status["budget"] == {"n_tot": 200, "used": 200, "reserved": 0, "left": 0}
-    assert [e["state"] for e in status["experiments"]] == ["told"] * 4 and status["stale"] == []
+    assert [e["state"] for e in status["experiments"]] == ["told"] * 3 and status["stale"] == []
     best = json.loads(mt("study", "best", db).stdout)
     assert best["band"][0] <= best["predicted_cost"] <= best["band"][1]
     true_cost = make_plant("prototype").expected_return(SeedIntegrator(), best["theta_star"], ReturnSpec())[0]
@@ -88,8 +90,8 @@ def test_simulate_report_and_run(tmp_path):
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["true_cost"] >= 8.0139 and 0 <= out["theta_star"][0] <= 0.5
     # what the plant's queries said of the model comes with the recommendation
-    assert set(out["model_checks"]) == {"misfit", "cost_p", "simulation_p", "p"}
-    assert all(0 <= out["model_checks"][k] <= 1 for k in ("cost_p", "simulation_p", "p"))
+    assert set(out["model_checks"]) == {"misfit", "cost_p", "simulation_p", "gain", "gain_p", "p"}
+    assert all(0 <= out["model_checks"][k] <= 1 for k in ("cost_p", "simulation_p", "gain_p", "p"))
     assert mt("study", "report", db, "--out", tmp_path / "rep").returncode == 0
     assert (tmp_path / "rep" / "study.png").stat().st_size > 10_000
     r = mt("run", cfg, "--runs", "2", "--out", tmp_path / "run")

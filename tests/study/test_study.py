@@ -146,7 +146,8 @@ def test_tf_plants_take_num_then_den_everywhere():
 def test_the_model_check_line_says_whether_the_queries_contradict_the_model():
     from mixtune.study.report import model_check_line
 
-    ok = {"misfit": 0.07, "cost_p": 0.4, "simulation_p": 0.3, "p": 0.35}
-    assert model_check_line(ok) == "the queries agree with the model (p = 0.35: costs 0.4, outputs 0.3; misfit 0.07)"
+    ok = {"misfit": 0.07, "cost_p": 0.4, "simulation_p": 0.3, "gain": -0.04, "gain_p": 0.6, "p": 0.35}
+    assert model_check_line(ok) == ("the queries agree with the model (p = 0.35: costs 0.4, outputs 0.3, "
+                                    "gain -4% at 0.6; misfit 0.07)")
     assert "contradict" in model_check_line({**ok, "simulation_p": 1e-5, "p": 3e-4})
     assert "contradict" in model_check_line({**ok, "misfit": 0.6})  # the model misses its own data

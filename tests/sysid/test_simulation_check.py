@@ -6,7 +6,7 @@ import pytest
 from mixtune.errors import MixtuneError
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, LTIPlant
 from mixtune.policies import SeedIntegrator
-from mixtune.sysid import ARX, ModelSamples, simulation_check
+from mixtune.sysid import ARX, ModelSamples, gain_check, simulation_check
 
 NOISE = 0.01
 
@@ -47,6 +47,40 @@ def test_the_check_is_chi_square_when_the_plant_is_one_of_the_sampled_models():
     assert np.mean(np.array(p) < 0.5) == pytest.approx(0.5, abs=0.1)
 
 
+def test_the_gain_check_is_standard_normal_when_the_plant_is_one_of_the_sampled_models():
+    est = _posterior()
+    samples = est.sample(2000, random_state=0)
+    rng = np.random.default_rng(6)
+    z, p = [], []
+    for i in range(300):
+        truth = est.sample(1, random_state=rng)
+        u = rng.standard_normal(30)
+        y = truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(30)
+        _, zi, pi = gain_check(samples, [(u, y)], NOISE)
+        z.append(zi)
+        p.append(pi)
+    assert abs(np.mean(np.array(p) < 0.05) - 0.05) < 4 * np.sqrt(0.05 * 0.95 / 300)
+    assert np.mean(z) == pytest.approx(0.0, abs=4 / np.sqrt(300)) and np.std(z) == pytest.approx(1.0, abs=0.15)
+
+
+def test_the_gain_check_measures_a_gain_change_in_closed_loop():
+    rng = np.random.default_rng(3)
+    u = rng.standard_normal(2000)
+    plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, rng)
+    est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.identify(u))
+    samples = est.sample(1000, random_state=0)
+    theta = np.array([[0.13]])
+    for gain in (0.8, 1.3):
+        drifted = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain, NOISE, rng)
+        runs = [drifted.run(SeedIntegrator(), theta, 50) for _ in range(4)]
+        g, z, p = gain_check(samples, [(r.u, r.y) for r in runs], est.output_noise_variance_)
+        se = g / z  # the estimate's standard error
+        assert abs(g - (gain - 1)) < 3 * se < 0.1 and p < 1e-4
+    right = [plant.run(SeedIntegrator(), theta, 50) for _ in range(4)]
+    g, z, p = gain_check(samples, [(r.u, r.y) for r in right], est.output_noise_variance_)
+    assert abs(z) < 3 and abs(g) < 0.1
+
+
 def test_a_closed_loop_run_of_the_right_plant_passes_and_a_drifted_gain_does_not():
     # a well-identified model (2000 samples): its spread is small, the residual is the noise
     rng = np.random.default_rng(1)
@@ -74,3 +108,6 @@ def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="20 samples but `y` has 19"):
         simulation_check(samples, [(u, u[:-1])], NOISE)
     assert simulation_check(samples, [], NOISE) == (0.0, 0, 1.0)
+    assert gain_check(samples, [], NOISE) == (0.0, 0.0, 1.0)
+    with pytest.raises(MixtuneError, match="noise_variance=-1.0 must be a positive"):
+        gain_check(samples, [(u, u)], -1.0)
