@@ -506,7 +506,7 @@ class SafeSequential(Strategy):
     ``split='adaptive'`` (the default) the budget left after the first query goes
     to one more identification record when the model reproduces its own data
     (misfit <= :data:`ADAPTIVE_MISFIT`) and the queries do not contradict it
-    (:func:`mixtune.surrogates.model_check` at ``check_level``); otherwise, and
+    (:meth:`model_checks` at ``check_level``); otherwise, and
     with ``split='fixed'``, to queries. Before each query every surrogate of
     ``surrogates`` is scored by the prequential density of the queries so far
     and the best is refitted (:func:`mixtune.surrogates.select`); the first
@@ -520,13 +520,14 @@ class SafeSequential(Strategy):
     for ``d > 1`` queries and ``theta*`` are refined by gradients and checked for
     safety again at the refined point.
 
-    ``check='trajectory'`` also judges the model by the queries' outputs
-    (:func:`mixtune.sysid.simulation_check`, combined with the cost check by Fisher's
-    method, :meth:`model_checks`): when the plant contradicts the model, the adaptive
-    split queries and ``theta*`` is never taken from ``data``. Its noise variance is
-    the larger of the estimator's simulation residual and innovation variance
-    (``check_noise='larger'``) or the simulation residual alone (``'residual'``,
-    sharper and with about 4x the false alarms of a right 50-sample model).
+    ``check='trajectory'`` (the default) also judges the model by the queries' outputs
+    (:func:`mixtune.sysid.simulation_check` and :func:`mixtune.sysid.gain_check`,
+    combined with the cost check by Fisher's method, :meth:`model_checks`); ``'cost'``
+    by their costs alone. When the plant contradicts the model (once contradicted, it
+    stays so), the adaptive split queries and ``theta*`` is never taken from ``data``.
+    The outputs' noise variance is the larger of the estimator's simulation residual and
+    innovation variance (``check_noise='larger'``) or the simulation residual alone
+    (``'residual'``, sharper and with about 4x the false alarms of a right 50-sample model).
 
     Each query's variance is floored by the spread of one noisy run's return under the
     identified model (``query_variance='model'``, the default, when the model
@@ -545,7 +546,7 @@ class SafeSequential(Strategy):
     def __init__(self, setting: Setting, n_mb: int | None = None, surrogates=None,
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
-                 guard: str = "shape", check: str = "cost", check_noise: str = "larger",
+                 guard: str = "shape", check: str = "trajectory", check_noise: str = "larger",
                  query_variance: str = "model"):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES

@@ -77,7 +77,7 @@ def test_safe_set_rules():
         propose(s, GRID, np.zeros(101, bool))
 
 
-def _run_safe(seed, setting, safety, split="fixed", plant=None, guard="shape", check="cost"):
+def _run_safe(seed, setting, safety, split="fixed", plant=None, guard="shape", check="trajectory"):
     """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
     strategy = SafeSequential(setting, safety=safety, seed=seed, split=split, guard=guard, check=check)
     plant = make_plant("prototype", random_state=seed) if plant is None else plant
@@ -186,8 +186,8 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
         assert kinds == {"cost": ["identify", "query", "identify"], "trajectory": ["identify", "query", "query", "query"]}
     # here the cost check rejects the model at the first query only; it stays rejected
     plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, 7)
-    *_, (history, _, _) = list(_run_safe(7, Setting(n_mc=200), safety, split="adaptive", plant=plant))
-    strategy = SafeSequential(Setting(n_mc=200), safety=safety, seed=7)
+    *_, (history, _, _) = list(_run_safe(7, Setting(n_mc=200), safety, split="adaptive", plant=plant, check="cost"))
+    strategy = SafeSequential(Setting(n_mc=200), safety=safety, seed=7, check="cost")
     assert [r.kind for r in history] == ["identify", "query", "query", "query"]
     assert [strategy._rejected_at(history[:e]) for e in (2, 3, 4)] == [True, False, False]
     assert strategy._model_rejected(history)

@@ -78,9 +78,9 @@ CASES = {
 
 #: Strategies compared in every run.
 STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mixed-1", "mixed-2", "mixed-3", "auto",
-              "auto-fixed", "auto-density", "auto-total", "auto-sim")
+              "auto-fixed", "auto-density", "auto-total", "auto-cost")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
-VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim-larger",
+VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
             "auto-own")
 #: Strategies told the actuator's limits (``Setting.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
@@ -177,9 +177,10 @@ def _strategy(name: str, setting: Setting, limit: float, seed, actuator=None):
         return SafeSequential(setting, safety=safety, seed=seed, name=name, query_variance="own")
     if name == "auto-total":  # the safe set judged by the acquisition's GP (the previous default)
         return SafeSequential(setting, safety=safety, seed=seed, name=name, guard="total")
-    if name in ("auto-sim", "auto-sim-larger"):  # the model judged by the queries' outputs too (simulation check)
-        noise = "residual" if name == "auto-sim" else "larger"
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, check="trajectory", check_noise=noise)
+    if name == "auto-cost":  # the model judged by the queries' costs alone (the previous default)
+        return SafeSequential(setting, safety=safety, seed=seed, name=name, check="cost")
+    if name == "auto-sim":  # the queries' outputs judged with the in-sample residual as the noise
+        return SafeSequential(setting, safety=safety, seed=seed, name=name, check_noise="residual")
     if name == "auto-check":
         return SafeSequential(setting, safety=safety, seed=seed, name=name, selection="check")
     if name in VARIANTS + ("auto-n100",):
