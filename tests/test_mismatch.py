@@ -151,3 +151,17 @@ def test_the_cli_refuses_an_unknown_case_in_one_line():
     r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "mismatch", "--strategies", "auto,best"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--strategies" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_cli_help_names_every_strategy_the_experiment_accepts():
+    import re
+
+    import typer
+
+    from mixtune.cli import app
+    from mixtune.experiments.mismatch import LIMITS, STRATEGIES, VARIANTS
+
+    cmd = typer.main.get_command(app).commands["reproduce"].commands["mismatch"]
+    text = next(p.help for p in cmd.params if p.name == "strategies")
+    named = set(re.findall(r"[a-z]+(?:-[a-z0-9]+)*", text.replace("mixed-1..3", "mixed-1 mixed-2 mixed-3")))
+    assert set(STRATEGIES + VARIANTS + LIMITS) <= named, set(STRATEGIES + VARIANTS + LIMITS) - named
