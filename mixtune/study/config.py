@@ -73,6 +73,8 @@ class StrategySection(_Section):
     n_identify: int | None = Field(default=None, ge=0)
     acquisition: Literal["lcb", "logei", "model-density"] = "lcb"
     surrogates: list[Literal["data", "discrepancy", "cokriging", "two-task"]] | None = Field(default=None, min_length=1)
+    model_check: Literal["outputs", "costs"] = "outputs"
+    check_level: float = Field(default=0.05, gt=0, lt=1)
 
     @model_validator(mode="after")
     def _queries(self):
@@ -82,8 +84,8 @@ class StrategySection(_Section):
             raise MixtuneError(f"n_queries applies to strategy 'mixed' only, not {self.name!r}; remove it")
         # by value, not by presence: a stored config holds every key with its default
         auto_only = [k for k in ("n_identify", "surrogates") if getattr(self, k) is not None]
-        if self.acquisition != "lcb":
-            auto_only.append("acquisition")
+        auto_only += [k for k, default in (("acquisition", "lcb"), ("model_check", "outputs"), ("check_level", 0.05))
+                      if getattr(self, k) != default]
         if self.name != "auto" and auto_only:
             raise MixtuneError(f"{auto_only[0]} applies to strategy 'auto' only, not {self.name!r}; remove it")
         return self
@@ -272,7 +274,8 @@ class StudyConfig(_Section):
         if s.name == "auto":
             return SafeSequential(setting, n_mb=self._auto_split(), acquisition=s.acquisition,
                                   surrogates=None if s.surrogates is None else tuple(s.surrogates),
-                                  safety=self.safety.safety(), seed=seed)
+                                  safety=self.safety.safety(), seed=seed, check_level=s.check_level,
+                                  check="trajectory" if s.model_check == "outputs" else "cost")
         k = {"model-based": 0, "mixed": s.n_queries, "model-free": setting.max_queries}[s.name]
         return FixedSplit(setting, k, seed=seed)
 
@@ -368,6 +371,10 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # n_identify = 50      # auto: identification samples (default: a quarter of n_tot, rounded up to L)
 acquisition = "lcb"    # auto: "lcb" (lower confidence bound), "logei", or "model-density" (the
                        # thesis's proposal: theta drawn inversely to the model-based cost)
+# model_check = "outputs"  # auto: the queries judge the model by their outputs and costs
+                       # ("outputs"), or by their costs alone ("costs"); a rejected model
+                       # sends the rest of the budget to queries and is not taken for plant data
+# check_level = 0.05   # auto: the level at which the queries reject the model
 
 [safety]               # auto: a query is only asked inside the safe set
 # safe_theta = [0.0]   # a theta known to be safe (default: the low corner of [theta]; 0 = open loop)

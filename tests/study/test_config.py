@@ -22,6 +22,9 @@ def test_the_template_is_the_prototype(tmp_path):
     # the default strategy: a quarter of the budget identifies, three safe queries follow
     assert isinstance(strat, SafeSequential) and strat.name == "auto" and (strat.n_mb, strat.n_queries) == (50, 3)
     assert strat.safety.limit_factor == 2.0 and strat.safety.alpha == 0.05 and strat.acquisition == "lcb"
+    assert (strat.check, strat.check_level) == ("trajectory", 0.05)
+    costs = parse_config(config_dict({("strategy", "model_check"): "costs", ("strategy", "check_level"): 0.01}))
+    assert (costs.strategy_object(0).check, costs.strategy_object(0).check_level) == ("cost", 0.01)
     mixed = parse_config(config_dict(MIXED2)).strategy_object(0)
     assert isinstance(mixed, FixedSplit) and mixed.name == "mixed-2" and mixed.n_mb == 100
 
@@ -40,6 +43,9 @@ def test_the_template_is_the_prototype(tmp_path):
     ({**MIXED2, ("strategy", "n_identify"): 50}, r"n_identify applies to strategy 'auto' only"),
     ({("strategy", "name"): "model-free", ("strategy", "acquisition"): None, ("budget", "n_tot"): 40}, "raise n_tot to at least 50"),
     ({("strategy", "name"): "mixed"}, "needs n_queries"),
+    ({("strategy", "model_check"): "plant"}, r"\[strategy\] model_check: Input should be 'outputs' or 'costs'"),
+    ({("strategy", "check_level"): 1.5}, r"\[strategy\] check_level: Input should be less than 1"),
+    ({**MIXED2, ("strategy", "model_check"): "costs"}, r"model_check applies to strategy 'auto' only"),
     ({("policy", "name"): "pid"}, r"has 3 parameter\(s\) but \[theta\] low/high have 1"),
     ({("strategy", "name"): "best"}, r"\[strategy\] name: Input should be"),
     ({("plant", "kind"): "tf", ("plant", "num"): [1.0, 0.5], ("plant", "den"): [1.0, -0.5]}, r"\[plant\]: num\[0\] must be 0"),
