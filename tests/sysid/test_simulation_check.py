@@ -63,12 +63,17 @@ def test_the_gain_check_is_standard_normal_when_the_plant_is_one_of_the_sampled_
     assert np.mean(z) == pytest.approx(0.0, abs=4 / np.sqrt(300)) and np.std(z) == pytest.approx(1.0, abs=0.15)
 
 
-def test_the_gain_check_measures_a_gain_change_in_closed_loop():
-    rng = np.random.default_rng(3)
+def _well_identified(seed):
+    """A plant and its model from 2000 samples: the models' spread is small, the residual is the noise."""
+    rng = np.random.default_rng(seed)
     u = rng.standard_normal(2000)
     plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, rng)
     est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.identify(u))
-    samples = est.sample(1000, random_state=0)
+    return rng, plant, est, est.sample(1000, random_state=0)
+
+
+def test_the_gain_check_measures_a_gain_change_in_closed_loop():
+    rng, plant, est, samples = _well_identified(3)
     theta = np.array([[0.13]])
     for gain in (0.8, 1.3):
         drifted = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain, NOISE, rng)
@@ -82,12 +87,7 @@ def test_the_gain_check_measures_a_gain_change_in_closed_loop():
 
 
 def test_a_closed_loop_run_of_the_right_plant_passes_and_a_drifted_gain_does_not():
-    # a well-identified model (2000 samples): its spread is small, the residual is the noise
-    rng = np.random.default_rng(1)
-    u = rng.standard_normal(2000)
-    plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, rng)
-    est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.identify(u))
-    samples = est.sample(1000, random_state=0)
+    rng, plant, est, samples = _well_identified(1)
     policy = SeedIntegrator()
     runs = [plant.run(policy, np.array([[0.13]]), 50) for _ in range(3)]
     d2, n, p = simulation_check(samples, [(r.u, r.y) for r in runs], est.output_noise_variance_)
