@@ -138,14 +138,17 @@ class LTIPlant:
 
 @dataclass(frozen=True)
 class Saturation:
-    """Actuator limits: the plant receives ``clip(u, low, high)`` (picklable, unlike a lambda)."""
+    """Actuator limits: the plant receives ``clip(u, low, high)`` (picklable, unlike a lambda).
+
+    One side may be open (``low = -inf`` or ``high = inf``), e.g. a heater that cannot cool."""
 
     low: float = -1.0
     high: float = 1.0
 
     def __post_init__(self):
-        if not (np.isfinite(self.low) and np.isfinite(self.high) and self.low < self.high):
-            raise MixtuneError(f"actuator limits ({self.low}, {self.high}) must be finite with low < high")
+        if not (self.low < self.high and self.low < np.inf and self.high > -np.inf):
+            raise MixtuneError(f"actuator limits ({self.low}, {self.high}) must have low < high "
+                               "(one side may be infinite: open)")
 
     def __call__(self, u):
         return np.clip(u, self.low, self.high)

@@ -198,7 +198,7 @@ class Recommendation:
     def to_dict(self) -> dict:
         out = {"theta_star": self.theta_star.tolist(), "predicted_cost": float(self.predicted_cost),
                "band": [float(self.band[0]), float(self.band[1])]}
-        for k in ("surrogate", "scores", "trust", "cost_limit", "safe_interval", "model_checks"):
+        for k in ("surrogate", "scores", "trust", "cost_limit", "safe_interval", "model_checks", "input_limits"):
             if k in self.details:
                 out[k] = self.details[k]
         return out
@@ -308,9 +308,11 @@ class Strategy:
             else:
                 # each record was run from rest: the estimator stacks their regressors
                 est = _clone(s.estimator).fit([self._received(r.u) for r in ident], [r.y for r in ident])
+                actuator, est = self._find_actuator(ident, est)
+                self._cache[("actuator",) + key[1:]] = actuator
                 samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
                 self._cache[("samples",) + key[1:]] = (samples, est)
-                at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_)
+                at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_, actuator)
             mb = at(self.mb_grid)
             if s.box.shape[0] > 1:
                 mb = self._local_design(mb, at)
@@ -318,14 +320,31 @@ class Strategy:
             self._cache[("cost-at",) + key[1:]] = at
         return self._cache[key]
 
-    def _sampled_costs(self, samples, noise_variance, theta) -> ModelBasedCost:
-        s = self.setting
-        return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=s.mb_noise,
-                                noise_variance=noise_variance, actuator=s.actuator)
+    def _find_actuator(self, ident, est):
+        """The actuator in front of the model and the model fitted behind it: the declared one
+        (``Setting.actuator``) here; :class:`SafeSequential` may find limits the user did not declare."""
+        return self.setting.actuator, est
 
-    def _received(self, u) -> np.ndarray:
-        """What the plant received of the input ``u``: ``actuator(u)`` when one is declared."""
-        return u if self.setting.actuator is None else np.asarray(self.setting.actuator(u), dtype=float)
+    def actuator(self, history):
+        """The actuator the model of this history's identification records is simulated behind
+        (declared, found, or ``None``)."""
+        ident = tuple(r.id for r in history if r.kind == "identify")
+        if not ident or self.setting.simulator is not None:
+            return self.setting.actuator
+        self.model_based(history)
+        return self._cache[("actuator",) + ident]
+
+    def _sampled_costs(self, samples, noise_variance, actuator, theta) -> ModelBasedCost:
+        s = self.setting
+        # a clipped loop has no closed-form noise term: a found actuator gets noise-free returns, as a declared one
+        noise = s.mb_noise if actuator is None or actuator is s.actuator else "none"
+        return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=noise,
+                                noise_variance=noise_variance, actuator=actuator)
+
+    def _received(self, u, actuator=None) -> np.ndarray:
+        """What the plant received of the input ``u``: ``actuator(u)`` (default: the declared one)."""
+        actuator = self.setting.actuator if actuator is None else actuator
+        return u if actuator is None else np.asarray(actuator(u), dtype=float)
 
     def _simulator_costs(self, theta) -> ModelBasedCost:
         s = self.setting
@@ -529,6 +548,11 @@ class SafeSequential(Strategy):
     innovation variance (``check_noise='larger'``) or the simulation residual alone
     (``'residual'``, sharper and with about 4x the false alarms of a right 50-sample model).
 
+    With ``find_limits`` (off by default), no declared actuator and a linear model that
+    misses its own identification data, actuator limits are searched for by the marginal
+    likelihood (:func:`mixtune.sysid.find_input_saturation`) and, when found, used as if
+    declared (reported as ``input_limits`` in the recommendation's details).
+
     Each query's variance is floored by the spread of one noisy run's return under the
     identified model (``query_variance='model'``, the default, when the model
     reproduces its data; :meth:`_query_variances`); ``'own'`` keeps the query's own
@@ -547,7 +571,7 @@ class SafeSequential(Strategy):
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
                  guard: str = "shape", check: str = "trajectory", check_noise: str = "larger",
-                 query_variance: str = "model"):
+                 query_variance: str = "model", find_limits: bool = False):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -591,6 +615,7 @@ class SafeSequential(Strategy):
         if selection not in ("check", "prequential"):
             raise MixtuneError(f"selection={selection!r} must be 'check' or 'prequential'")
         self.selection = selection
+        self.find_limits = bool(find_limits)
         self._name = name
 
     @property
@@ -656,6 +681,27 @@ class SafeSequential(Strategy):
         self._cache[key] = state
         return state
 
+    def _find_actuator(self, ident, est):
+        """With ``find_limits``, no declared actuator and a linear model that misses its own
+        identification data (misfit > :data:`ADAPTIVE_MISFIT`), look for actuator limits
+        (:func:`mixtune.sysid.find_input_saturation`); when the evidence finds them, the model
+        is refitted behind them and they are used as if declared."""
+        from .plants import Saturation
+        from .sysid import find_input_saturation
+
+        s = self.setting
+        if not self.find_limits or s.actuator is not None or est.log_marginal_likelihood_ is None:
+            return s.actuator, est
+        y = np.concatenate([r.y for r in ident])
+        if np.var(y) == 0 or np.sqrt(est.output_noise_variance_ / np.var(y)) <= ADAPTIVE_MISFIT:
+            return None, est
+        found = find_input_saturation(s.estimator, [r.u for r in ident], [r.y for r in ident])
+        self._cache[("limits-search",) + tuple(r.id for r in ident)] = found
+        if found.limits is None:
+            return None, est
+        actuator = Saturation(*found.limits)
+        return actuator, _clone(s.estimator).fit([actuator(r.u) for r in ident], [r.y for r in ident])
+
     def model_checks(self, history, sd=None) -> dict:
         """What the plant's data say of the model: the identification misfit, the cost check
         (:func:`mixtune.surrogates.model_check`: the queries' costs against the sampled models')
@@ -680,7 +726,8 @@ class SafeSequential(Strategy):
                 # the in-sample simulation residual underestimates the noise of a small record (50
                 # samples: 22 % false alarms on a right model, 8 % with the larger of the two)
                 noise_variance = _larger_noise(est) if self.check_noise == "larger" else est.output_noise_variance_
-                records = [(self._received(r.u), r.y) for r in queries]
+                actuator = self.actuator(history)
+                records = [(self._received(r.u, actuator), r.y) for r in queries]
                 gain, _, gain_p = gain_check(samples, records, noise_variance)
                 out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
                        "simulation_p": simulation_check(samples, records, noise_variance)[2],
@@ -734,7 +781,7 @@ class SafeSequential(Strategy):
             return var
         if mb.noise != "simulator":
             if self.query_variance == "model" and est is not None and misfit <= ADAPTIVE_MISFIT:
-                return np.maximum(var, self._model_run_variance(est, q_theta))
+                return np.maximum(var, self._model_run_variance(est, q_theta, self.actuator(history)))
             return var
         r = self.model_returns(history, q_theta)
         return np.maximum(var, r.var(axis=0, ddof=1))
@@ -742,7 +789,7 @@ class SafeSequential(Strategy):
     #: noisy runs of the identified model per query for the ``query_variance='model'`` floor
     QUERY_VARIANCE_RUNS = 200
 
-    def _model_run_variance(self, est, q_theta) -> np.ndarray:
+    def _model_run_variance(self, est, q_theta, actuator=None) -> np.ndarray:
         """Variance of one run's return at each theta: :attr:`QUERY_VARIANCE_RUNS` runs of the
         identified (posterior mean) model, with white output noise of the larger of its
         simulation residual and innovation variance, through the same loop and cost."""
@@ -753,7 +800,7 @@ class SafeSequential(Strategy):
         sd = np.sqrt(_larger_noise(est))
         rng = self._rng(_QUERY_VARIANCE, 0)  # the same draws for every history
         e = sd * rng.standard_normal((self.QUERY_VARIANCE_RUNS, q_theta.shape[0], s.spec.L))
-        tr = simulate(num, den, s.policy, q_theta, s.spec.L, s.reference_signal(), noise=e, actuator=s.actuator)
+        tr = simulate(num, den, s.policy, q_theta, s.spec.L, s.reference_signal(), noise=e, actuator=actuator)
         with np.errstate(over="ignore", invalid="ignore"):
             r = s.spec.returns(s.spec.stage_costs(tr.y, tr.u, tr.r))
         return np.nan_to_num(r.var(axis=0, ddof=1), nan=0.0, posinf=0.0)
@@ -838,6 +885,10 @@ class SafeSequential(Strategy):
                    "trust": dict(surrogate.params), "cost_limit": safe.limit,
                    "safe_interval": safe.interval(), "safe_set": safe, "surrogate_object": surrogate,
                    "model_checks": self.model_checks(history)}
+        actuator = self.actuator(history)
+        if actuator is not None and actuator is not self.setting.actuator:  # limits found, not declared
+            # an open side is null, not JSON's non-standard Infinity
+            details["input_limits"] = [float(x) if np.isfinite(x) else None for x in (actuator.low, actuator.high)]
         return Recommendation(theta_star=th, predicted_cost=float(np.exp(m[0])),
                               band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
                               gp=surrogate, data=data, details=details)

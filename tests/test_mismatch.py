@@ -112,6 +112,26 @@ def test_told_the_actuator_s_limits_the_model_finds_the_optimum_at_the_edge():
         MismatchConfig(case="drift", strategies=("auto-limits",)).check()
 
 
+def test_auto_finds_the_actuator_s_limits_it_was_not_told():
+    """find_limits: the linear model misses the saturation case's identification data, the
+    marginal likelihood finds the clip, and the model behind it puts theta* near the edge."""
+    from mixtune.acquisition import Safety
+    from mixtune.strategies import SafeSequential
+    from mixtune.study import Study
+
+    case = CASES["saturation"]
+    setting = case.setting(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=cost_limit(case, setting))
+    out = {}
+    for find in (False, True):
+        strategy = SafeSequential(setting, safety=safety, seed=1, find_limits=find)
+        with Study.simulated(strategy) as study:
+            out[find] = study.optimize(case.plant(1), progress=False)
+    assert "input_limits" not in out[False].details and out[False].theta_star[0] < 0.3
+    np.testing.assert_allclose(out[True].details["input_limits"], (-0.3, 0.3), atol=0.05)
+    assert out[True].theta_star[0] > 0.4 and out[True].to_dict()["input_limits"] == out[True].details["input_limits"]
+
+
 def test_a_drifting_plant_is_identified_nominal_and_queried_with_the_new_gain():
     d = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain=1.3, noise_variance=0.0)
     nominal = LTIPlant(PROTOTYPE_B, PROTOTYPE_A)

@@ -122,12 +122,15 @@ class ModelSection(_Section):
     input_std: float = Field(default=1.0, gt=0)
     #: default: "exact", or "none" with input_limits (the clipped loop has no closed-form noise term)
     mb_noise: Literal["exact", "none"] | None = None
-    input_limits: list[float] | None = Field(default=None, min_length=2, max_length=2)
+    #: the actuator's limits ``[low, high]``, or "find": searched for by the marginal likelihood
+    input_limits: list[float] | Literal["find"] | None = None
 
     @model_validator(mode="after")
     def _limits(self):
-        if self.input_limits is None:
+        if self.input_limits is None or self.input_limits == "find":
             return self
+        if len(self.input_limits) != 2:
+            raise MixtuneError(f"input_limits = {self.input_limits} must be [low, high] (two numbers) or \"find\"")
         low, high = self.input_limits
         if not (np.isfinite(low) and np.isfinite(high) and low < high):
             raise MixtuneError(f"input_limits = {self.input_limits} must be [low, high], finite, with low < high")
@@ -137,13 +140,18 @@ class ModelSection(_Section):
         return self
 
     @property
+    def declared(self) -> bool:
+        """Whether the actuator's limits are declared (not absent, not to be found)."""
+        return self.input_limits is not None and self.input_limits != "find"
+
+    @property
     def noise(self) -> str:
-        return self.mb_noise or ("exact" if self.input_limits is None else "none")
+        return self.mb_noise or ("none" if self.declared else "exact")
 
     def actuator(self):
         from ..plants import Saturation
 
-        return None if self.input_limits is None else Saturation(*self.input_limits)
+        return Saturation(*self.input_limits) if self.declared else None
 
 
 class PrototypePlant(_Section):
@@ -205,6 +213,9 @@ class StudyConfig(_Section):
         else:
             k = {"model-based": 0, "mixed": s.n_queries, "model-free": n // L, "bo": n // L}[s.name]
             n_mb = n - k * L if s.name in ("model-based", "mixed") else 0
+        if self.model.input_limits == "find" and s.name != "auto":
+            raise MixtuneError(f'[model] input_limits = "find" applies to strategy \'auto\' only, not {s.name!r}; '
+                               "declare the limits as [low, high] or remove the key")
         if s.name == "auto" and n_mb > n:
             raise MixtuneError(f"[strategy] n_identify = {n_mb} exceeds the budget n_tot = {n}; lower it")
         st = self.safety.safe_theta
@@ -275,7 +286,8 @@ class StudyConfig(_Section):
             return SafeSequential(setting, n_mb=self._auto_split(), acquisition=s.acquisition,
                                   surrogates=None if s.surrogates is None else tuple(s.surrogates),
                                   safety=self.safety.safety(), seed=seed, check_level=s.check_level,
-                                  check="trajectory" if s.model_check == "outputs" else "cost")
+                                  check="trajectory" if s.model_check == "outputs" else "cost",
+                                  find_limits=self.model.input_limits == "find")
         k = {"model-based": 0, "mixed": s.n_queries, "model-free": setting.max_queries}[s.name]
         return FixedSplit(setting, k, seed=seed)
 
@@ -393,7 +405,8 @@ n_mc = 1000            # sampled models for the model-based cost
 grid_points = 6        # model-based points in Theta
 input_std = 1.0        # standard deviation of the white-noise identification input
 # input_limits = [-0.3, 0.3]  # the actuator's limits, if the plant clips its input: the model is
-                       # identified from the clipped input and simulated behind the same clip
+                       # identified from the clipped input and simulated behind the same clip;
+                       # "find": auto searches for them when the linear model misses its data
 
 [plant]                # only for `mixtune study simulate` and `mixtune run`
 kind = "prototype"     # plant (5.37); or "tf" with num, den (z^-k) and noise_variance; or "gym" with id

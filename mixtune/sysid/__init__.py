@@ -2,6 +2,7 @@
 
 from ._polynomial import ModelSamples, Orders, PolynomialModel, from_transfer_function
 from .base import PolynomialEstimator, sample_gaussian
+from .hammerstein import SaturationSearch, find_input_saturation
 from .io import ESTIMATORS, make_estimator, read_io_csv
 from .kernels import DC, DI, KERNELS, SS, TC, Kernel, get_kernel
 from .linear import ARX, FIR, MarginalLikelihood, regressors
@@ -10,7 +11,7 @@ from .validation import gain_check, simulation_check
 
 __all__ = [
     "ARMAX", "ARX", "BJ", "DC", "DI", "ESTIMATORS", "FIR", "KERNELS", "Kernel", "MarginalLikelihood",
-    "ModelSamples", "OE", "Orders", "PolynomialEstimator", "PolynomialModel", "SS", "TC",
-    "from_transfer_function", "gain_check", "get_kernel", "make_estimator", "prediction_errors", "read_io_csv",
-    "regressors", "sample_gaussian", "simulation_check",
+    "ModelSamples", "OE", "Orders", "PolynomialEstimator", "PolynomialModel", "SS", "SaturationSearch", "TC",
+    "find_input_saturation", "from_transfer_function", "gain_check", "get_kernel", "make_estimator",
+    "prediction_errors", "read_io_csv", "regressors", "sample_gaussian", "simulation_check",
 ]

@@ -53,7 +53,9 @@ def test_the_template_is_the_prototype(tmp_path):
     ({("model", "input_limits"): [0.3, -0.3]}, r"\[model\]: input_limits = \[0.3, -0.3\] must be \[low, high\]"),
     ({("model", "input_limits"): [-0.3, 0.3], ("model", "mb_noise"): "exact"},
      r'\[model\]: mb_noise = "exact" needs a linear loop; with input_limits leave mb_noise out'),
-    ({("model", "input_limits"): [0.3]}, r"\[model\] input_limits: List should have at least 2 items"),
+    ({("model", "input_limits"): [0.3]}, r"\[model\]: input_limits = \[0.3\] must be \[low, high\] \(two numbers\) or \"find\""),
+    ({("model", "input_limits"): "guess"}, r"\[model\] input_limits"),
+    ({**MIXED2, ("model", "input_limits"): "find"}, r'input_limits = "find" applies to strategy \'auto\' only'),
 ])
 def test_a_bad_config_is_one_line_naming_the_key(changes, message):
     with pytest.raises(MixtuneError, match=message) as exc:
@@ -68,6 +70,9 @@ def test_declared_input_limits_reach_the_model():
     assert st.actuator == Saturation(-0.3, 0.3) and st.mb_noise == "none"
     assert parse_config(config_dict({})).setting().actuator is None
     assert parse_config(config_dict({})).setting().mb_noise == "exact"
+    find = parse_config(config_dict({("model", "input_limits"): "find"}))
+    assert find.setting().actuator is None and find.setting().mb_noise == "exact"
+    assert find.strategy_object(0).find_limits and not parse_config(config_dict({})).strategy_object(0).find_limits
 
 
 def test_files_that_are_not_configs(tmp_path):

@@ -1,0 +1,100 @@
+"""Input saturation: does a clipped input explain the data better than the linear model?"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validation import check_io
+from ..errors import MixtuneError
+
+__all__ = ["SaturationSearch", "find_input_saturation"]
+
+#: quantiles of each side of the input (its positive and its negative values) tried as that side's limit
+QUANTILES = tuple(np.round(np.linspace(0.3, 0.98, 18), 3))
+
+
+@dataclass(frozen=True)
+class SaturationSearch:
+    """What :func:`find_input_saturation` found: ``limits`` (``(low, high)``; an infinite side
+    does not clip) or ``None`` when the linear model is kept, and the evidence:
+    ``log_evidence_gain``, the best clipped model's log marginal likelihood minus the linear
+    model's, and every ``(low, high, log marginal likelihood)`` tried."""
+
+    limits: tuple[float, float] | None
+    log_evidence_gain: float
+    tried: list = field(default_factory=list)
+
+
+def _clone(estimator, **params):
+    return type(estimator)(**{**estimator.get_params(), **params})
+
+
+def _fixed(hyperparameters: dict):
+    """An estimator's learned ``hyperparameters_`` as its ``hyperparameters`` argument: one
+    dict per block for ARX's ``a_``/``b_`` keys, the dict itself for a single block."""
+    if all("_" in k for k in hyperparameters):
+        blocks = {}
+        for key, value in hyperparameters.items():
+            block, name = key.split("_", 1)
+            blocks.setdefault(block, {})[name] = value
+        return list(blocks.values())
+    return dict(hyperparameters)
+
+
+def _fit(estimator, records, low, high, **params):
+    return _clone(estimator, **params).fit([np.clip(u, low, high) for u, _ in records], [y for _, y in records])
+
+
+def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=QUANTILES) -> SaturationSearch:
+    """Search for actuator limits ``clip(u, low, high)`` in front of an LTI model.
+
+    The same data ``y`` are explained by the estimator fitted on ``u`` and on clipped
+    inputs; since ``y`` is the same, the log marginal likelihoods compare the two
+    structures directly (the linear model is the clip at infinity, nested in the search).
+    Each side's limit is scanned over ``quantiles`` of that side of the input, the other side
+    held at its current value (coordinate ascent, at the kernel hyperparameters of the
+    current fit: one linear solve per candidate), then the hyperparameters are refitted
+    behind the limits found and the scan is repeated once. The result is kept when its log
+    marginal likelihood exceeds the linear model's by ``threshold`` nats (a Bayes factor of
+    about 20 at the default), else the linear model stands.
+
+    ``u`` and ``y`` are one record or lists of records, each run from rest. The estimator
+    needs ``log_marginal_likelihood_`` (a kernel-based FIR/ARX).
+    """
+    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
+    records = [check_io(ui, yi) for ui, yi in records]
+    if not records:
+        raise MixtuneError("find_input_saturation needs at least one record")
+    if threshold < 0:
+        raise MixtuneError(f"threshold={threshold} must be >= 0 (nats of log marginal likelihood)")
+    linear = _fit(estimator, records, -np.inf, np.inf)
+    if linear.log_marginal_likelihood_ is None:
+        raise MixtuneError(f"{type(estimator).__name__} has no marginal likelihood; use a kernel-based FIR or ARX "
+                           "(kernel='tc', 'dc' or 'di') to search for input limits")
+    base = linear.log_marginal_likelihood_
+    allu = np.concatenate([r[0] for r in records])
+    levels = {"high": np.unique(np.quantile(allu[allu > 0], quantiles)) if np.sum(allu > 0) > 1 else [],
+              "low": -np.unique(np.quantile(-allu[allu < 0], quantiles)) if np.sum(allu < 0) > 1 else []}
+    tried = []
+    limits = {"low": -np.inf, "high": np.inf}
+    fitted = linear
+    for _ in range(2):  # coordinate ascent at fixed hyperparameters, then refit them
+        hp = _fixed(fitted.hyperparameters_)
+        for side in ("high", "low"):
+            current = _fit(estimator, records, limits["low"], limits["high"], hyperparameters=hp)
+            best = (limits[side], current.log_marginal_likelihood_)
+            for level in levels[side]:
+                trial = {**limits, side: float(level)}
+                lml = _fit(estimator, records, trial["low"], trial["high"], hyperparameters=hp).log_marginal_likelihood_
+                tried.append((trial["low"], trial["high"], lml))
+                if lml > best[1]:
+                    best = (float(level), lml)
+            limits[side] = best[0]
+        if not (np.isfinite(limits["low"]) or np.isfinite(limits["high"])):
+            break  # no clip beats the linear model
+        fitted = _fit(estimator, records, limits["low"], limits["high"])
+    gain = float(fitted.log_marginal_likelihood_ - base)
+    found = (limits["low"], limits["high"]) if gain > threshold else None
+    return SaturationSearch(found, gain, tried)

@@ -1,0 +1,64 @@
+"""Actuator limits found from identification data by the marginal likelihood."""
+
+import numpy as np
+import pytest
+
+from mixtune.errors import MixtuneError
+from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, HammersteinPlant, LTIPlant, Saturation
+from mixtune.sysid import ARX, find_input_saturation
+
+NOISE = 0.01
+
+
+def _record(actuator, n, std, seed):
+    rng = np.random.default_rng(seed)
+    plant = (LTIPlant(PROTOTYPE_B, PROTOTYPE_A, NOISE, rng) if actuator is None
+             else HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, actuator, NOISE, rng))
+    u = std * rng.standard_normal(n)
+    return u, plant.identify(u)
+
+
+def test_the_limits_of_a_saturating_actuator_are_found():
+    u, y = _record(Saturation(-0.3, 0.3), 400, 0.3, 0)
+    found = find_input_saturation(ARX(na=10, nb=10, nk=1, kernel="tc"), u, y)
+    assert found.limits is not None and found.log_evidence_gain > 10
+    np.testing.assert_allclose(found.limits, (-0.3, 0.3), atol=0.05)
+    # the model behind the found limits reproduces the data; the linear one does not
+    lin = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, y)
+    clipped = ARX(na=10, nb=10, nk=1, kernel="tc").fit(np.clip(u, *found.limits), y)
+    assert clipped.output_noise_variance_ < 0.5 * lin.output_noise_variance_
+
+
+def test_a_one_sided_limit_leaves_the_other_side_open():
+    u, y = _record(Saturation(-np.inf, 0.2), 400, 0.3, 1)
+    found = find_input_saturation(ARX(na=10, nb=10, nk=1, kernel="tc"), u, [y][0])
+    low, high = found.limits
+    assert high == pytest.approx(0.2, abs=0.05) and (low == -np.inf or low < u.min() + 0.1)
+
+
+def test_a_linear_plant_keeps_the_linear_model():
+    for seed in range(3):
+        u, y = _record(None, 400, 1.0, seed)
+        found = find_input_saturation(ARX(na=10, nb=10, nk=1, kernel="tc"), u, y)
+        assert found.limits is None and found.log_evidence_gain < 3
+        assert len(found.tried) >= 30  # both sides scanned
+
+
+def test_records_and_bad_arguments():
+    u, y = _record(Saturation(-0.3, 0.3), 200, 0.3, 2)
+    two = find_input_saturation(ARX(na=10, nb=10, nk=1, kernel="tc"), [u[:100], u[100:]], [y[:100], y[100:]])
+    assert two.limits is not None
+    with pytest.raises(MixtuneError, match="has no marginal likelihood; use a kernel-based FIR or ARX"):
+        find_input_saturation(ARX(na=2, nb=2, nk=1, kernel=None), u, y)
+    with pytest.raises(MixtuneError, match="threshold=-1 must be >= 0"):
+        find_input_saturation(ARX(na=2, nb=2, nk=1, kernel="tc"), u, y, threshold=-1)
+    with pytest.raises(MixtuneError, match="at least one record"):
+        find_input_saturation(ARX(na=2, nb=2, nk=1, kernel="tc"), [], [])
+
+
+def test_an_actuator_may_have_one_open_side_but_not_none():
+    assert Saturation(-np.inf, 0.5)(np.array([-9.0, 9.0])).tolist() == [-9.0, 0.5]
+    with pytest.raises(MixtuneError, match=r"must have low < high"):
+        Saturation(0.5, 0.5)
+    with pytest.raises(MixtuneError, match=r"must have low < high"):
+        Saturation(np.inf, np.inf)
