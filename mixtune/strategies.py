@@ -19,7 +19,7 @@ import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 from .closed_loop import reference_signal
 from .costs import ReturnSpec
@@ -860,11 +860,26 @@ class SafeSequential(Strategy):
         return self._cache[key]
 
     def _refined_theta_star(self, history, surrogate, safe):
-        from .acquisition import choose, refine_safely
+        from .acquisition import check_points, choose, refine_safely
 
         th = choose(surrogate, safe.theta, safe.mask)
-        if self.setting.box.shape[0] == 1 or surrogate.task is not None:
+        if surrogate.task is not None:
             return th
+        if self.setting.box.shape[0] == 1:
+            # between the candidates' neighbours: their spacing (0.005 on the prototype) alone costs
+            # up to 0.08 % regret at the prototype's optimum
+            box = self.setting.box[0]
+            step = (box[1] - box[0]) / max(self.n_candidates - 1, 1)
+            lo, hi = max(box[0], th[0] - step), min(box[1], th[0] + step)
+            res = optimize.minimize_scalar(lambda t: surrogate.predict_log(np.array([[t]]))[0][0], bounds=(lo, hi),
+                                           method="bounded", options={"xatol": 1e-4 * step})
+            cand = np.array([res.x])
+            if surrogate.predict_log(cand[None, :])[0][0] >= surrogate.predict_log(th[None, :])[0][0]:
+                return th
+            returns_at = self._returns_at(history)
+            ok = check_points(cand[None, :], safe.guard, self.safety, safe.limit,
+                              None if returns_at is None else returns_at(cand[None, :]))[0]
+            return cand if ok[0] else th
         refined = refine_safely(surrogate, safe.guard, safe, self.safety, self._returns_at(history), kind="mean")
         if refined is None or surrogate.predict_log(refined[None, :])[0][0] > surrogate.predict_log(th[None, :])[0][0]:
             return th

@@ -309,3 +309,17 @@ def test_the_model_floor_of_a_query_s_variance_is_the_plant_s_run_to_run_spread(
     assert a.misfit > 0.2 and a.q_var[0] == b.q_var[0]
     with pytest.raises(MixtuneError, match="'model' or 'own'"):
         SafeSequential(setting, query_variance="simulated")
+
+
+def test_theta_star_is_refined_between_the_candidates():
+    """On an 11-point candidate grid (spacing 0.05) the optimum 0.1307 lies between 0.10 and
+    0.15; theta* is the surrogate's minimiser between the neighbours, not the best grid point."""
+    from mixtune.study import Study
+
+    setting = Setting(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    strategy = SafeSequential(setting, safety=safety, seed=0, n_candidates=11)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+    assert abs(rec.theta_star[0] - 0.1307) < 0.005
+    assert min(abs(rec.theta_star[0] - g) for g in np.linspace(0, 0.5, 11)) > 1e-3
