@@ -26,6 +26,10 @@ LABELS = {
     "auto-cost": "auto, model judged by the queries' costs alone",
     "auto-own": "auto, each query's own variance (5.36), no model floor",
     "auto-sim": "auto, outputs' noise the in-sample residual",
+    "auto-find": "auto, actuator limits searched for (`find_limits`)",
+    "auto-limits": "auto, told the actuator limits",
+    "model-based-limits": "model-based (6 points), told the actuator limits",
+    "model-based-dense-limits": "model-based (101 points), told the actuator limits",
 }
 TRUE_TARGET_CASES = ("prototype", "arx22", "saturation")
 
