@@ -57,6 +57,8 @@ def study_figure(study: Study, path) -> Path:
     checks = rec.details.get("model_checks")
     if checks:
         title += "\n" + model_check_line(checks)
+    if rec.details.get("input_limits"):
+        title += "; " + limits_line(rec.details["input_limits"])
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
@@ -66,6 +68,12 @@ def study_figure(study: Study, path) -> Path:
     path = Path(path)
     write_atomic(path, buf.getvalue())
     return path
+
+
+def limits_line(limits) -> str:
+    """What the figure says of actuator limits the strategy found (``None``: an open side)."""
+    low, high = ("open" if x is None else f"{x:.3g}" for x in limits)
+    return f"actuator limits found: [{low}, {high}]"
 
 
 def model_check_line(checks: dict, level: float = 0.05) -> str:

@@ -151,3 +151,6 @@ def test_the_model_check_line_says_whether_the_queries_contradict_the_model():
                                     "gain -4% at 0.6; misfit 0.07)")
     assert "contradict" in model_check_line({**ok, "simulation_p": 1e-5, "p": 3e-4})
     assert "contradict" in model_check_line({**ok, "misfit": 0.6})  # the model misses its own data
+    from mixtune.study.report import limits_line
+
+    assert limits_line([-0.31234, None]) == "actuator limits found: [-0.312, open]"
