@@ -154,6 +154,7 @@ def test_the_mismatch_experiment_writes_results_and_figures(tmp_path):
     np.testing.assert_allclose(doc["strategies"]["auto"]["regret"], j / doc["j_opt"] - 1)
     assert doc["strategies"]["auto"]["unsafe_queries"] == 0
     assert len(doc["strategies"]["model-free"]["queries"][0]) == 4
+    assert doc["strategies"]["auto"]["limits_found"] == [None, None]  # auto is not asked to find limits
     for png in ("regret.png", "example.png"):
         assert (tmp_path / "mm" / png).stat().st_size > 10_000
     assert res["out_dir"] == str(tmp_path / "mm")

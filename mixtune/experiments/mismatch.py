@@ -198,7 +198,7 @@ def _one_run(task):
     case = CASES[config.case]
     setting = case.setting(config.n_mc)
     limit = cost_limit(case, setting)
-    out = {"theta_star": {}, "true_cost": {}, "queries": {}, "unsafe_queries": {}, "surrogate": {}}
+    out = {"theta_star": {}, "true_cost": {}, "queries": {}, "unsafe_queries": {}, "surrogate": {}, "limits": {}}
     for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
         plant_ss, strat_ss = child.spawn(2)
         plant = case.plant(np.random.default_rng(plant_ss))
@@ -210,6 +210,7 @@ def _one_run(task):
         out["theta_star"][name] = float(rec.theta_star[0])
         out["queries"][name] = q
         out["surrogate"][name] = rec.details.get("surrogate", "data")
+        out["limits"][name] = rec.details.get("input_limits")  # actuator limits found (find_limits)
         if keep and name == "auto":
             out["example"] = _example(rec, setting, q)
     return out
@@ -269,7 +270,8 @@ def _run(config, out, workers, scheduler):
                             "summary": regret_summary(regret), "unsafe_queries": int(np.sum(unsafe)),
                             "runs_with_unsafe_query": int(np.sum(np.array(unsafe) > 0)),
                             "queries": [r["queries"][name] for r in runs],
-                            "surrogates": {s: surrogates.count(s) for s in sorted(set(surrogates))}}
+                            "surrogates": {s: surrogates.count(s) for s in sorted(set(surrogates))},
+                            "limits_found": [r["limits"][name] for r in runs]}
     mixed = [n for n in strategies if n.startswith("mixed-")]
     best_mixed = min(mixed, key=lambda n: strategies[n]["summary"]["median"]) if mixed else None
     tests = {}
