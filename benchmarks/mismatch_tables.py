@@ -79,8 +79,12 @@ def targets_table(results: dict) -> str:
         better = min(mb_med, med(d, "model-free"))
         better_p90 = min(mb_p90, p90(d, "model-free"))
         a, a90 = med(d, "auto"), p90(d, "auto")
-        rows["median"].append(verdict(a <= better, f"{pct(a)} vs {pct(better)}"))
-        rows["p90"].append(verdict(a90 <= better_p90, f"{pct(a90)} vs {pct(better_p90)}"))
+        thesis = min(med(d, "model-based"), med(d, "model-free")), min(p90(d, "model-based"), p90(d, "model-free"))
+        for key, mine, best, alone in (("median", a, better, thesis[0]), ("p90", a90, better_p90, thesis[1])):
+            text = verdict(mine <= best, f"{pct(mine)} vs {pct(best)}")
+            if (mine <= best) != (mine <= alone):  # the two model-based grids give different verdicts
+                text += f" (101-point grid; {'met' if mine <= alone else 'missed'} against the thesis's grid, {pct(alone)})"
+            rows[key].append(text)
         if c == "prototype":
             rows["cut"].append("-")
             rows["bo"].append("-")
