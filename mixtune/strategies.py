@@ -29,6 +29,7 @@ from .fusion import FusionGP, GPDesign
 from .policies import Policy, SeedIntegrator
 from .simulators import simulator_cost
 from .sysid import ARX, PolynomialEstimator
+from .sysid.base import clone as _clone
 
 __all__ = [
     "Setting",
@@ -233,10 +234,6 @@ def choose_theta(data: SplitData, setting: Setting, design: GPDesign) -> FusionG
         design = replace(design, prior_mean="high")  # model-free: no model-based curve to use
     prior = None if data.mb is None else (data.mb.theta[:, 0], data.mb.mean)
     return FusionGP(setting.box, design).fit(theta, y, var, prior_points=prior)
-
-
-def _clone(est: PolynomialEstimator) -> PolynomialEstimator:
-    return type(est)(**est.get_params())
 
 
 class Strategy:
@@ -696,7 +693,6 @@ class SafeSequential(Strategy):
         if np.var(y) == 0 or np.sqrt(est.output_noise_variance_ / np.var(y)) <= ADAPTIVE_MISFIT:
             return None, est
         found = find_input_saturation(s.estimator, [r.u for r in ident], [r.y for r in ident])
-        self._cache[("limits-search",) + tuple(r.id for r in ident)] = found
         if found.limits is None:
             return None, est
         actuator = Saturation(*found.limits)

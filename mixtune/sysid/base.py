@@ -33,6 +33,11 @@ def sample_gaussian(mean, cov, size: int, random_state=None) -> np.ndarray:
     return mean + z @ psd_factor(cov).T
 
 
+def clone(estimator, **params):
+    """A new, unfitted estimator with ``estimator``'s parameters (``params`` override some)."""
+    return type(estimator)(**{**estimator.get_params(), **params})
+
+
 class PolynomialEstimator(_LinearModelMixin):
     """Common machinery of FIR/ARX/ARMAX/OE/BJ estimators (scikit-learn style).
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from .._validation import check_io
 from ..errors import MixtuneError
+from .base import clone
 
 __all__ = ["SaturationSearch", "find_input_saturation"]
 
@@ -27,10 +28,6 @@ class SaturationSearch:
     tried: list = field(default_factory=list)
 
 
-def _clone(estimator, **params):
-    return type(estimator)(**{**estimator.get_params(), **params})
-
-
 def _fixed(hyperparameters: dict):
     """An estimator's learned ``hyperparameters_`` as its ``hyperparameters`` argument: one
     dict per block for ARX's ``a_``/``b_`` keys, the dict itself for a single block."""
@@ -44,7 +41,7 @@ def _fixed(hyperparameters: dict):
 
 
 def _fit(estimator, records, low, high, **params):
-    return _clone(estimator, **params).fit([np.clip(u, low, high) for u, _ in records], [y for _, y in records])
+    return clone(estimator, **params).fit([np.clip(u, low, high) for u, _ in records], [y for _, y in records])
 
 
 def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=QUANTILES) -> SaturationSearch:
