@@ -689,8 +689,7 @@ class SafeSequential(Strategy):
         s = self.setting
         if not self.find_limits or s.actuator is not None or est.log_marginal_likelihood_ is None:
             return s.actuator, est
-        y = np.concatenate([r.y for r in ident])
-        if np.var(y) == 0 or np.sqrt(est.output_noise_variance_ / np.var(y)) <= ADAPTIVE_MISFIT:
+        if _misfit_of(est, ident) <= ADAPTIVE_MISFIT:
             return None, est
         found = find_input_saturation(s.estimator, [r.u for r in ident], [r.y for r in ident])
         if found.limits is None:
@@ -806,9 +805,7 @@ class SafeSequential(Strategy):
         """Simulation residual sd over output sd of the identification data (0 without a model)."""
         if data.estimator is None:
             return 0.0
-        y = np.concatenate([r.y for r in history if r.kind == "identify"])
-        vy = float(np.var(y))
-        return float(np.sqrt(data.estimator.output_noise_variance_ / vy)) if vy > 0 else 0.0
+        return _misfit_of(data.estimator, [r for r in history if r.kind == "identify"])
 
     def propose(self, history, step, budget_left):
         from .acquisition import propose, refine_safely
@@ -903,6 +900,13 @@ class SafeSequential(Strategy):
         return Recommendation(theta_star=th, predicted_cost=float(np.exp(m[0])),
                               band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
                               gp=surrogate, data=data, details=details)
+
+
+def _misfit_of(est, ident) -> float:
+    """Simulation residual sd of a fitted estimator over the output sd of its identification
+    records (0 for constant outputs)."""
+    vy = float(np.var(np.concatenate([r.y for r in ident])))
+    return float(np.sqrt(est.output_noise_variance_ / vy)) if vy > 0 else 0.0
 
 
 def _larger_noise(est) -> float:
