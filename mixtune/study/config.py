@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import MixtuneError
 
@@ -124,6 +124,13 @@ class ModelSection(_Section):
     mb_noise: Literal["exact", "none"] | None = None
     #: the actuator's limits ``[low, high]``, or "find": searched for by the marginal likelihood
     input_limits: list[float] | Literal["find"] | None = None
+
+    @field_validator("input_limits", mode="before")
+    @classmethod
+    def _limits_or_find(cls, value):
+        if isinstance(value, str) and value != "find":
+            raise MixtuneError('must be [low, high] (two numbers) or "find"')
+        return value
 
     @model_validator(mode="after")
     def _limits(self):

@@ -54,7 +54,7 @@ def test_the_template_is_the_prototype(tmp_path):
     ({("model", "input_limits"): [-0.3, 0.3], ("model", "mb_noise"): "exact"},
      r'\[model\]: mb_noise = "exact" needs a linear loop; with input_limits leave mb_noise out'),
     ({("model", "input_limits"): [0.3]}, r"\[model\]: input_limits = \[0.3\] must be \[low, high\] \(two numbers\) or \"find\""),
-    ({("model", "input_limits"): "guess"}, r"\[model\] input_limits"),
+    ({("model", "input_limits"): "guess"}, r'\[model\] input_limits: must be \[low, high\] \(two numbers\) or "find" \(got .guess.\)'),
     ({**MIXED2, ("model", "input_limits"): "find"}, r'input_limits = "find" applies to strategy \'auto\' only'),
 ])
 def test_a_bad_config_is_one_line_naming_the_key(changes, message):
