@@ -705,8 +705,8 @@ class SafeSequential(Strategy):
         (:func:`mixtune.sysid.gain_check`: the relative gain error ``gain`` those outputs
         show, and its ``gain_p``) and Fisher's combination ``p`` of the three p-values;
         ``{}`` without an identified model or before a query."""
-        from .sysid import gain_check, simulation_check
         from .surrogates import model_check
+        from .sysid.validation import chi_square_of, gain_of, predictive
 
         ident = tuple(r.id for r in history if r.kind == "identify")
         queries = [r for r in history if r.kind == "query"]
@@ -723,9 +723,9 @@ class SafeSequential(Strategy):
                 noise_variance = _larger_noise(est) if self.check_noise == "larger" else est.output_noise_variance_
                 actuator = self.actuator(history)
                 records = [(self._received(r.u, actuator), r.y) for r in queries]
-                gain, _, gain_p = gain_check(samples, records, noise_variance)
-                out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2],
-                       "simulation_p": simulation_check(samples, records, noise_variance)[2],
+                pred = list(predictive(samples, records, noise_variance))  # the models simulated once for both
+                gain, _, gain_p = gain_of(pred)
+                out = {"misfit": sd.misfit, "cost_p": model_check(sd)[2], "simulation_p": chi_square_of(pred)[2],
                        "gain": gain, "gain_p": gain_p}
                 # Fisher's combination (they use the same runs, so it errs towards rejecting)
                 ps = [out[k] for k in ("cost_p", "simulation_p", "gain_p")]

@@ -29,8 +29,13 @@ def simulation_check(samples: ModelSamples, records, noise_variance: float) -> t
     residuals long before it shows in a cost, which one noisy run estimates to
     a few per cent.
     """
+    return chi_square_of(list(predictive(samples, records, noise_variance)))
+
+
+def chi_square_of(parts) -> tuple[float, int, float]:
+    """:func:`simulation_check` from the records' ``(residual, mean, covariance)`` (:func:`predictive`)."""
     d2, n = 0.0, 0
-    for r, _, S in _predictive(samples, records, noise_variance):
+    for r, _, S in parts:
         d2 += float(r @ np.linalg.solve(S, r))
         n += r.size
     if n == 0:
@@ -54,8 +59,13 @@ def gain_check(samples: ModelSamples, records, noise_variance: float) -> tuple[f
     in 39 of 40 runs of one query, where :func:`simulation_check` sees it in 17. A
     closed-loop input is fine: ``m`` at time ``t`` depends on the noise before ``t`` only.
     """
+    return gain_of(list(predictive(samples, records, noise_variance)))
+
+
+def gain_of(parts) -> tuple[float, float, float]:
+    """:func:`gain_check` from the records' ``(residual, mean, covariance)`` (:func:`predictive`)."""
     num, den, n = 0.0, 0.0, 0
-    for r, m, S in _predictive(samples, records, noise_variance):
+    for r, m, S in parts:
         w = np.linalg.solve(S, m)
         num += float(w @ r)
         den += float(w @ m)
@@ -67,7 +77,7 @@ def gain_check(samples: ModelSamples, records, noise_variance: float) -> tuple[f
     return float(g), float(z), float(2.0 * stats.norm.sf(abs(z)))
 
 
-def _predictive(samples: ModelSamples, records, noise_variance: float):
+def predictive(samples: ModelSamples, records, noise_variance: float):
     """Each record's residual from the models' mean output, that mean, and the predictive
     covariance (the models' spread plus ``noise_variance * I``)."""
     if not np.isfinite(noise_variance) or noise_variance <= 0:
