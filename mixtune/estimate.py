@@ -12,6 +12,7 @@ from .costs import ReturnSpec, quadratic_cost
 from .policies import Policy
 from .sysid import ModelSamples
 from .sysid._polynomial import stable_coefficient_major
+from ._validation import check_random_state
 from .errors import MixtuneError
 
 __all__ = ["ModelBasedCost", "ModelFreeEstimate", "model_based_cost", "model_free_estimate"]
@@ -67,6 +68,7 @@ def model_based_cost(
     noise: str = "none",
     noise_variance: float | None = None,
     actuator=None,
+    random_state=None,
 ) -> ModelBasedCost:
     """Closed-loop return of every sampled model under every theta, Eqs. (5.34)-(5.35).
 
@@ -74,24 +76,33 @@ def model_based_cost(
     ``L`` time steps). With ``noise='exact'`` the expected contribution of white
     output noise of variance ``noise_variance`` (default: the samples' noise
     variance) is added in closed form; the policy must then be linear and the
-    cost quadratic. ``actuator`` (e.g. :class:`mixtune.plants.Saturation`): a static input
-    nonlinearity every sampled model receives its input through (noise-free returns only).
+    cost quadratic. With ``noise='sample'`` each model runs once with its own draw of that
+    noise in the loop (``random_state``; the same draw at every theta, so thetas are
+    compared with common random numbers): any policy, cost or actuator, and the spread of
+    the returns holds the run-to-run scatter a query sees. ``actuator`` (e.g.
+    :class:`mixtune.plants.Saturation`): a static input nonlinearity every sampled model
+    receives its input through (``noise='none'`` or ``'sample'``).
     """
     theta = policy.check_theta(theta)
     num, den = samples.input_polynomials()
-    if noise not in ("none", "exact"):
-        raise MixtuneError(f"noise={noise!r} is not valid; use 'none' or 'exact'")
+    if noise not in ("none", "exact", "sample"):
+        raise MixtuneError(f"noise={noise!r} is not valid; use 'none', 'exact' or 'sample'")
     if actuator is not None and noise == "exact":
         raise MixtuneError("the exact noise term needs a linear loop; with an actuator use noise='none'")
     if noise == "exact" and spec.cost.__name__ != "quadratic_cost":
         raise MixtuneError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
     nv = samples.noise_variance if noise_variance is None else float(noise_variance)
+    if noise == "sample" and not (np.isfinite(nv) and nv >= 0):
+        raise MixtuneError(f"noise_variance={nv} must be a non-negative number")
+    # one noise sequence per model, drawn before the blocks: the draw does not depend on them
+    e = np.sqrt(nv) * check_random_state(random_state).standard_normal((num.shape[0], 1, spec.L)) \
+        if noise == "sample" else None
     # blocks of models whose trajectories hold at most _BLOCK_ELEMENTS numbers each
     block = max(1, _BLOCK_ELEMENTS // max(theta.shape[0] * spec.L, 1))
     returns, stable = [], []
     for lo in range(0, num.shape[0], block):
         r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv,
-                              actuator)
+                              actuator, None if e is None else e[lo : lo + block])
         returns.append(r)
         stable.append(s)
     unstable = 1.0 - np.concatenate(stable).mean(axis=0) if policy.linear else np.full(theta.shape[0], np.nan)
@@ -103,13 +114,14 @@ def model_based_cost(
 _BLOCK_ELEMENTS = 2**21
 
 
-def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None):
+def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None, e=None):
     """Returns (``models x K``) and closed-loop stability of one block of models (the stability
-    of the linear loop, without the actuator)."""
+    of the linear loop, without the actuator); ``e``: the block's noise for ``noise='sample'``."""
     stable = None
-    if noise == "none":
+    if noise in ("none", "sample"):
         quadratic = spec.cost is quadratic_cost  # it ignores u: the loop may skip it
-        traj = simulate(num, den, policy, theta, spec.L, reference, inputs=not quadratic, actuator=actuator)
+        traj = simulate(num, den, policy, theta, spec.L, reference, noise=e, inputs=not quadratic or e is not None,
+                        actuator=actuator)
         with np.errstate(over="ignore", invalid="ignore"):
             if quadratic:  # sum_t w_t (y_t - r_t)^2 in one pass over the time-major signal
                 e = np.moveaxis(traj.y, -1, 0)  # this block's own buffer: squared in place

@@ -54,7 +54,7 @@ __all__ = [
 DEFAULT_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
 
 # purposes of the random streams derived from a strategy's seed
-_PROPOSE, _MODELS, _QUERY_VARIANCE = 0, 1, 2
+_PROPOSE, _MODELS, _QUERY_VARIANCE, _MODEL_NOISE = 0, 1, 2, 3
 #: surrogates that take the model's curve for data about the plant: not chosen once the plant
 #: contradicts the model (:meth:`SafeSequential.model_checks`)
 _TRUSTING = ("data",)
@@ -73,7 +73,8 @@ class Setting:
     estimator: PolynomialEstimator = field(default_factory=lambda: ARX(na=10, nb=10, nk=1, kernel="tc"))
     #: 'exact' adds the expected cost of output noise (variance: the model's simulation
     #: residual) to every sampled model's return; 'none' is the seed's noise-free return.
-    #: 'exact' measured better on the prototype (200 runs) and needs a linear policy.
+    #: 'exact' measured better on the prototype (200 runs) and needs a linear policy; 'sample'
+    #: runs each sampled model once with its own noise (any loop, an actuator's too).
     mb_noise: str = "exact"
     reference: float = 1.0
     input_std: float = 1.0
@@ -98,11 +99,14 @@ class Setting:
                 f"Theta has {box.shape[0]} dimension(s) but the policy {self.policy.name} has "
                 f"{self.policy.n_params} parameter(s) ({', '.join(self.policy.param_names)})"
             )
+        if self.mb_noise not in ("exact", "none", "sample"):
+            raise MixtuneError(f"mb_noise={self.mb_noise!r} must be 'exact', 'none' or 'sample'")
         if self.actuator is not None:
             if not callable(self.actuator):
                 raise MixtuneError(f"actuator={self.actuator!r} must be callable, e.g. Saturation(-0.3, 0.3)")
-            if self.mb_noise != "none":
-                raise MixtuneError("with an actuator the model-based return is noise-free: set mb_noise='none'")
+            if self.mb_noise not in ("none", "sample"):
+                raise MixtuneError("with an actuator the model-based return has no closed-form noise term: set "
+                                   "mb_noise='none' (noise-free) or 'sample' (one noisy run per model)")
             if self.simulator is not None:
                 raise MixtuneError("an actuator belongs in the simulator; do not set both")
         g = np.asarray(self.grid, dtype=float).reshape(-1, box.shape[0])
@@ -309,7 +313,8 @@ class Strategy:
                 self._cache[("actuator",) + key[1:]] = actuator
                 samples = est.sample(s.n_mc, random_state=self._rng(_MODELS, len(ident)))
                 self._cache[("samples",) + key[1:]] = (samples, est)
-                at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_, actuator)
+                noise_seed = self._rng(_MODEL_NOISE, len(ident)).integers(2**63)  # the same draw at every theta
+                at = functools.partial(self._sampled_costs, samples, est.output_noise_variance_, actuator, noise_seed)
             mb = at(self.mb_grid)
             if s.box.shape[0] > 1:
                 mb = self._local_design(mb, at)
@@ -331,12 +336,13 @@ class Strategy:
         self.model_based(history)
         return self._cache[("actuator",) + ident]
 
-    def _sampled_costs(self, samples, noise_variance, actuator, theta) -> ModelBasedCost:
+    def _sampled_costs(self, samples, noise_variance, actuator, noise_seed, theta) -> ModelBasedCost:
         s = self.setting
-        # a clipped loop has no closed-form noise term: a found actuator gets noise-free returns, as a declared one
-        noise = s.mb_noise if actuator is None or actuator is s.actuator else "none"
+        # a clipped loop has no closed-form noise term: behind a found actuator each model runs once with
+        # its own noise (``noise='sample'``), so that its returns scatter as a query's do
+        noise = s.mb_noise if actuator is None or actuator is s.actuator else "sample"
         return model_based_cost(samples, s.policy, theta, s.spec, s.reference_signal(), noise=noise,
-                                noise_variance=noise_variance, actuator=actuator)
+                                noise_variance=noise_variance, actuator=actuator, random_state=noise_seed)
 
     def _received(self, u, actuator=None) -> np.ndarray:
         """What the plant received of the input ``u``: ``actuator(u)`` (default: the declared one)."""
@@ -511,6 +517,17 @@ AUTO_SPLIT = 0.25
 #: do not contradict it (:func:`mixtune.surrogates.model_check`).
 ADAPTIVE_MISFIT = 0.2
 
+#: The flexible model whose innovation variance is the noise floor of :meth:`SafeSequential._misfit`
+#: (its delay ``nk`` that of the setting's estimator).
+NOISE_REFERENCE = ARX(na=10, nb=10, nk=1, kernel="tc")
+
+#: With ``find_limits``, a search for actuator limits on the first identification record that
+#: gains more than this many nats of log marginal likelihood over the linear model (a Bayes
+#: factor of about 4.5; the limits are kept at 3) asks for a second record before the first
+#: query. 150 records of 50 samples each: 93 % of the saturation case's (std 0.3) gain more,
+#: 1.3 % of the ARX(2,2) case's (the prototype's are not searched: its misfit is <= 0.2).
+SUGGESTIVE_EVIDENCE = 1.5
+
 
 class SafeSequential(Strategy):
     """Identify, then query one theta at a time where the acquisition says, inside the safe set.
@@ -545,10 +562,13 @@ class SafeSequential(Strategy):
     innovation variance (``check_noise='larger'``) or the simulation residual alone
     (``'residual'``, sharper and with about 4x the false alarms of a right 50-sample model).
 
-    With ``find_limits`` (off by default), no declared actuator and a linear model that
+    With ``find_limits`` (the default), no declared actuator and a linear model that
     misses its own identification data, actuator limits are searched for by the marginal
     likelihood (:func:`mixtune.sysid.find_input_saturation`) and, when found, used as if
-    declared (reported as ``input_limits`` in the recommendation's details).
+    declared (reported as ``input_limits`` in the recommendation's details; its sampled
+    models then run once each with their own noise, ``mb_noise='sample'``). When the first
+    record's evidence is suggestive but not conclusive, a second record is identified
+    before the first query (:data:`SUGGESTIVE_EVIDENCE`).
 
     Each query's variance is floored by the spread of one noisy run's return under the
     identified model (``query_variance='model'``, the default, when the model
@@ -568,7 +588,7 @@ class SafeSequential(Strategy):
                  acquisition: str = "lcb", safety=None, n_candidates: int = 101, seed=0, name: str = "auto",
                  selection: str = "prequential", split: str = "adaptive", check_level: float = 0.05,
                  guard: str = "shape", check: str = "trajectory", check_noise: str = "larger",
-                 query_variance: str = "model", find_limits: bool = False):
+                 query_variance: str = "model", find_limits: bool = True):
         from .acquisition import ACQUISITIONS, Safety
         from .surrogates import SURROGATES
 
@@ -692,10 +712,23 @@ class SafeSequential(Strategy):
         if _misfit_of(est, ident) <= ADAPTIVE_MISFIT:
             return None, est
         found = find_input_saturation(s.estimator, [r.u for r in ident], [r.y for r in ident])
+        self._cache[("search",) + tuple(r.id for r in ident)] = found
         if found.limits is None:
             return None, est
         actuator = Saturation(*found.limits)
         return actuator, _clone(s.estimator).fit([actuator(r.u) for r in ident], [r.y for r in ident])
+
+    def _wants_another_record(self, history) -> bool:
+        """With ``find_limits``, whether the first identification record's search for actuator
+        limits gained more than :data:`SUGGESTIVE_EVIDENCE` nats over the linear model: then a
+        second record of ``n_mb`` samples is identified before the first query (on the saturation
+        case, 50 samples find the limits in 80 % of runs, within 0.09 rms; 100 in all, within 0.05)."""
+        ident = tuple(r.id for r in history if r.kind == "identify")
+        if not self.find_limits or len(ident) != 1 or self.setting.actuator is not None:
+            return False
+        self.model_based(history)  # runs the search when the linear model misses its data
+        found = self._cache.get(("search",) + ident)
+        return found is not None and found.log_evidence_gain > SUGGESTIVE_EVIDENCE
 
     def model_checks(self, history, sd=None) -> dict:
         """What the plant's data say of the model: the identification misfit, the cost check
@@ -800,12 +833,29 @@ class SafeSequential(Strategy):
             r = s.spec.returns(s.spec.stage_costs(tr.y, tr.u, tr.r))
         return np.nan_to_num(r.var(axis=0, ddof=1), nan=0.0, posinf=0.0)
 
-    @staticmethod
-    def _misfit(history, data: SplitData) -> float:
-        """Simulation residual sd over output sd of the identification data (0 without a model)."""
+    def _misfit(self, history, data: SplitData) -> float:
+        """The model's error on its identification data beyond the noise: the simulation
+        residual variance less a flexible model's noise estimate (:data:`NOISE_REFERENCE`
+        fitted to the same records, behind the actuator in use), over the output variance,
+        as an sd ratio (0 without a model; cached per identification).
+
+        The plain residual ratio (:func:`_misfit_of`) counts the noise as model error: on the
+        saturation case's clipped, low-output records (std 0.3 input) a model behind the true
+        limits has a median ratio of 0.26, above :data:`ADAPTIVE_MISFIT`, for a noise floor of
+        0.21; with the floor taken out its median is 0 (ARX(2,2) case: 1.0 either way)."""
         if data.estimator is None:
             return 0.0
-        return _misfit_of(data.estimator, [r for r in history if r.kind == "identify"])
+        ident = [r for r in history if r.kind == "identify"]
+        key = ("misfit",) + tuple(r.id for r in ident)
+        if key not in self._cache:
+            actuator = self.actuator(history)
+            u = [self._received(r.u, actuator) for r in ident]
+            ys = [r.y for r in ident]
+            vy = float(np.var(np.concatenate(ys)))
+            ref = _clone(NOISE_REFERENCE, nk=getattr(self.setting.estimator, "nk", 1)).fit(u, ys)
+            excess = data.estimator.output_noise_variance_ - ref.noise_variance_
+            self._cache[key] = float(np.sqrt(max(excess, 0.0) / vy)) if vy > 0 else 0.0
+        return self._cache[key]
 
     def propose(self, history, step, budget_left):
         from .acquisition import propose, refine_safely
@@ -814,9 +864,13 @@ class SafeSequential(Strategy):
         if self.n_mb > 0 and n_ident == 0:
             return self._identification(step, self.n_mb)
         n_done = sum(r.kind == "query" for r in history)
-        if n_ident > 1:  # the adaptive split spent the rest on identification
+        if n_done == 0 and budget_left - self.n_mb >= self.setting.spec.L and self._wants_another_record(history):
+            return self._identification(step, self.n_mb)  # the actuator's limits need more data
+        first_query = next((i for i, r in enumerate(history) if r.kind == "query"), len(history))
+        n_first = sum(r.kind == "identify" for r in history[:first_query])  # identified before querying
+        if n_ident > n_first:  # the adaptive split spent the rest on identification
             return None
-        if self.split == "adaptive" and n_ident == 1 and n_done >= 1 and budget_left > 0:
+        if self.split == "adaptive" and n_ident >= 1 and n_done >= 1 and budget_left > 0:
             if not self._model_rejected(history, self._state(history)[5]):
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)

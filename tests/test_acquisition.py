@@ -318,8 +318,11 @@ def test_theta_star_is_refined_between_the_candidates():
 
     setting = Setting(n_mc=200)
     safety = Safety(safe_theta=(0.0,), limit=20.2)
-    strategy = SafeSequential(setting, safety=safety, seed=0, n_candidates=11)
+    # seed 1: the query agrees with the model and the rest is identified (at seed 0 the checks
+    # raise one of their 5 % false alarms, and three queries leave theta* on a queried grid point)
+    strategy = SafeSequential(setting, safety=safety, seed=1, n_candidates=11)
     with Study.simulated(strategy) as study:
-        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+        rec = study.optimize(make_plant("prototype", random_state=1), progress=False)
+        assert [r.kind for r in study.history()] == ["identify", "query", "identify"]
     assert abs(rec.theta_star[0] - 0.1307) < 0.005
     assert min(abs(rec.theta_star[0] - g) for g in np.linspace(0, 0.5, 11)) > 1e-3

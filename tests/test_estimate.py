@@ -48,6 +48,26 @@ def test_engine_on_the_true_model_with_exact_noise_equals_the_expected_cost():
     assert np.all(mb.unstable_fraction == 1.0)  # both thetas are outside the stability interval
 
 
+def test_sampled_noise_averages_to_the_exact_noise_term_and_is_seeded():
+    """noise='sample': one noisy run per model; over 4000 copies of the true model the mean
+    return is the closed-form expectation (within 4 standard errors), the same draw serves
+    every theta, and a seed repeats it."""
+    orders = Orders(na=4, nb=2, nk=3)
+    theta_true = np.r_[PROTOTYPE_A[1:], PROTOTYPE_B[3:]]
+    samples = ModelSamples(np.tile(theta_true, (4000, 1)), orders, noise_variance=0.01)  # the plant's
+    thetas = [0.0, 0.1, 0.2]
+    mb = model_based_cost(samples, SeedIntegrator(), thetas, SPEC, noise="sample", random_state=3)
+    exact = make_plant("prototype").expected_return(SeedIntegrator(), thetas, SPEC)
+    se = np.sqrt(mb.var / 4000)
+    assert np.all(np.abs(mb.mean - exact) < 4 * se) and np.all(mb.var > 0)
+    again = model_based_cost(samples, SeedIntegrator(), thetas[1:], SPEC, noise="sample", random_state=3)
+    np.testing.assert_array_equal(again.returns, mb.returns[:, 1:])  # common random numbers across thetas
+    other = model_based_cost(samples, SeedIntegrator(), thetas, SPEC, noise="sample", random_state=4)
+    assert not np.allclose(other.returns, mb.returns)
+    with pytest.raises(ValueError, match="'none', 'exact' or 'sample'"):
+        model_based_cost(samples, SeedIntegrator(), thetas, SPEC, noise="noisy")
+
+
 def test_model_free_variances_against_the_exact_variance(rng):
     """Var of the window mean has a closed form for Gaussian y: Var(x'Wx) = 2 tr((W S)^2) + 4 m'WSWm."""
     theta = 0.1

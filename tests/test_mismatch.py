@@ -114,7 +114,8 @@ def test_told_the_actuator_s_limits_the_model_finds_the_optimum_at_the_edge():
 
 def test_auto_finds_the_actuator_s_limits_it_was_not_told():
     """find_limits: the linear model misses the saturation case's identification data, the
-    marginal likelihood finds the clip, and the model behind it puts theta* near the edge."""
+    marginal likelihood finds the clip (after a second record: the first one's evidence is
+    suggestive), and the model behind it puts theta* near the edge."""
     from mixtune.acquisition import Safety
     from mixtune.strategies import SafeSequential
     from mixtune.study import Study
@@ -122,13 +123,15 @@ def test_auto_finds_the_actuator_s_limits_it_was_not_told():
     case = CASES["saturation"]
     setting = case.setting(n_mc=200)
     safety = Safety(safe_theta=(0.0,), limit=cost_limit(case, setting))
-    out = {}
+    out, kinds = {}, {}
     for find in (False, True):
         strategy = SafeSequential(setting, safety=safety, seed=1, find_limits=find)
         with Study.simulated(strategy) as study:
             out[find] = study.optimize(case.plant(1), progress=False)
+            kinds[find] = [r.kind for r in study.history()]
     assert "input_limits" not in out[False].details and out[False].theta_star[0] < 0.3
-    np.testing.assert_allclose(out[True].details["input_limits"], (-0.3, 0.3), atol=0.05)
+    assert kinds[False][:2] == ["identify", "query"] and kinds[True][:3] == ["identify", "identify", "query"]
+    np.testing.assert_allclose(out[True].details["input_limits"], (-0.3, 0.3), atol=0.08)
     assert out[True].theta_star[0] > 0.4 and out[True].to_dict()["input_limits"] == out[True].details["input_limits"]
 
 

@@ -81,7 +81,7 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
               "auto-fixed", "auto-density", "auto-total", "auto-cost")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
-            "auto-own", "auto-find")
+            "auto-own", "auto-linear")
 #: Strategies told the actuator's limits (``Setting.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 
@@ -177,8 +177,8 @@ def _strategy(name: str, setting: Setting, limit: float, seed, actuator=None):
         return SafeSequential(setting, safety=safety, seed=seed, name=name, query_variance="own")
     if name == "auto-total":  # the safe set judged by the acquisition's GP (the previous default)
         return SafeSequential(setting, safety=safety, seed=seed, name=name, guard="total")
-    if name == "auto-find":  # actuator limits searched for when the linear model misses its data
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, find_limits=True)
+    if name == "auto-linear":  # no search for actuator limits (the previous default)
+        return SafeSequential(setting, safety=safety, seed=seed, name=name, find_limits=False)
     if name == "auto-cost":  # the model judged by the queries' costs alone (the previous default)
         return SafeSequential(setting, safety=safety, seed=seed, name=name, check="cost")
     if name == "auto-sim":  # the queries' outputs judged with the in-sample residual as the noise

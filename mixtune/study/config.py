@@ -120,24 +120,27 @@ class ModelSection(_Section):
     n_mc: int = Field(default=1000, ge=2)
     grid_points: int = Field(default=6, ge=2)
     input_std: float = Field(default=1.0, gt=0)
-    #: default: "exact", or "none" with input_limits (the clipped loop has no closed-form noise term)
-    mb_noise: Literal["exact", "none"] | None = None
-    #: the actuator's limits ``[low, high]``, or "find": searched for by the marginal likelihood
-    input_limits: list[float] | Literal["find"] | None = None
+    #: default: "exact", or "none" with input_limits (the clipped loop has no closed-form noise
+    #: term; "sample": one noisy run per sampled model)
+    mb_noise: Literal["exact", "none", "sample"] | None = None
+    #: the actuator's limits ``[low, high]``; "find" (auto's default): searched for by the
+    #: marginal likelihood when the linear model misses its data; "none": the input is not clipped
+    input_limits: list[float] | Literal["find", "none"] | None = None
 
     @field_validator("input_limits", mode="before")
     @classmethod
     def _limits_or_find(cls, value):
-        if isinstance(value, str) and value != "find":
-            raise MixtuneError('must be [low, high] (two numbers) or "find"')
+        if isinstance(value, str) and value not in ("find", "none"):
+            raise MixtuneError('must be [low, high] (two numbers), "find" or "none"')
         return value
 
     @model_validator(mode="after")
     def _limits(self):
-        if self.input_limits is None or self.input_limits == "find":
+        if self.input_limits is None or isinstance(self.input_limits, str):
             return self
         if len(self.input_limits) != 2:
-            raise MixtuneError(f"input_limits = {self.input_limits} must be [low, high] (two numbers) or \"find\"")
+            raise MixtuneError(f"input_limits = {self.input_limits} must be [low, high] (two numbers), \"find\" or "
+                               "\"none\"")
         low, high = self.input_limits
         if not (np.isfinite(low) and np.isfinite(high) and low < high):
             raise MixtuneError(f"input_limits = {self.input_limits} must be [low, high], finite, with low < high")
@@ -149,7 +152,7 @@ class ModelSection(_Section):
     @property
     def declared(self) -> bool:
         """Whether the actuator's limits are declared (not absent, not to be found)."""
-        return self.input_limits is not None and self.input_limits != "find"
+        return self.input_limits is not None and not isinstance(self.input_limits, str)
 
     @property
     def noise(self) -> str:
@@ -294,7 +297,7 @@ class StudyConfig(_Section):
                                   surrogates=None if s.surrogates is None else tuple(s.surrogates),
                                   safety=self.safety.safety(), seed=seed, check_level=s.check_level,
                                   check="trajectory" if s.model_check == "outputs" else "cost",
-                                  find_limits=self.model.input_limits == "find")
+                                  find_limits=self.model.input_limits in (None, "find"))
         k = {"model-based": 0, "mixed": s.n_queries, "model-free": setting.max_queries}[s.name]
         return FixedSplit(setting, k, seed=seed)
 
@@ -413,7 +416,8 @@ grid_points = 6        # model-based points in Theta
 input_std = 1.0        # standard deviation of the white-noise identification input
 # input_limits = [-0.3, 0.3]  # the actuator's limits, if the plant clips its input: the model is
                        # identified from the clipped input and simulated behind the same clip;
-                       # "find": auto searches for them when the linear model misses its data
+                       # "find" (auto's default): searched for when the linear model misses
+                       # its data; "none": the input is not clipped, do not search
 
 [plant]                # only for `mixtune study simulate` and `mixtune run`
 kind = "prototype"     # plant (5.37); or "tf" with num, den (z^-k) and noise_variance; or "gym" with id

@@ -53,8 +53,8 @@ def test_the_template_is_the_prototype(tmp_path):
     ({("model", "input_limits"): [0.3, -0.3]}, r"\[model\]: input_limits = \[0.3, -0.3\] must be \[low, high\]"),
     ({("model", "input_limits"): [-0.3, 0.3], ("model", "mb_noise"): "exact"},
      r'\[model\]: mb_noise = "exact" needs a linear loop; with input_limits leave mb_noise out'),
-    ({("model", "input_limits"): [0.3]}, r"\[model\]: input_limits = \[0.3\] must be \[low, high\] \(two numbers\) or \"find\""),
-    ({("model", "input_limits"): "guess"}, r'\[model\] input_limits: must be \[low, high\] \(two numbers\) or "find" \(got .guess.\)'),
+    ({("model", "input_limits"): [0.3]}, r"\[model\]: input_limits = \[0.3\] must be \[low, high\] \(two numbers\), \"find\" or \"none\""),
+    ({("model", "input_limits"): "guess"}, r'\[model\] input_limits: must be \[low, high\] \(two numbers\), "find" or "none" \(got .guess.\)'),
     ({**MIXED2, ("model", "input_limits"): "find"}, r'input_limits = "find" applies to strategy \'auto\' only'),
 ])
 def test_a_bad_config_is_one_line_naming_the_key(changes, message):
@@ -72,7 +72,9 @@ def test_declared_input_limits_reach_the_model():
     assert parse_config(config_dict({})).setting().mb_noise == "exact"
     find = parse_config(config_dict({("model", "input_limits"): "find"}))
     assert find.setting().actuator is None and find.setting().mb_noise == "exact"
-    assert find.strategy_object(0).find_limits and not parse_config(config_dict({})).strategy_object(0).find_limits
+    assert find.strategy_object(0).find_limits and parse_config(config_dict({})).strategy_object(0).find_limits
+    linear = parse_config(config_dict({("model", "input_limits"): "none"}))
+    assert linear.setting().actuator is None and not linear.strategy_object(0).find_limits
 
 
 def test_files_that_are_not_configs(tmp_path):
