@@ -660,5 +660,11 @@ def main(argv=None):  # pragma: no cover - thin entry point
     try:
         app(args=argv, prog_name="mixtune")
     except SystemExit as exc:
+        if exc.code == 130:
+            # Ctrl-C, reported and the files left consistent: leave without the interpreter's
+            # shutdown, in which about 1 run in 20 was killed by the same SIGINT (exit -2, not 130)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
         if exc.code not in (0, None):
             sys.exit(exc.code)
