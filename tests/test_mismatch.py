@@ -1,6 +1,7 @@
 """Plants whose model is wrong, and the mismatch experiment."""
 
 import json
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -78,7 +79,6 @@ def test_told_the_actuator_s_limits_the_model_finds_the_optimum_at_the_edge():
     """The saturation case's plant, identified from what it received (``actuator(u)``) and
     simulated behind the same clip: the model-based optimum moves towards the edge of Theta with the
     true one (regret under 2 %), where the linear model's stays near the local minimum (over 30 %)."""
-    from dataclasses import replace
 
     from mixtune.strategies import FixedSplit
     from mixtune.study import Study
@@ -189,3 +189,32 @@ def test_the_cli_help_names_every_strategy_the_experiment_accepts():
     text = next(p.help for p in cmd.params if p.name == "strategies")
     named = set(re.findall(r"[a-z]+(?:-[a-z0-9]+)*", text.replace("mixed-1..3", "mixed-1 mixed-2 mixed-3")))
     assert set(STRATEGIES + VARIANTS + LIMITS) <= named, set(STRATEGIES + VARIANTS + LIMITS) - named
+
+
+def test_the_misfit_counts_model_error_not_noise():
+    """SafeSequential's misfit is the simulation residual net of a flexible model's noise floor:
+    on the saturation case's low-output records a model behind the true limits has a plain
+    residual ratio above 0.2 (noise sd 0.1 against an output sd near 0.47) and a misfit near 0;
+    ARX(2,2) on the prototype misses its data either way (medians of 8 records of 50 samples:
+    0.29 / 0.0 and 1.0 / 1.0; the prototype's right model 0.05 / 0.0)."""
+    from mixtune.plants import Saturation
+    from mixtune.strategies import Record, SafeSequential, _misfit_of
+
+    def misfits(case, setting):
+        out = []
+        for seed in range(8):
+            strategy = SafeSequential(setting, seed=0)  # its cache is keyed by the records' ids
+            rng = np.random.default_rng(seed)
+            u = rng.normal(0, case.input_std, 50)
+            history = [Record(1, "identify", 50, u, case.plant(rng).identify(u))]
+            data = strategy.evidence(history)
+            out.append((_misfit_of(data.estimator, history), strategy._misfit(history, data)))
+        return np.median(out, axis=0)
+
+    sat = CASES["saturation"]
+    raw, net = misfits(sat, replace(sat.setting(n_mc=20), actuator=Saturation(-0.3, 0.3), mb_noise="none"))
+    assert raw > 0.2 and net < 0.1
+    raw, net = misfits(CASES["arx22"], CASES["arx22"].setting(n_mc=20))
+    assert raw > 0.8 and net > 0.8
+    raw, net = misfits(CASES["prototype"], CASES["prototype"].setting(n_mc=20))
+    assert raw < 0.1 and net < 0.05
