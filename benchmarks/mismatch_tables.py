@@ -26,7 +26,7 @@ LABELS = {
     "auto-cost": "auto, model judged by the queries' costs alone",
     "auto-own": "auto, each query's own variance (5.36), no model floor",
     "auto-sim": "auto, outputs' noise the in-sample residual",
-    "auto-find": "auto, actuator limits searched for (`find_limits`)",
+    "auto-linear": "auto, no search for actuator limits (`find_limits=False`)",
     "auto-limits": "auto, told the actuator limits",
     "model-based-limits": "model-based (6 points), told the actuator limits",
     "model-based-dense-limits": "model-based (101 points), told the actuator limits",
@@ -93,7 +93,9 @@ def targets_table(results: dict) -> str:
         else:
             cut = mb_med / 5
             rows["cut"].append(verdict(a <= cut, f"{pct(a, 2)} vs {pct(cut, 2)}"))
-            rows["bo"].append(verdict(a < med(d, "bo-plant"), f"{pct(a, 2)} vs {pct(med(d, 'bo-plant'), 2)}"))
+            mwu = d["auto_less_than_p"].get("bo-plant")
+            rows["bo"].append(verdict(a < med(d, "bo-plant"), f"{pct(a, 3)} vs {pct(med(d, 'bo-plant'), 3)}")
+                              + f" (p90 {pct(a90, 1)} vs {pct(p90(d, 'bo-plant'), 1)}; auto lower, MWU p = {mwu:.2g})")
             rows["case1"].append("-")
         n_q = sum(len(q) for q in d["strategies"]["auto"]["queries"])
         over = d["strategies"]["auto"]["unsafe_queries"]

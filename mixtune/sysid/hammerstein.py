@@ -54,8 +54,8 @@ def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=
     is scored at the kernel hyperparameters of the current fit (one linear solve each: 361
     pairs at the default, about 0.3 s for 100 samples of ARX(10,10)), then the
     hyperparameters are refitted behind the best pair and the scan is repeated once (a
-    coordinate-wise scan missed the best pair in 1 of 4 misplaced searches on the
-    saturation case). The result is kept when its log
+    coordinate-wise scan can stop short of the best pair: on the saturation case, in 3 of 4
+    misplaced searches examined, a pair it had not reached scored higher). The result is kept when its log
     marginal likelihood exceeds the linear model's by ``threshold`` nats (a Bayes factor of
     about 20 at the default), else the linear model stands.
 
