@@ -55,9 +55,9 @@ def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=
     pairs at the default, about 0.3 s for 100 samples of ARX(10,10)), then the
     hyperparameters are refitted behind the best pair and the scan is repeated once (a
     coordinate-wise scan can stop short of the best pair: on the saturation case, in 3 of 4
-    misplaced searches examined, a pair it had not reached scored higher). The result is kept when its log
-    marginal likelihood exceeds the linear model's by ``threshold`` nats (a Bayes factor of
-    about 20 at the default), else the linear model stands.
+    misplaced searches examined, a pair it had not reached scored higher). The result is
+    kept when its log marginal likelihood exceeds the linear model's by ``threshold`` nats
+    (a Bayes factor of about 20 at the default), else the linear model stands.
 
     ``u`` and ``y`` are one record or lists of records, each run from rest. The estimator
     needs ``log_marginal_likelihood_`` (a kernel-based FIR/ARX).
