@@ -852,8 +852,12 @@ class SafeSequential(Strategy):
             u = [self._received(r.u, actuator) for r in ident]
             ys = [r.y for r in ident]
             vy = float(np.var(np.concatenate(ys)))
-            ref = _clone(NOISE_REFERENCE, nk=getattr(self.setting.estimator, "nk", 1)).fit(u, ys)
-            excess = data.estimator.output_noise_variance_ - ref.noise_variance_
+            est = data.estimator
+            params = {**NOISE_REFERENCE.get_params(), "nk": getattr(self.setting.estimator, "nk", 1)}
+            # the setting's own estimator is often the reference, fitted to the same inputs already
+            same = type(est) is type(NOISE_REFERENCE) and est.get_params() == params
+            ref = est if same else _clone(NOISE_REFERENCE, **params).fit(u, ys)
+            excess = est.output_noise_variance_ - ref.noise_variance_
             self._cache[key] = float(np.sqrt(max(excess, 0.0) / vy)) if vy > 0 else 0.0
         return self._cache[key]
 
