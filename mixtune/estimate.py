@@ -95,14 +95,14 @@ def model_based_cost(
     if noise == "sample" and not (np.isfinite(nv) and nv >= 0):
         raise MixtuneError(f"noise_variance={nv} must be a non-negative number")
     # one noise sequence per model, drawn before the blocks: the draw does not depend on them
-    e = np.sqrt(nv) * check_random_state(random_state).standard_normal((num.shape[0], 1, spec.L)) \
+    draw = np.sqrt(nv) * check_random_state(random_state).standard_normal((num.shape[0], 1, spec.L)) \
         if noise == "sample" else None
     # blocks of models whose trajectories hold at most _BLOCK_ELEMENTS numbers each
     block = max(1, _BLOCK_ELEMENTS // max(theta.shape[0] * spec.L, 1))
     returns, stable = [], []
     for lo in range(0, num.shape[0], block):
         r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv,
-                              actuator, None if e is None else e[lo : lo + block])
+                              actuator, None if draw is None else draw[lo : lo + block])
         returns.append(r)
         stable.append(s)
     unstable = 1.0 - np.concatenate(stable).mean(axis=0) if policy.linear else np.full(theta.shape[0], np.nan)
@@ -114,14 +114,14 @@ def model_based_cost(
 _BLOCK_ELEMENTS = 2**21
 
 
-def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None, e=None):
+def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None, draw=None):
     """Returns (``models x K``) and closed-loop stability of one block of models (the stability
-    of the linear loop, without the actuator); ``e``: the block's noise for ``noise='sample'``."""
+    of the linear loop, without the actuator); ``draw``: the block's noise for ``noise='sample'``."""
     stable = None
     if noise in ("none", "sample"):
         quadratic = spec.cost is quadratic_cost  # it ignores u: the loop may skip it
-        traj = simulate(num, den, policy, theta, spec.L, reference, noise=e, inputs=not quadratic or e is not None,
-                        actuator=actuator)
+        traj = simulate(num, den, policy, theta, spec.L, reference, noise=draw,
+                        inputs=not quadratic or draw is not None, actuator=actuator)
         with np.errstate(over="ignore", invalid="ignore"):
             if quadratic:  # sum_t w_t (y_t - r_t)^2 in one pass over the time-major signal
                 e = np.moveaxis(traj.y, -1, 0)  # this block's own buffer: squared in place

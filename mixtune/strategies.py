@@ -715,8 +715,7 @@ class SafeSequential(Strategy):
         self._cache[("search",) + tuple(r.id for r in ident)] = found
         if found.limits is None:
             return None, est
-        actuator = Saturation(*found.limits)
-        return actuator, _clone(s.estimator).fit([actuator(r.u) for r in ident], [r.y for r in ident])
+        return Saturation(*found.limits), found.estimator  # fitted behind the limits by the search
 
     def _wants_another_record(self, history) -> bool:
         """With ``find_limits``, whether the first identification record's search for actuator
@@ -848,17 +847,16 @@ class SafeSequential(Strategy):
         ident = [r for r in history if r.kind == "identify"]
         key = ("misfit",) + tuple(r.id for r in ident)
         if key not in self._cache:
-            actuator = self.actuator(history)
-            u = [self._received(r.u, actuator) for r in ident]
-            ys = [r.y for r in ident]
-            vy = float(np.var(np.concatenate(ys)))
             est = data.estimator
             params = {**NOISE_REFERENCE.get_params(), "nk": getattr(self.setting.estimator, "nk", 1)}
             # the setting's own estimator is often the reference, fitted to the same inputs already
-            same = type(est) is type(NOISE_REFERENCE) and est.get_params() == params
-            ref = est if same else _clone(NOISE_REFERENCE, **params).fit(u, ys)
-            excess = est.output_noise_variance_ - ref.noise_variance_
-            self._cache[key] = float(np.sqrt(max(excess, 0.0) / vy)) if vy > 0 else 0.0
+            if type(est) is type(NOISE_REFERENCE) and est.get_params() == params:
+                ref = est
+            else:
+                actuator = self.actuator(history)
+                ref = _clone(NOISE_REFERENCE, **params).fit([self._received(r.u, actuator) for r in ident],
+                                                            [r.y for r in ident])
+            self._cache[key] = _misfit_of(est, ident, noise_variance=ref.noise_variance_)
         return self._cache[key]
 
     def propose(self, history, step, budget_left):
@@ -960,11 +958,12 @@ class SafeSequential(Strategy):
                               gp=surrogate, data=data, details=details)
 
 
-def _misfit_of(est, ident) -> float:
+def _misfit_of(est, ident, noise_variance: float = 0.0) -> float:
     """Simulation residual sd of a fitted estimator over the output sd of its identification
-    records (0 for constant outputs)."""
+    records (0 for constant outputs); with ``noise_variance``, of the residual beyond it."""
     vy = float(np.var(np.concatenate([r.y for r in ident])))
-    return float(np.sqrt(est.output_noise_variance_ / vy)) if vy > 0 else 0.0
+    excess = max(est.output_noise_variance_ - noise_variance, 0.0)
+    return float(np.sqrt(excess / vy)) if vy > 0 else 0.0
 
 
 def _larger_noise(est) -> float:

@@ -21,11 +21,13 @@ class SaturationSearch:
     """What :func:`find_input_saturation` found: ``limits`` (``(low, high)``; an infinite side
     does not clip) or ``None`` when the linear model is kept, and the evidence:
     ``log_evidence_gain``, the best clipped model's log marginal likelihood minus the linear
-    model's, and every ``(low, high, log marginal likelihood)`` tried."""
+    model's, and every ``(low, high, log marginal likelihood)`` tried; ``estimator``: the
+    estimator fitted behind ``limits`` (the linear fit when they are ``None``)."""
 
     limits: tuple[float, float] | None
     log_evidence_gain: float
     tried: list = field(default_factory=list)
+    estimator: object = None
 
 
 def _fixed(hyperparameters: dict):
@@ -97,5 +99,6 @@ def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=
             break  # no clip beats the linear model
         fitted = _fit(estimator, records, *limits)
     gain = float(fitted.log_marginal_likelihood_ - base)
-    found = limits if gain > threshold else None
-    return SaturationSearch(found, gain, tried)
+    if gain > threshold:
+        return SaturationSearch(limits, gain, tried, fitted)
+    return SaturationSearch(None, gain, tried, linear)
