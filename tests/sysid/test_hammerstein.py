@@ -27,6 +27,10 @@ def test_the_limits_of_a_saturating_actuator_are_found():
     lin = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, y)
     clipped = ARX(na=10, nb=10, nk=1, kernel="tc").fit(np.clip(u, *found.limits), y)
     assert clipped.output_noise_variance_ < 0.5 * lin.output_noise_variance_
+    # the search hands back that fit: its evidence is the linear model's plus the gain
+    np.testing.assert_allclose(found.estimator.parameters_, clipped.parameters_, rtol=1e-10)
+    assert found.estimator.log_marginal_likelihood_ == pytest.approx(lin.log_marginal_likelihood_
+                                                                     + found.log_evidence_gain)
 
 
 def test_a_one_sided_limit_leaves_the_other_side_open():
