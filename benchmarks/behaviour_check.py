@@ -78,8 +78,7 @@ def main(argv=None) -> int:
     before["sweeps"] = {k: v for k, v in before["sweeps"].items() if k in result["sweeps"]}
     moved = compare(before, result)
     n = sum(len(t) for s in before["sweeps"].values() for t in s.values())
-    print(f"{n - sum(1 for _ in moved) if not moved else 'some'} theta* compared; "
-          + ("all identical" if not moved else f"{len(moved)} strategies moved:"))
+    print(f"{n} theta* compared; " + ("all identical" if not moved else f"{len(moved)} strategies moved:"))
     for m in moved:
         print("  " + m)
     return 1 if moved else 0

@@ -7,7 +7,7 @@ checked against a dense (lambda, beta) likelihood grid on every system.
     python benchmarks/sysid_accuracy.py [--systems 30] [--n-samples 500] [--snr 10]
         [--r-min 0.3] [--slow-pole 0.98] [--grid 40]
 
-`mixtune bench --only sysid-accuracy` runs the four settings of issue 12.
+`mixtune bench --only sysid-accuracy` runs the four settings of ``mixtune.bench.sysid.ACCURACY_CASES``.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ import numpy as np
 
 from .errors import MixtuneError
 
-__all__ = ["Safety", "SafeSet", "safe_set", "check_points", "propose", "refine", "refine_safely", "choose", "ACQUISITIONS"]
+__all__ = ["Safety", "SafeSet", "safe_set", "check_points", "propose", "refine", "refine_safely", "theta_star", "choose", "ACQUISITIONS"]
 
 #: Acquisition names :func:`propose` knows.
 ACQUISITIONS = ("logei", "lcb", "model-density")
@@ -231,7 +231,7 @@ def propose(surrogate, candidates, mask=None, kind: str = "logei", rng=None, bes
 
 
 def choose(surrogate, candidates, mask=None) -> np.ndarray:
-    """``theta*``: the candidate with the smallest predicted plant cost (within ``mask``)."""
+    """The candidate with the smallest predicted plant cost (within ``mask``)."""
     cand = np.asarray(candidates, dtype=float)
     m, _ = surrogate.predict_log(cand)
     if mask is not None and np.any(mask):
@@ -261,3 +261,35 @@ def refine_safely(surrogate, guard, safe: SafeSet, safety: Safety, returns_at=No
     thetas, _ = refine(surrogate, starts, kind, best_log, beta)
     ok, _, _ = check_points(thetas, guard, safety, safe.limit, None if returns_at is None else returns_at(thetas))
     return thetas[int(np.argmax(ok))].copy() if ok.any() else None
+
+
+def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacing: float | None = None) -> np.ndarray:
+    """``theta*``: the minimiser of the predicted plant cost over the safe set.
+
+    The best safe candidate (:func:`choose`) is refined: in ``d = 1`` by a bounded scalar
+    minimisation between its neighbours (``spacing``: the candidates' spacing; a candidate grid
+    alone costs regret at a sharp optimum), in ``d > 1`` by gradients from the best safe
+    candidates (:func:`refine_safely`). A refined point is kept only if it predicts a lower cost
+    and passes both safety checks (:func:`check_points`, with the same sampled models:
+    ``returns_at(theta)``) judged by the safe set's guard.
+    """
+    from scipy import optimize
+
+    th = choose(surrogate, safe.theta, safe.mask)
+    if surrogate.task is not None:
+        return th
+    box = surrogate.data.box
+    if box.shape[0] == 1:
+        lo, hi = max(box[0, 0], th[0] - spacing), min(box[0, 1], th[0] + spacing)
+        res = optimize.minimize_scalar(lambda t: surrogate.predict_log(np.array([[t]]))[0][0], bounds=(lo, hi),
+                                       method="bounded", options={"xatol": 1e-4 * spacing})
+        cand = np.array([res.x])
+        if surrogate.predict_log(cand[None, :])[0][0] >= surrogate.predict_log(th[None, :])[0][0]:
+            return th
+        ok = check_points(cand[None, :], safe.guard, safety, safe.limit,
+                          None if returns_at is None else returns_at(cand[None, :]))[0]
+        return cand if ok[0] else th
+    refined = refine_safely(surrogate, safe.guard, safe, safety, returns_at, kind="mean")
+    if refined is None or surrogate.predict_log(refined[None, :])[0][0] > surrogate.predict_log(th[None, :])[0][0]:
+        return th
+    return refined

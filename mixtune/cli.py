@@ -565,7 +565,7 @@ def study_simulate(
         rec = study.optimize(plant, progress=True)
         out = _best_json(rec)
         if rec is not None and isinstance(plant, LTIPlant):
-            st = study.strategy.setting
+            st = study.strategy.problem
             out["true_cost"] = float(plant.expected_return(st.policy, rec.theta_star[None, :], st.spec, st.reference)[0])
         _echo_json(out)
 

@@ -58,9 +58,7 @@ POSTERIOR_DISCREPANCY_SD = 0.02
 DISCREPANCY_SD = 0.4
 #: How much each unit of misfit widens it (the level of the discrepancy is learned apart, by
 #: the mean's constant ``c``: a model whose cost is off by a constant factor still knows where
-#: the optimum is). Chosen on 40-run pilots with their own seeds: on the ARX(2,2) case (misfit
-#: ~0.9) gains 0.25 / 0.5 / 1.0 gave median regrets of 3.2 / 2.0 / 7.1 %, all with no query over
-#: the limit; the previous rule, 0.3 + 2 x misfit, gave 14.5 %.
+#: the optimum is). Chosen on pilot runs of the ARX(2,2) mismatch case among 0.25, 0.5 and 1.0.
 MISFIT_GAIN = 0.5
 
 
@@ -320,8 +318,8 @@ def _discrepancy_sd(data: SourceData, centred: bool = False) -> float:
 
     ``centred=False`` (the acquisition's GP): the RMS about zero. A model the plant has already
     contradicted by more than the prior expected is not trusted to know where the optimum is
-    either: the wider bound makes the acquisition look beyond the model's optimum (cart-pole,
-    30 pilot runs: median regret 32.6 % with the centred RMS, 18.9 % with this one).
+    either: the wider bound makes the acquisition look beyond the model's optimum (it lowered
+    the cart-pole task's regret against the centred RMS).
     ``centred=True`` (the safety guard's GP, ``guard``): the RMS about the queries' mean. How
     far the cost may rise between and beyond the queries depends on how the discrepancy varies,
     not on its level, which the mean's constant learns; counting the level made a model whose
@@ -337,9 +335,9 @@ def _discrepancy_sd(data: SourceData, centred: bool = False) -> float:
 
 
 #: Largest lengthscale of the safety guard's GP (unit box): the prior's median. Learned freely
-#: from two or three queries that agree, it grows, and the safe set with it (ARX(2,2) case, 40
-#: pilot runs: the safe set reached theta = 0.21, the limit is crossed at 0.222; in a test run
-#: it crossed). Capped, the guard may still learn that the discrepancy varies faster.
+#: from two or three queries that agree, it grows, and the safe set with it, up to where the
+#: limit is crossed (the ARX(2,2) mismatch case). Capped, the guard may still learn that the
+#: discrepancy varies faster.
 GUARD_LENGTHSCALE = 0.25
 
 

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from mixtune.closed_loop import expected_stage_costs, simulate
+from mixtune.closed_loop import simulate
 from mixtune.costs import ReturnSpec
 from mixtune.estimate import model_based_cost, model_free_estimate
-from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, BudgetedPlant, BudgetExceededError, make_plant
+from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, make_plant
 from mixtune.policies import SeedIntegrator
 from mixtune.sysid import ARX, ModelSamples, Orders
 
@@ -87,27 +87,6 @@ def test_model_free_variances_against_the_exact_variance(rng):
     corr_var = np.mean([e.var_mean for e in est])
     # the seed's variance is far off the variance of the mean; the corrected one is much closer
     assert abs(np.log(corr_var / exact_var)) < abs(np.log(seed_var / exact_var))
-
-
-def test_budget_is_enforced_and_recorded():
-    oracle = BudgetedPlant(make_plant("prototype", random_state=0), n_total=200)
-    oracle.identify(np.ones(100))
-    oracle.query(SeedIntegrator(), 0.1, SPEC)
-    oracle.query(SeedIntegrator(), 0.2, SPEC)
-    with pytest.raises(BudgetExceededError, match="0 remain"):
-        oracle.query(SeedIntegrator(), 0.3, SPEC)
-    with pytest.raises(BudgetExceededError):
-        oracle.identify(np.ones(1))
-    assert oracle.used == 200 and [r.kind for r in oracle.records] == ["identification", "query", "query"]
-    assert oracle.records[2].theta.tolist() == [0.2] and oracle.records[2].cost.shape == (50,)
-
-
-def test_plant_noise_is_seeded():
-    a = make_plant("prototype", random_state=3).identify(np.ones(20))
-    b = make_plant("prototype", random_state=3).identify(np.ones(20))
-    np.testing.assert_array_equal(a, b)
-    with pytest.raises(ValueError, match="unknown plant"):
-        make_plant("motor")
 
 
 def test_the_quadratic_shortcut_equals_the_general_cost_path_and_a_cost_of_u_gets_u(rng):

@@ -2,40 +2,16 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from mixtune.errors import MixtuneError
 
 from mixtune.experiments.prototype import PrototypeConfig, run_prototype, true_optimum
-from mixtune.strategies import Setting, make_strategy, split_of, strategy_names
-from mixtune.study import Study
-from mixtune.plants import make_plant
-
-
-def test_splits_of_the_prototype():
-    st = Setting()
-    assert strategy_names(st) == ["model-based", "mixed-1", "mixed-2", "mixed-3", "model-free"]
-    assert [split_of(n, st) for n in strategy_names(st)] == [(200, 0), (150, 1), (100, 2), (50, 3), (0, 4)]
-    with pytest.raises(ValueError, match="do not fit"):
-        split_of("mixed-5", st)
-    with pytest.raises(ValueError, match="inside Theta"):
-        Setting(grid=np.array([0.0, 0.7]))
-
-
-def test_a_simulated_study_spends_exactly_the_budget():
-    st = Setting(n_mc=20)
-    strategy = make_strategy("mixed-2", st, seed=0)
-    study = Study.simulated(strategy)
-    study.optimize(make_plant("prototype", random_state=0), progress=False)
-    d = strategy.evidence(study.history())
-    assert d.n_mb == 100 and len(d.mf) == 2 and d.mb.returns.shape == (20, 6)
-    assert all(0 <= e.theta[0] <= 0.5 for e in d.mf)
-    assert study.status(with_best=False)["budget"] == {"n_tot": 200, "used": 200, "reserved": 0, "left": 0}
+from mixtune.problem import TuningProblem
 
 
 def test_true_optimum_matches_spec():
-    th, j = true_optimum(Setting())
+    th, j = true_optimum(TuningProblem())
     assert abs(th - 0.131) < 0.002 and abs(j - 8.014) < 0.002
 
 

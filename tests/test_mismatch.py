@@ -13,7 +13,7 @@ from mixtune.errors import MixtuneError
 from mixtune.experiments.mismatch import CASES, MismatchConfig, TrueCost, cost_limit, run_mismatch
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
 from mixtune.policies import SeedIntegrator
-from mixtune.strategies import Setting
+from mixtune.problem import TuningProblem
 
 
 def test_the_actuator_clips_what_the_plant_receives_not_what_the_policy_holds():
@@ -33,7 +33,7 @@ def test_the_actuator_clips_what_the_plant_receives_not_what_the_policy_holds():
 
 
 def test_monte_carlo_return_matches_the_exact_cost_when_the_actuator_never_clips():
-    spec, pol = Setting().spec, SeedIntegrator()
+    spec, pol = TuningProblem().spec, SeedIntegrator()
     wide = HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Saturation(-1e9, 1e9), noise_variance=0.01)
     th = np.array([0.0, 0.1, 0.15])
     mean, se = wide.monte_carlo_return(pol, th, spec, n_runs=3000, seed=1)
@@ -47,7 +47,7 @@ def test_monte_carlo_return_matches_the_exact_cost_when_the_actuator_never_clips
 
 def test_a_saturating_actuator_moves_the_optimum_to_the_edge():
     case = CASES["saturation"]
-    true = TrueCost(case, case.setting(), n_grid=51, n_runs=500)
+    true = TrueCost(case, case.problem(), n_grid=51, n_runs=500)
     theta, j = true.optimum()
     assert theta == 0.5 and j < 5.5 and not true.exact and true.se.max() < 0.05
     # identification sees the clip too
@@ -60,7 +60,7 @@ def test_sampled_models_behind_a_declared_actuator_cost_what_the_clipped_loop_co
     from mixtune.estimate import model_based_cost
     from mixtune.sysid import ARX, ModelSamples
 
-    spec, pol, act = Setting().spec, SeedIntegrator(), Saturation(-0.3, 0.3)
+    spec, pol, act = TuningProblem().spec, SeedIntegrator(), Saturation(-0.3, 0.3)
     # noise-free data: ARX(4,4) recovers the prototype exactly; three copies of it as "samples"
     u = np.random.default_rng(0).standard_normal(400)
     est = ARX(na=4, nb=4, nk=1, kernel=None).fit(u, LTIPlant(PROTOTYPE_B, PROTOTYPE_A).identify(u))
@@ -84,7 +84,7 @@ def test_told_the_actuator_s_limits_the_model_finds_the_optimum_at_the_edge():
     from mixtune.study import Study
 
     case = CASES["saturation"]
-    base = replace(case.setting(n_mc=200), grid=np.linspace(0.0, 0.5, 51))
+    base = replace(case.problem(n_mc=200), grid=np.linspace(0.0, 0.5, 51))
     told = replace(base, actuator=case.actuator, mb_noise="none")
     from scipy.signal import lfilter
 
@@ -92,11 +92,11 @@ def test_told_the_actuator_s_limits_the_model_finds_the_optimum_at_the_edge():
     impulse[0] = 1.0
     g = lfilter(PROTOTYPE_B, PROTOTYPE_A, impulse)
     found, error = {}, {}
-    for name, setting in (("linear", base), ("told", told)):
-        strategy = FixedSplit(setting, 0, seed=0)
+    for name, problem in (("linear", base), ("told", told)):
+        strategy = FixedSplit(problem, 0, seed=0)
         with Study.simulated(strategy) as study:
             found[name] = float(study.optimize(case.plant(np.random.default_rng(1)), progress=False).theta_star[0])
-            est = strategy.model_based(study.history())[1]
+            est = strategy.model_evidence(study.history()).estimator
         error[name] = np.linalg.norm(est.impulse_response(30) - g) / np.linalg.norm(g)
     # identified from what the plant received, the linear part is recovered (0.10 against 0.38)
     assert error["told"] < 0.15 < 0.3 < error["linear"]
@@ -117,22 +117,23 @@ def test_auto_finds_the_actuator_s_limits_it_was_not_told():
     marginal likelihood finds the clip (after a second record: the first one's evidence is
     suggestive), and the model behind it puts theta* near the edge."""
     from mixtune.acquisition import Safety
-    from mixtune.strategies import SafeSequential
+    from mixtune.strategies import SafeOptions, SafeSequential
     from mixtune.study import Study
 
     case = CASES["saturation"]
-    setting = case.setting(n_mc=200)
-    safety = Safety(safe_theta=(0.0,), limit=cost_limit(case, setting))
+    problem = case.problem(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=cost_limit(case, problem))
     out, kinds = {}, {}
     for find in (False, True):
-        strategy = SafeSequential(setting, safety=safety, seed=1, find_limits=find)
+        strategy = SafeSequential(problem, options=SafeOptions(find_limits=find), safety=safety, seed=1)
         with Study.simulated(strategy) as study:
             out[find] = study.optimize(case.plant(1), progress=False)
             kinds[find] = [r.kind for r in study.history()]
-    assert "input_limits" not in out[False].details and out[False].theta_star[0] < 0.3
+    assert out[False].input_limits is None and "input_limits" not in out[False].to_dict()
+    assert out[False].theta_star[0] < 0.3
     assert kinds[False][:2] == ["identify", "query"] and kinds[True][:3] == ["identify", "identify", "query"]
-    np.testing.assert_allclose(out[True].details["input_limits"], (-0.3, 0.3), atol=0.08)
-    assert out[True].theta_star[0] > 0.4 and out[True].to_dict()["input_limits"] == out[True].details["input_limits"]
+    np.testing.assert_allclose(out[True].input_limits, (-0.3, 0.3), atol=0.08)
+    assert out[True].theta_star[0] > 0.4 and out[True].to_dict()["input_limits"] == out[True].input_limits
 
 
 def test_a_drifting_plant_is_identified_nominal_and_queried_with_the_new_gain():
@@ -142,7 +143,7 @@ def test_a_drifting_plant_is_identified_nominal_and_queried_with_the_new_gain():
     np.testing.assert_allclose(d.identify(u), nominal.identify(u))
     pol = SeedIntegrator()
     np.testing.assert_allclose(d.run(pol, [0.1], 30).y, LTIPlant(1.3 * np.array(PROTOTYPE_B), PROTOTYPE_A).run(pol, [0.1], 30).y)
-    assert cost_limit(CASES["drift"], Setting()) == pytest.approx(2 * 10.1)
+    assert cost_limit(CASES["drift"], TuningProblem()) == pytest.approx(2 * 10.1)
 
 
 def test_the_mismatch_experiment_writes_results_and_figures(tmp_path):
@@ -198,23 +199,25 @@ def test_the_misfit_counts_model_error_not_noise():
     ARX(2,2) on the prototype misses its data either way (medians of 8 records of 50 samples:
     0.29 / 0.0 and 1.0 / 1.0; the prototype's right model 0.05 / 0.0)."""
     from mixtune.plants import Saturation
-    from mixtune.strategies import Record, SafeSequential, _misfit_of
+    from mixtune.asktell import Record
+    from mixtune.checks import misfit_of as _misfit_of
+    from mixtune.strategies import SafeSequential
 
-    def misfits(case, setting):
+    def misfits(case, problem):
         out = []
         for seed in range(8):
-            strategy = SafeSequential(setting, seed=0)  # its cache is keyed by the records' ids
+            strategy = SafeSequential(problem, seed=0)  # its cache is keyed by the records' ids
             rng = np.random.default_rng(seed)
             u = rng.normal(0, case.input_std, 50)
             history = [Record(1, "identify", 50, u, case.plant(rng).identify(u))]
-            data = strategy.evidence(history)
-            out.append((_misfit_of(data.estimator, history), strategy._misfit(history, data)))
+            ev = strategy.model_evidence(history)
+            out.append((_misfit_of(ev.estimator, history), ev.misfit))
         return np.median(out, axis=0)
 
     sat = CASES["saturation"]
-    raw, net = misfits(sat, replace(sat.setting(n_mc=20), actuator=Saturation(-0.3, 0.3), mb_noise="none"))
+    raw, net = misfits(sat, replace(sat.problem(n_mc=20), actuator=Saturation(-0.3, 0.3), mb_noise="none"))
     assert raw > 0.2 and net < 0.1
-    raw, net = misfits(CASES["arx22"], CASES["arx22"].setting(n_mc=20))
+    raw, net = misfits(CASES["arx22"], CASES["arx22"].problem(n_mc=20))
     assert raw > 0.8 and net > 0.8
-    raw, net = misfits(CASES["prototype"], CASES["prototype"].setting(n_mc=20))
+    raw, net = misfits(CASES["prototype"], CASES["prototype"].problem(n_mc=20))
     assert raw < 0.1 and net < 0.05

@@ -12,7 +12,8 @@ from mixtune.errors import MixtuneError
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
 from mixtune.policies import PI, LQRPolicy
 from mixtune.simulators import CallableSimulator, GymSimulator, LTISimulator, simulator_cost
-from mixtune.strategies import FixedSplit, SafeSequential, Setting
+from mixtune.problem import TuningProblem
+from mixtune.strategies import FixedSplit, SafeSequential
 from mixtune.study import Study
 
 SPEC = ReturnSpec(T=20, L=100, cost=cartpole_cost)
@@ -115,7 +116,7 @@ def test_strategies_use_the_simulator_as_the_model_and_spend_the_budget_on_queri
 
     box = np.array([[-0.2, 0.2], [0.0, 0.2]])
     grid = box[:, 0] + qmc.Sobol(2, seed=1).random(64) * (box[:, 1] - box[:, 0])
-    exact = Setting(policy=PI(), bounds=box, grid=grid, n_mc=2,
+    exact = TuningProblem(policy=PI(), bounds=box, grid=grid, n_mc=2,
                     simulator=LTISimulator((PROTOTYPE_B, PROTOTYPE_A), noise_variance=0.01))
     plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, 0)
     with Study.simulated(FixedSplit(exact, 0)) as study:
@@ -124,15 +125,15 @@ def test_strategies_use_the_simulator_as_the_model_and_spend_the_budget_on_queri
     j = plant.expected_return(PI(), rec.theta_star[None, :], exact.spec)[0]
     assert j < 1.01 * 1.129  # an exact simulator finds the true optimum of this box (tests/test_controllers.py)
     sim = LTISimulator((PROTOTYPE_B, PROTOTYPE_A), uncertainty=0.01, noise_variance=0.01)
-    setting = Setting(policy=PI(), bounds=box, grid=grid, n_mc=100, simulator=sim)
-    auto = SafeSequential(setting, safety=Safety(safe_theta=(0.0, 0.0), limit=20.2), seed=0)
+    problem = TuningProblem(policy=PI(), bounds=box, grid=grid, n_mc=100, simulator=sim)
+    auto = SafeSequential(problem, safety=Safety(safe_theta=(0.0, 0.0), limit=20.2), seed=0)
     assert (auto.n_mb, auto.n_queries) == (0, 4)
     with Study.simulated(auto) as study:
         study.optimize(plant, progress=False)
         kinds = [r.kind for r in study.history()]
     assert kinds == ["query"] * 4
     with pytest.raises(MixtuneError, match="nothing is identified"):
-        FixedSplit(setting, 1, n_mb=50)
+        FixedSplit(problem, 1, n_mb=50)
 
 
 def test_with_a_simulator_a_query_is_never_trusted_more_than_the_simulator_scatters():
@@ -140,25 +141,26 @@ def test_with_a_simulator_a_query_is_never_trusted_more_than_the_simulator_scatt
     from mixtune.experiments.controllers import TASKS
 
     task = TASKS["cartpole"]
-    setting = task.setting(60)
-    strat = SafeSequential(setting, safety=Safety(safe_theta=(0.0, 0.0), limit=2.0), seed=0)
+    problem = task.problem(60)
+    strat = SafeSequential(problem, safety=Safety(safe_theta=(0.0, 0.0), limit=2.0), seed=0)
     with Study.simulated(strat) as study:
         study.optimize(task.plant(1), progress=False)
         history = study.history()
     assert all(r.y.shape == (100, 4) for r in history)  # the measured state is recorded
     mf = strat.model_free(history)
     q = np.array([e.theta for e in mf])
-    var = strat._query_variances(history, strat.model_based(history)[0], mf, q)
+    src = strat.state(history).source  # log-scale variances: var / mean^2 (delta method)
+    var = src.q_var * np.array([e.mean for e in mf]) ** 2
     spread = strat.model_returns(history, q).var(axis=0, ddof=1)
-    assert np.all(var >= spread) and np.all(var >= [e.var_mean for e in mf])
+    assert np.all(var >= spread * (1 - 1e-12)) and np.all(var >= np.array([e.var_mean for e in mf]) * (1 - 1e-12))
 
 
 def test_a_full_state_record_goes_through_the_store_and_the_export(tmp_path):
     pol = lqr()
-    setting = Setting(n_total=200, spec=SPEC, policy=pol, bounds=((-1.0, 3.0), (-1.0, 3.0)),
+    problem = TuningProblem(n_total=200, spec=SPEC, policy=pol, bounds=((-1.0, 3.0), (-1.0, 3.0)),
                       grid=np.array([[0.0, 0.0], [1.0, 1.0]]), n_mc=10, reference=0.0,
                       simulator=CartPoleSimulator(DESIGN))
-    with Study.simulated(FixedSplit(setting, 2, seed=0)) as study:
+    with Study.simulated(FixedSplit(problem, 2, seed=0)) as study:
         study.optimize(GymPlant(CartPoleEnv(max_steps=10**6), output=None, seed=0), progress=False)
         history = study.history()
         paths = study.export(tmp_path / "e")

@@ -1,5 +1,5 @@
 """Baselines of the seed's chapter 4, one tuner signature for all:
-``tuner(oracle, setting, config=None, random_state=None) -> TuneResult``.
+``tuner(oracle, problem, config=None, random_state=None) -> TuneResult``.
 PILCO (Algorithm 1), REINFORCE (Algorithm 2) and Bayesian optimisation on the plant alone."""
 
 from .base import TuneResult

@@ -1,8 +1,8 @@
 """What every tuner shares: one signature and one result type.
 
-A tuner is ``tuner(oracle, setting, config=None, random_state=None) -> TuneResult``:
+A tuner is ``tuner(oracle, problem, config=None, random_state=None) -> TuneResult``:
 it spends the budget of ``oracle`` (a :class:`~mixtune.plants.BudgetedPlant`) on the
-task of ``setting`` (policy, return, ``Theta``, reference) and returns ``theta*``.
+task of ``problem`` (policy, return, ``Theta``, reference) and returns ``theta*``.
 """
 
 from __future__ import annotations

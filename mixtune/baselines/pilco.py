@@ -466,7 +466,7 @@ def narx_expected_costs(gp: SEGPModel, theta, L: int, ny: int, nu: int, referenc
     return torch.stack(out)
 
 
-def pilco_narx(oracle, setting, config: PilcoNarxConfig | None = None, random_state=None) -> TuneResult:
+def pilco_narx(oracle, problem, config: PilcoNarxConfig | None = None, random_state=None) -> TuneResult:
     """Algorithm 1 on an input-output plant with the scalar policy (5.38); every rollout is a charged query.
 
     ``history``: ``(theta, predicted return, measured return or None)`` per policy optimisation.
@@ -474,11 +474,11 @@ def pilco_narx(oracle, setting, config: PilcoNarxConfig | None = None, random_st
     from ..policies import SeedIntegrator
 
     cfg = PilcoNarxConfig() if config is None else config
-    if not isinstance(setting.policy, SeedIntegrator) or np.ndim(setting.reference) != 0:
+    if not isinstance(problem.policy, SeedIntegrator) or np.ndim(problem.reference) != 0:
         raise MixtuneError("PILCO's NARX propagation is written for policy (5.38) with a step reference")
-    spec, reference = setting.spec, float(setting.reference)
+    spec, reference = problem.spec, float(problem.reference)
     rng = np.random.default_rng(random_state)
-    lo, hi = map(float, setting.box[0])
+    lo, hi = map(float, problem.box[0])
     n_init = min(cfg.n_init, oracle.remaining)
     if n_init < 2:
         raise MixtuneError(f"PILCO needs at least 2 samples for its random first experiment; {oracle.remaining} remain")

@@ -17,7 +17,7 @@ import numpy as np
 from .._validation import check_random_state
 from ..estimate import model_free_estimate
 from ..plants import BudgetedPlant
-from ..strategies import Setting
+from ..problem import TuningProblem
 from .base import TuneResult
 from ..errors import MixtuneError
 
@@ -52,7 +52,7 @@ class ReinforceConfig:
     min_std_frac: float = 0.01
 
 
-def reinforce(oracle: BudgetedPlant, setting: Setting, config: ReinforceConfig | None = None,
+def reinforce(oracle: BudgetedPlant, problem: TuningProblem, config: ReinforceConfig | None = None,
               random_state=None) -> TuneResult:
     """Spend the oracle's whole budget on REINFORCE queries; ``theta*`` is the final mean.
 
@@ -60,10 +60,10 @@ def reinforce(oracle: BudgetedPlant, setting: Setting, config: ReinforceConfig |
     """
     config = ReinforceConfig() if config is None else config
     rng = check_random_state(random_state)
-    policy, spec = setting.policy, setting.spec
-    if setting.box.shape[0] != 1:
+    policy, spec = problem.policy, problem.spec
+    if problem.box.shape[0] != 1:
         raise MixtuneError("this REINFORCE searches a scalar theta; use a policy with one parameter")
-    lo, hi = map(float, setting.box[0])
+    lo, hi = map(float, problem.box[0])
     width = hi - lo
     mu = 0.5 * (lo + hi) if config.mu0 is None else float(config.mu0)
     log_std = np.log(0.25 * width if config.std0 is None else float(config.std0))
@@ -72,7 +72,7 @@ def reinforce(oracle: BudgetedPlant, setting: Setting, config: ReinforceConfig |
     hist = []
     while oracle.remaining >= spec.L:
         theta = float(np.clip(mu + np.exp(log_std) * rng.standard_normal(), lo, hi))
-        j = model_free_estimate(oracle.query(policy, theta, spec, setting.reference), spec, theta).mean
+        j = model_free_estimate(oracle.query(policy, theta, spec, problem.reference), spec, theta).mean
         ret = np.log(j) if config.log_return else j
         if baseline is None:
             baseline = ret  # the first query only sets the baseline

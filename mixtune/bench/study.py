@@ -38,7 +38,7 @@ def one_study(path, seed):
                 exp = study.ask()
             except BudgetExhaustedError:
                 break
-            u, y = answer(exp, plant, study.strategy.setting.policy)
+            u, y = answer(exp, plant, study.strategy.problem.policy)
             t0 = time.perf_counter()
             study.tell(exp.id, u, y)
             try:
@@ -49,7 +49,7 @@ def one_study(path, seed):
             history = study.history()
             fresh = config.strategy_object(seed)
             if exp.kind == "query":
-                fresh.model_based(history)  # the model was fitted at an earlier tell, as in the study
+                fresh.model_evidence(history)  # the model was fitted at an earlier tell, as in the study
             t0 = time.perf_counter()
             fresh.recommend(history)
             fresh.propose(history, len(history), 0)

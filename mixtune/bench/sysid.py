@@ -153,7 +153,7 @@ def accuracy_table(systems=30, seed=0, n_samples=500, taps=100, snr=10.0, r_min=
             "grid_gaps": np.array(gaps), "beta_on_bound": on_bound}
 
 
-#: The accuracy settings of issue 12: (label, keyword arguments of accuracy_table).
+#: The accuracy settings: (label, keyword arguments of accuracy_table).
 ACCURACY_CASES = (
     ("N=500 SNR 10", {"n_samples": 500, "snr": 10.0}),
     ("N=500 SNR 10, poles over the disk", {"n_samples": 500, "snr": 10.0, "r_min": 0.0}),

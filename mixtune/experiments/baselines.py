@@ -19,7 +19,8 @@ import numpy as np
 from ..baselines import bo_on_plant, reinforce
 from ..baselines.pilco import PilcoPendulumConfig, pilco_narx, pilco_pendulum
 from ..plants import BudgetedPlant, make_plant
-from ..strategies import Setting, make_strategy
+from ..problem import TuningProblem
+from ..strategies import make_strategy
 from ..study import Study
 from .prototype import seed_claims, summarise, true_optimum
 from .figures import pyplot
@@ -44,7 +45,7 @@ class BaselinesConfig:
 
 def _one_run(task):
     config, seed_seq = task
-    setting = Setting(n_total=config.budget, n_mc=config.n_mc)
+    problem = TuningProblem(n_total=config.budget, n_mc=config.n_mc)
     truth = make_plant("prototype")
     out = {}
     for name, child in zip(NAMES, seed_seq.spawn(len(NAMES))):
@@ -53,45 +54,45 @@ def _one_run(task):
         rng = np.random.default_rng(strat_ss)
         oracle = BudgetedPlant(plant, config.budget)
         if name == "pilco":
-            th = pilco_narx(oracle, setting, random_state=rng).theta_star[0]
+            th = pilco_narx(oracle, problem, random_state=rng).theta_star[0]
         elif name == "reinforce":
-            th = reinforce(oracle, setting, random_state=rng).theta_star[0]
+            th = reinforce(oracle, problem, random_state=rng).theta_star[0]
         elif name == "bo-plant":
-            th = bo_on_plant(oracle, setting, random_state=rng).theta_star[0]
+            th = bo_on_plant(oracle, problem, random_state=rng).theta_star[0]
         else:
-            k = max(1, setting.max_queries // 2)
-            study = Study.simulated(make_strategy(f"mixed-{k}", setting, seed=strat_ss))
+            k = max(1, problem.max_queries // 2)
+            study = Study.simulated(make_strategy(f"mixed-{k}", problem, seed=strat_ss))
             th = study.optimize(oracle, progress=False).theta_star[0]
-        out[name] = (float(th), float(truth.expected_return(setting.policy, [th], setting.spec)[0]))
+        out[name] = (float(th), float(truth.expected_return(problem.policy, [th], problem.spec)[0]))
     return out
 
 
 def _curve_run(task):
     config, seed_seq = task
-    setting = Setting(n_total=config.curve_budget)
+    problem = TuningProblem(n_total=config.curve_budget)
     truth = make_plant("prototype")
     a, b = seed_seq.spawn(2)
     oracle = BudgetedPlant(make_plant("prototype", random_state=np.random.default_rng(a)), config.curve_budget)
-    res = reinforce(oracle, setting, random_state=np.random.default_rng(b))
+    res = reinforce(oracle, problem, random_state=np.random.default_rng(b))
     mus = [h[2] for h in res.history]
-    return truth.expected_return(setting.policy, mus, setting.spec).tolist()
+    return truth.expected_return(problem.policy, mus, problem.spec).tolist()
 
 
 def run_baselines(config: BaselinesConfig, out_dir=None, *, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run the baselines; ``out_dir`` as in :func:`~mixtune.experiments.prototype.run_prototype`."""
-    setting = Setting(n_total=config.budget, n_mc=config.n_mc)  # validates the budget
-    if setting.max_queries < 1:
-        raise MixtuneError(f"--budget {config.budget} allows no query of L={setting.spec.L}; use at least {setting.spec.L}")
-    if config.curve_runs and config.curve_budget < setting.spec.L:
-        raise MixtuneError(f"--curve-budget {config.curve_budget} allows no query of L={setting.spec.L}; use at least "
-                           f"{setting.spec.L}, or --curve-runs 0 to skip the learning curve")
+    problem = TuningProblem(n_total=config.budget, n_mc=config.n_mc)  # validates the budget
+    if problem.max_queries < 1:
+        raise MixtuneError(f"--budget {config.budget} allows no query of L={problem.spec.L}; use at least {problem.spec.L}")
+    if config.curve_runs and config.curve_budget < problem.spec.L:
+        raise MixtuneError(f"--curve-budget {config.curve_budget} allows no query of L={problem.spec.L}; use at least "
+                           f"{problem.spec.L}, or --curve-runs 0 to skip the learning curve")
     if config.runs < 1:
         raise MixtuneError(f"--runs {config.runs} must be >= 1")
     with claimed(out_dir, "out/baselines") as out:
-        return _run_baselines(config, setting, out, workers, scheduler)
+        return _run_baselines(config, problem, out, workers, scheduler)
 
 
-def _run_baselines(config, setting, out, workers, scheduler):
+def _run_baselines(config, problem, out, workers, scheduler):
     ss_runs, ss_curve = np.random.SeedSequence(config.seed).spawn(2)
     t0 = time.perf_counter()
     runs = run_sweep(_one_run, [(config, s) for s in ss_runs.spawn(config.runs)], workers=workers,
@@ -99,13 +100,13 @@ def _run_baselines(config, setting, out, workers, scheduler):
     curves = run_sweep(_curve_run, [(config, s) for s in ss_curve.spawn(config.curve_runs)], workers=workers,
                        scheduler=scheduler, description="REINFORCE learning curves") if config.curve_runs else []
     wall = time.perf_counter() - t0
-    theta_opt, j_opt = true_optimum(setting)
+    theta_opt, j_opt = true_optimum(problem)
     strategies = {n: {"theta_star": [r[n][0] for r in runs], "true_cost": [r[n][1] for r in runs]} for n in NAMES}
     tc = {n: s["true_cost"] for n, s in strategies.items()}
     results = {
         "experiment": "baselines",
         "settings": {"N_tot": config.budget, "T": 10, "L": 50, "sigma2": 0.01, "n_mc": config.n_mc, "runs": config.runs,
-                     "seed": config.seed, "mixed_best": f"mixed-{max(1, setting.max_queries // 2)} with the log-warped fusion GP",
+                     "seed": config.seed, "mixed_best": f"mixed-{max(1, problem.max_queries // 2)} with the log-warped fusion GP",
                      "curve_budget": config.curve_budget, "curve_runs": config.curve_runs, "wall_time_s": wall},
         "theta_opt": theta_opt,
         "j_opt": j_opt,

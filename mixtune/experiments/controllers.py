@@ -1,7 +1,6 @@
 """Vector theta: PI (d = 2) and PID (d = 3) on the prototype plant, LQR weights (d = 2) on a cart-pole.
 
-Issue 10's experiments: model-based only, BO on the plant only and ``auto``, at an equal
-budget per strategy.
+Model-based only, BO on the plant only and ``auto``, at an equal budget per strategy.
 
 * ``pi`` / ``pid``: the velocity-form PI / PID of :mod:`mixtune.policies` on plant (5.37)
   with output noise 0.01, ``N_tot = 200``, ``L = 50``, theta in a box that holds the open loop
@@ -36,7 +35,8 @@ from ..costs import ReturnSpec
 from ..errors import MixtuneError
 from ..plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
 from ..policies import PI, PID, Policy
-from ..strategies import BOPlant, FixedSplit, SafeSequential, Setting
+from ..problem import TuningProblem
+from ..strategies import BOPlant, FixedSplit, SafeOptions, SafeSequential
 from ..study import Study
 from .mismatch import regret_summary
 from .sweep import run_sweep
@@ -72,9 +72,9 @@ class Task:
         lo, hi = np.array(self.box, dtype=float).T
         return qmc.scale(qmc.Sobol(self.d, seed=seed).random(n), lo, hi)
 
-    def setting(self, n_mc: int = 1000) -> Setting:
+    def problem(self, n_mc: int = 1000) -> TuningProblem:
         # model-based points: a Sobol design of 2^(4 + d) points (64 for PI, 128 for PID)
-        return Setting(n_total=self.n_total, spec=self.spec, policy=self.policy, bounds=self.box,
+        return TuningProblem(n_total=self.n_total, spec=self.spec, policy=self.policy, bounds=self.box,
                        grid=self.sobol(2 ** (4 + self.d), 1), n_mc=n_mc)
 
     def plant(self, random_state=None):
@@ -118,11 +118,11 @@ class CartPoleTask(Task):
 
         return CartPoleParams(half_length=0.35)  # the true pole: 0.5 m to its centre of mass
 
-    def setting(self, n_mc: int = 200) -> Setting:
+    def problem(self, n_mc: int = 200) -> TuningProblem:
         from ..cartpole import CartPoleSimulator
 
         sim = CartPoleSimulator(self.design_params(), uncertainty={"half_length": 0.1}, **START)
-        return Setting(n_total=self.n_total, spec=self.spec, policy=self.policy, bounds=self.box,
+        return TuningProblem(n_total=self.n_total, spec=self.spec, policy=self.policy, bounds=self.box,
                        grid=self.sobol(2 ** (4 + self.d), 1), n_mc=n_mc, reference=0.0, simulator=sim)
 
     def plant(self, random_state=None):
@@ -195,7 +195,7 @@ def cost_limit(task: Task) -> float:
     """2 x the cost at the safe point: on the true plant for PI / PID; for the cart-pole the
     design model's (what a user knows before the first query)."""
     if isinstance(task, CartPoleTask):
-        s = task.setting()
+        s = task.problem()
         from ..simulators import simulator_cost
 
         mb = simulator_cost(s.simulator, task.policy, task.safe_theta[None, :], task.spec, s.reference_signal(), 2000, 1)
@@ -235,14 +235,14 @@ class ControllersConfig:
         return self
 
 
-def _strategy(name, setting, task, limit, seed):
+def _strategy(name, problem, task, limit, seed):
     if name == "model-based":
-        return FixedSplit(setting, 0, seed=seed)
+        return FixedSplit(problem, 0, seed=seed)
     if name == "bo-plant":
-        return BOPlant(setting, seed=seed)
-    split = "fixed" if name == "auto-fixed" else "adaptive"
-    return SafeSequential(setting, safety=Safety(safe_theta=tuple(task.safe_theta), limit=limit), seed=seed, split=split,
-                          name=name)
+        return BOPlant(problem, seed=seed)
+    options = SafeOptions(split="fixed" if name == "auto-fixed" else "adaptive")
+    return SafeSequential(problem, options=options, safety=Safety(safe_theta=tuple(task.safe_theta), limit=limit),
+                          seed=seed, name=name)
 
 
 def predicted_example(config, index: int = 0, n: int = 41) -> dict:
@@ -252,14 +252,14 @@ def predicted_example(config, index: int = 0, n: int = 41) -> dict:
     seed_seq = np.random.SeedSequence([config.seed, list(TASKS).index(config.task)]).spawn(config.runs)[index]
     child = seed_seq.spawn(len(config.strategies))[list(config.strategies).index("auto")]
     plant_ss, strat_ss = child.spawn(2)
-    strategy = _strategy("auto", task.setting(config.n_mc), task, config.limit, strat_ss)
+    strategy = _strategy("auto", task.problem(config.n_mc), task, config.limit, strat_ss)
     with Study.simulated(strategy) as study:
         rec = study.optimize(task.plant(np.random.default_rng(plant_ss)), progress=False)
         history = study.history()
     lo, hi = np.array(task.box).T
     g1, g2 = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing="ij")
-    pred = rec.details["surrogate_object"].predict_log(np.column_stack([g1.ravel(), g2.ravel()]))[0]
-    return {"run": index, "surrogate": rec.details["surrogate"], "grid_1": g1[:, 0].tolist(),
+    pred = rec.surrogate.predict_log(np.column_stack([g1.ravel(), g2.ravel()]))[0]
+    return {"run": index, "surrogate": rec.surrogate_name, "grid_1": g1[:, 0].tolist(),
             "grid_2": g2[0].tolist(), "predicted_log_cost": pred.reshape(n, n).tolist(),
             "theta_star": rec.theta_star.tolist(),
             "queries": [r.theta.tolist() for r in history if r.kind == "query"]}
@@ -268,12 +268,12 @@ def predicted_example(config, index: int = 0, n: int = 41) -> dict:
 def _one_run(item):
     config, index, seed_seq = item
     task = TASKS[config.task]
-    setting = task.setting(config.n_mc)
+    problem = task.problem(config.n_mc)
     limit = config.limit
     out = {"theta_star": {}, "queries": {}}
     for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
         plant_ss, strat_ss = child.spawn(2)
-        with Study.simulated(_strategy(name, setting, task, limit, strat_ss)) as study:
+        with Study.simulated(_strategy(name, problem, task, limit, strat_ss)) as study:
             rec = study.optimize(task.plant(np.random.default_rng(plant_ss)), progress=False)
             history = study.history()
         out["theta_star"][name] = np.asarray(rec.theta_star, dtype=float).tolist()

@@ -33,7 +33,8 @@ from .._files import claimed
 from ..acquisition import Safety
 from ..errors import MixtuneError
 from ..plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
-from ..strategies import BOPlant, FixedSplit, SafeSequential, Setting
+from ..problem import TuningProblem
+from ..strategies import BOPlant, FixedSplit, SafeOptions, SafeSequential
 from ..study import Study
 from ..sysid import ARX
 from .sweep import run_sweep
@@ -64,8 +65,8 @@ class Case:
         """The actuator's limits, for strategies told them (``*-limits``); ``None`` if it has none."""
         return Saturation(-0.3, 0.3) if self.name == "saturation" else None
 
-    def setting(self, n_mc: int = 1000) -> Setting:
-        return Setting(estimator=ARX(na=self.na, nb=self.nb, nk=1, kernel="tc"), input_std=self.input_std, n_mc=n_mc)
+    def problem(self, n_mc: int = 1000) -> TuningProblem:
+        return TuningProblem(estimator=ARX(na=self.na, nb=self.nb, nk=1, kernel="tc"), input_std=self.input_std, n_mc=n_mc)
 
 
 CASES = {
@@ -82,8 +83,27 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
             "auto-own", "auto-linear")
-#: Strategies told the actuator's limits (``Setting.actuator``): only for a case with an actuator.
+#: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
+
+
+#: ``auto`` and its ablations: ``name -> (N_mb or None for the default, SafeOptions keywords)``.
+AUTO_VARIANTS = {
+    "auto": (None, {}),
+    "auto-density": (None, {"acquisition": "model-density"}),
+    "auto-adaptive": (None, {"split": "adaptive"}),
+    "auto-fixed": (None, {"split": "fixed"}),
+    "auto-own": (None, {"query_variance": "own"}),  # each query's variance its own estimate (5.36) alone
+    "auto-total": (None, {"guard": "total"}),  # the safe set judged by the acquisition's GP
+    "auto-linear": (None, {"find_limits": False}),  # no search for actuator limits
+    "auto-cost": (None, {"check": "cost"}),  # the model judged by the queries' costs alone
+    "auto-sim": (None, {"check_noise": "residual"}),  # the outputs judged with the in-sample residual as noise
+    "auto-check": (None, {"selection": "check"}),
+    "auto-logei": (None, {"acquisition": "logei", "split": "fixed"}),
+    "auto-n100": (100, {"split": "fixed"}),
+    "auto-n150": (150, {"split": "fixed"}),
+    "auto-n100-logei": (100, {"acquisition": "logei", "split": "fixed"}),
+}
 
 
 @dataclass
@@ -113,22 +133,22 @@ class TrueCost:
     """The case's true expected cost of any theta: exact for LTI plants, else a
     common-random-numbers Monte Carlo mean on a dense grid, linearly interpolated."""
 
-    def __init__(self, case: Case, setting: Setting, n_grid: int = 501, n_runs: int = 4000):
+    def __init__(self, case: Case, problem: TuningProblem, n_grid: int = 501, n_runs: int = 4000):
         self.plant = case.plant()
-        self.setting = setting
-        self.grid = np.linspace(*setting.bounds, n_grid)
+        self.problem = problem
+        self.grid = np.linspace(*problem.bounds, n_grid)
         if isinstance(self.plant, HammersteinPlant):
-            self.values, self.se = self.plant.monte_carlo_return(setting.policy, self.grid, setting.spec, n_runs, seed=12345)
+            self.values, self.se = self.plant.monte_carlo_return(problem.policy, self.grid, problem.spec, n_runs, seed=12345)
             self.exact = False
         else:
-            self.values = self.plant.expected_return(setting.policy, self.grid, setting.spec)
+            self.values = self.plant.expected_return(problem.policy, self.grid, problem.spec)
             self.se = np.zeros_like(self.values)
             self.exact = True
 
     def __call__(self, theta) -> np.ndarray:
         th = np.asarray(theta, dtype=float).reshape(-1)
         if self.exact:
-            return self.plant.expected_return(self.setting.policy, th, self.setting.spec)
+            return self.plant.expected_return(self.problem.policy, th, self.problem.spec)
         return np.interp(th, self.grid, self.values)
 
     def optimum(self) -> tuple[float, float]:
@@ -141,97 +161,77 @@ class TrueCost:
         return float(res.x), float(res.fun)
 
 
-def cost_limit(case: Case, setting: Setting) -> float:
+def cost_limit(case: Case, problem: TuningProblem) -> float:
     """``LIMIT_FACTOR`` x the true cost of the open loop ``theta = 0`` (what the user declares safe)."""
     plant = case.plant()
     if isinstance(plant, HammersteinPlant):
-        j0 = float(plant.monte_carlo_return(setting.policy, [0.0], setting.spec, 4000, seed=12345)[0][0])
+        j0 = float(plant.monte_carlo_return(problem.policy, [0.0], problem.spec, 4000, seed=12345)[0][0])
     else:
-        j0 = float(plant.expected_return(setting.policy, [0.0], setting.spec)[0])
+        j0 = float(plant.expected_return(problem.policy, [0.0], problem.spec)[0])
     return LIMIT_FACTOR * j0
 
 
-def _strategy(name: str, setting: Setting, limit: float, seed, actuator=None):
+def _strategy(name: str, problem: TuningProblem, limit: float, seed, actuator=None):
     if name in LIMITS:  # told the actuator's limits: identified from, and simulated behind, them
-        setting = replace(setting, actuator=actuator, mb_noise="none")
+        problem = replace(problem, actuator=actuator, mb_noise="none")
         name = name[: -len("-limits")]
-    dense = replace(setting, grid=np.linspace(*setting.bounds, 101))
+    dense = replace(problem, grid=np.linspace(*problem.bounds, 101))
     safety = Safety(safe_theta=(0.0,), limit=limit)
     if name == "model-based":
-        return FixedSplit(setting, 0, seed=seed)
+        return FixedSplit(problem, 0, seed=seed)
     if name == "model-based-dense":
         return FixedSplit(dense, 0, seed=seed)
     if name == "model-free":
-        return FixedSplit(setting, setting.max_queries, 0, seed=seed)
+        return FixedSplit(problem, problem.max_queries, 0, seed=seed)
     if name == "bo-plant":
-        return BOPlant(setting, seed=seed)
+        return BOPlant(problem, seed=seed)
     if name.startswith("mixed-"):
-        return FixedSplit(setting, int(name[6:]), seed=seed)
-    if name == "auto":
-        return SafeSequential(setting, safety=safety, seed=seed)
-    if name == "auto-density":
-        return SafeSequential(setting, safety=safety, acquisition="model-density", seed=seed, name=name)
-    if name in ("auto-adaptive", "auto-fixed"):
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, split=name[5:])
-    if name == "auto-own":  # each query's variance its own estimate (5.36) alone (the previous default)
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, query_variance="own")
-    if name == "auto-total":  # the safe set judged by the acquisition's GP (the previous default)
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, guard="total")
-    if name == "auto-linear":  # no search for actuator limits (the previous default)
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, find_limits=False)
-    if name == "auto-cost":  # the model judged by the queries' costs alone (the previous default)
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, check="cost")
-    if name == "auto-sim":  # the queries' outputs judged with the in-sample residual as the noise
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, check_noise="residual")
-    if name == "auto-check":
-        return SafeSequential(setting, safety=safety, seed=seed, name=name, selection="check")
-    if name in VARIANTS + ("auto-n100",):
-        parts = name.split("-")[1:]
-        n_mb = next((int(p[1:]) for p in parts if p.startswith("n")), None)
-        acq = "logei" if "logei" in parts else "lcb"
-        return SafeSequential(setting, n_mb=n_mb, acquisition=acq, safety=safety, seed=seed, name=name, split="fixed")
+        return FixedSplit(problem, int(name[6:]), seed=seed)
+    if name in AUTO_VARIANTS:
+        n_mb, options = AUTO_VARIANTS[name]
+        return SafeSequential(problem, n_mb=n_mb, options=SafeOptions(**options), safety=safety, seed=seed, name=name)
     raise MixtuneError(f"unknown strategy {name!r}")  # pragma: no cover - checked by MismatchConfig
 
 
 def _one_run(task):
     config, index, seed_seq, keep = task
     case = CASES[config.case]
-    setting = case.setting(config.n_mc)
-    limit = cost_limit(case, setting)
+    problem = case.problem(config.n_mc)
+    limit = cost_limit(case, problem)
     out = {"theta_star": {}, "true_cost": {}, "queries": {}, "unsafe_queries": {}, "surrogate": {}, "limits": {}}
     for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
         plant_ss, strat_ss = child.spawn(2)
         plant = case.plant(np.random.default_rng(plant_ss))
-        strategy = _strategy(name, setting, limit, strat_ss, case.actuator)
+        strategy = _strategy(name, problem, limit, strat_ss, case.actuator)
         with Study.simulated(strategy) as study:
             rec = study.optimize(plant, progress=False)
             history = study.history()
         q = [float(r.theta[0]) for r in history if r.kind == "query"]
         out["theta_star"][name] = float(rec.theta_star[0])
         out["queries"][name] = q
-        out["surrogate"][name] = rec.details.get("surrogate", "data")
-        out["limits"][name] = rec.details.get("input_limits")  # actuator limits found (find_limits)
+        out["surrogate"][name] = rec.surrogate_name or "data"
+        out["limits"][name] = rec.input_limits  # actuator limits found (find_limits)
         if keep and name == "auto":
-            out["example"] = _example(rec, setting, q)
+            out["example"] = _example(rec, problem, q)
     return out
 
 
-def _example(rec, setting, queries) -> dict:
+def _example(rec, problem, queries) -> dict:
     """What the figure of one run shows: both sources, the prediction, the discrepancy, the safe set."""
-    safe = rec.details["safe_set"]
-    sur = rec.details["surrogate_object"]
+    safe = rec.safe_set
+    sur = rec.surrogate
     th = safe.theta
     m, v = sur.predict_log(th)
     disc = sur.discrepancy(th)
-    mb = rec.data.mb
+    mb = rec.evidence.mb
     return {"theta": th[:, 0].tolist(), "pred_log_mean": m.tolist(), "pred_log_sd": np.sqrt(v).tolist(),
             "discrepancy": None if disc is None else disc.tolist(),
             "mb_mean": None if mb is None else mb.mean.tolist(),
             "safe": safe.mask.tolist(), "exceed_fraction": safe.exceed_fraction.tolist(),
             "unstable_fraction": safe.unstable_fraction.tolist(), "limit": safe.limit,
-            "queries": queries, "mf_mean": [e.mean for e in rec.data.mf],
-            "theta_star": float(rec.theta_star[0]), "surrogate": rec.details["surrogate"],
-            "trust": rec.details["trust"]}
+            "queries": queries, "mf_mean": [e.mean for e in rec.evidence.mf],
+            "theta_star": float(rec.theta_star[0]), "surrogate": rec.surrogate_name,
+            "trust": rec.trust}
 
 
 def regret_summary(regret: np.ndarray) -> dict:
@@ -250,15 +250,15 @@ def run_mismatch(config: MismatchConfig, out_dir=None, *, workers: int = 1, sche
 
 def _run(config, out, workers, scheduler):
     case = CASES[config.case]
-    setting = case.setting(config.n_mc)
+    problem = case.problem(config.n_mc)
     seqs = np.random.SeedSequence([config.seed, list(CASES).index(config.case)]).spawn(config.runs)
     tasks = [(config, i, s, i == 0) for i, s in enumerate(seqs)]
     t0 = time.perf_counter()
     runs = run_sweep(_one_run, tasks, workers=workers, scheduler=scheduler, description=f"mismatch {config.case}")
     wall = time.perf_counter() - t0
-    true = TrueCost(case, setting)
+    true = TrueCost(case, problem)
     theta_opt, j_opt = true.optimum()
-    limit = cost_limit(case, setting)
+    limit = cost_limit(case, problem)
     strategies = {}
     for name in config.strategies:
         ts = np.array([r["theta_star"][name] for r in runs])
@@ -283,7 +283,7 @@ def _run(config, out, workers, scheduler):
                 tests[name] = float(stats.mannwhitneyu(a, b, alternative="less").pvalue)
     results = {
         "experiment": "mismatch", "case": case.name, "description": case.description,
-        "settings": {"N_tot": setting.n_total, "L": setting.spec.L, "T": setting.spec.T, "sigma2": NOISE,
+        "settings": {"N_tot": problem.n_total, "L": problem.spec.L, "T": problem.spec.T, "sigma2": NOISE,
                      "runs": config.runs, "seed": config.seed, "n_mc": config.n_mc,
                      "model": f"ARX(na={case.na}, nb={case.nb}, nk=1), TC kernel", "input_std": case.input_std,
                      "cost_limit": limit, "workers": workers, "wall_time_s": wall},

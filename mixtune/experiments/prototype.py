@@ -18,7 +18,8 @@ from scipy import optimize, stats
 from ..closed_loop import stability_interval
 from ..fusion import SEED_DESIGN, GPDesign
 from ..plants import make_plant
-from ..strategies import Setting, make_strategy, split_of, strategy_names
+from ..problem import TuningProblem
+from ..strategies import make_strategy, split_of, strategy_names
 from ..study import Study
 from ..sysid import ARX
 from .._files import claimed
@@ -48,12 +49,12 @@ class PrototypeConfig:
     noise_variance: float = 0.01
     designs: dict = field(default_factory=lambda: dict(DESIGNS))
 
-    def setting(self) -> Setting:
+    def problem(self) -> TuningProblem:
         if self.grid_points < 2:
             raise MixtuneError(f"grid_points={self.grid_points} must be >= 2")
         if self.runs < 1:
             raise MixtuneError(f"runs={self.runs} must be >= 1")
-        return Setting(
+        return TuningProblem(
             n_mc=self.n_mc,
             grid=np.round(np.linspace(0.0, 0.5, self.grid_points), 10),
             estimator=ARX(na=self.na, nb=self.nb, nk=1, kernel="tc"),
@@ -61,12 +62,12 @@ class PrototypeConfig:
         )
 
 
-def true_optimum(setting: Setting, noise_variance: float = 0.01) -> tuple[float, float]:
+def true_optimum(problem: TuningProblem, noise_variance: float = 0.01) -> tuple[float, float]:
     """Best theta in ``Theta`` and its exact expected cost on the true plant."""
     plant = make_plant("prototype", noise_variance=noise_variance)
-    f = lambda th: float(plant.expected_return(setting.policy, [th], setting.spec)[0])
-    grid = np.linspace(*setting.bounds, 501)
-    vals = plant.expected_return(setting.policy, grid, setting.spec)
+    f = lambda th: float(plant.expected_return(problem.policy, [th], problem.spec)[0])
+    grid = np.linspace(*problem.bounds, 501)
+    vals = plant.expected_return(problem.policy, grid, problem.spec)
     i = int(np.argmin(vals))
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
     res = optimize.minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
@@ -76,27 +77,27 @@ def true_optimum(setting: Setting, noise_variance: float = 0.01) -> tuple[float,
 def _one_run(task):
     """One independent run: every strategy x every design. Picklable for Dask."""
     config, index, seed_seq, keep_curves = task
-    setting = config.setting()
-    names = strategy_names(setting)
+    problem = config.problem()
+    names = strategy_names(problem)
     true_plant = make_plant("prototype", noise_variance=config.noise_variance)
     out = {"theta_star": {}, "true_cost": {}, "curves": {}}
     for name, child in zip(names, seed_seq.spawn(len(names))):
         plant_ss, strat_ss = child.spawn(2)
         plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(plant_ss))
-        strategy = make_strategy(name, setting, seed=strat_ss)
+        strategy = make_strategy(name, problem, seed=strat_ss)
         study = Study.simulated(strategy)
         study.optimize(plant, progress=False)
         history = study.history()
         for dname, design in config.designs.items():
             rec = strategy.recommend(history, design)
-            gp, data = rec.gp, rec.data
+            gp, data = rec.surrogate, rec.evidence
             th = float(rec.theta_star[0])
             out["theta_star"].setdefault(dname, {})[name] = th
             out["true_cost"].setdefault(dname, {})[name] = float(
-                true_plant.expected_return(setting.policy, [th], setting.spec)[0]
+                true_plant.expected_return(problem.policy, [th], problem.spec)[0]
             )
             if keep_curves:
-                grid = np.linspace(*setting.bounds, 201)
+                grid = np.linspace(*problem.bounds, 201)
                 m, v = gp.predict(grid[:, None], warped=True)
                 out["curves"].setdefault(dname, {})[name] = {
                     "theta": grid.tolist(),
@@ -157,29 +158,29 @@ def run_prototype(config: PrototypeConfig, out_dir=None, *, workers: int = 1, sc
     ``out_dir``: a folder, an entered :class:`~mixtune._files.OutputDir`, or None for a new
     ``out/prototype[-N]``. The config is validated before the folder is claimed.
     """
-    config.setting()._check()
+    config.problem()._check()
     with claimed(out_dir, "out/prototype") as out:
         return _run_prototype(config, out, workers, scheduler)
 
 
 def _run_prototype(config, out, workers, scheduler):
-    setting = config.setting()
+    problem = config.problem()
     seqs = np.random.SeedSequence(config.seed).spawn(config.runs)
     tasks = [(config, i, s, i == 0) for i, s in enumerate(seqs)]
     t0 = time.perf_counter()
     runs = run_sweep(_one_run, tasks, workers=workers, scheduler=scheduler, description="prototype runs")
     wall = time.perf_counter() - t0
-    theta_opt, j_opt = true_optimum(setting, config.noise_variance)
+    theta_opt, j_opt = true_optimum(problem, config.noise_variance)
     plant = make_plant("prototype", noise_variance=config.noise_variance)
     curve_theta = np.linspace(-0.4, 0.6, 201)
-    curve = plant.expected_return(setting.policy, curve_theta, setting.spec)
-    interval = stability_interval(plant.num, plant.den, setting.policy, -2, 2)
-    names = strategy_names(setting)
+    curve = plant.expected_return(problem.policy, curve_theta, problem.spec)
+    interval = stability_interval(plant.num, plant.den, problem.policy, -2, 2)
+    names = strategy_names(problem)
     by_design = {}
     for dname in config.designs:
         strategies = {}
         for name in names:
-            n_mb, k = split_of(name, setting)
+            n_mb, k = split_of(name, problem)
             strategies[name] = {
                 "n_mb": int(n_mb),
                 "n_queries": int(k),
@@ -192,9 +193,9 @@ def _run_prototype(config, out, workers, scheduler):
     results = {
         "experiment": "prototype",
         "settings": {
-            "N_tot": setting.n_total, "T": setting.spec.T, "L": setting.spec.L, "sigma2": config.noise_variance,
-            "n_mc": config.n_mc, "runs": config.runs, "seed": config.seed, "grid": setting.grid.tolist(),
-            "bounds": list(setting.bounds), "model": f"ARX(na={config.na}, nb={config.nb}, nk=1), TC kernel",
+            "N_tot": problem.n_total, "T": problem.spec.T, "L": problem.spec.L, "sigma2": config.noise_variance,
+            "n_mc": config.n_mc, "runs": config.runs, "seed": config.seed, "grid": problem.grid.tolist(),
+            "bounds": list(problem.bounds), "model": f"ARX(na={config.na}, nb={config.nb}, nk=1), TC kernel",
             "policy": "u_t = theta (u_{t-1} + r_t - y_t)", "mb_noise": config.mb_noise, "design": DEFAULT_DESIGN,
             "workers": workers, "wall_time_s": wall,
         },

@@ -28,8 +28,8 @@ def _one_study(task):
         rec = study.optimize(plant, progress=False)
     out = {"theta_star": rec.theta_star.tolist(), "predicted_cost": rec.predicted_cost, "band": list(rec.band)}
     if isinstance(plant, LTIPlant):
-        out["true_cost"] = float(plant.expected_return(strategy.setting.policy, rec.theta_star[None, :],
-                                                       strategy.setting.spec, strategy.setting.reference)[0])
+        out["true_cost"] = float(plant.expected_return(strategy.problem.policy, rec.theta_star[None, :],
+                                                       strategy.problem.spec, strategy.problem.reference)[0])
     return out
 
 
@@ -40,7 +40,7 @@ def run_config(config: StudyConfig, out_dir=None, *, runs: int = 20, seed: int =
         raise MixtuneError(f"--runs {runs} must be >= 1")
     if config.plant is None:
         raise MixtuneError("the config has no [plant] section; `mixtune run` simulates the plant, so add one")
-    config.setting()._check()  # fail on a bad config before any work
+    config.problem()._check()  # fail on a bad config before any work
     with claimed(out_dir, "out/run") as out:
         return _run_config(config, out, runs, seed, workers, scheduler)
 

@@ -40,9 +40,8 @@ def tune_malloc() -> bool:
 
     Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also pins
     glibc's mmap threshold at 128 KiB: each numpy or torch temporary above that is then a
-    fresh mapping with page faults on first touch. On the prototype sweep that made a run
-    15 % slower in a worker than in process; raising both thresholds made a run 10 % faster
-    in either (``benchmarks/sweep_workers.py``). Returns whether the thresholds were set.
+    fresh mapping with page faults on first touch, and a run slower in a worker than in
+    process (``benchmarks/sweep_workers.py`` measures it). Returns whether the thresholds were set.
     """
     global _MALLOC_TUNED
     if _MALLOC_TUNED or not sys.platform.startswith("linux"):

@@ -246,11 +246,11 @@ class StudyConfig(_Section):
         return self
 
     def _auto_split(self) -> int:
-        from ..strategies import SafeSequential
+        from ..strategies import default_n_mb
 
         if self.strategy.n_identify is not None:
             return self.strategy.n_identify
-        return SafeSequential.default_n_mb(self.budget.n_tot, self.task.L)
+        return default_n_mb(self.budget.n_tot, self.task.L)
 
     def min_identification_samples(self) -> int:
         m = self.model
@@ -258,11 +258,11 @@ class StudyConfig(_Section):
         return max(2, orders + m.nk + 1)
 
     # ------------------------------------------------------------------ builders
-    def setting(self):
-        """The :class:`~mixtune.strategies.Setting` of this config."""
+    def problem(self):
+        """The :class:`~mixtune.strategies.TuningProblem` of this config."""
         from ..costs import ReturnSpec
         from ..policies import get_policy
-        from ..strategies import Setting
+        from ..problem import TuningProblem
         from ..sysid import make_estimator
 
         m = self.model
@@ -278,7 +278,7 @@ class StudyConfig(_Section):
             from scipy.stats import qmc
 
             grid = low + qmc.Sobol(low.size, seed=0).random(m.grid_points) * (high - low)
-        return Setting(
+        return TuningProblem(
             n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
             policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),
             grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.noise, reference=self.task.reference,
@@ -286,20 +286,21 @@ class StudyConfig(_Section):
 
     def strategy_object(self, seed=0):
         """The sequential strategy of this config."""
-        from ..strategies import BOPlant, FixedSplit, SafeSequential
+        from ..strategies import BOPlant, FixedSplit, SafeOptions, SafeSequential
 
-        setting = self.setting()
+        problem = self.problem()
         s = self.strategy
         if s.name == "bo":
-            return BOPlant(setting, seed=seed)
+            return BOPlant(problem, seed=seed)
         if s.name == "auto":
-            return SafeSequential(setting, n_mb=self._auto_split(), acquisition=s.acquisition,
-                                  surrogates=None if s.surrogates is None else tuple(s.surrogates),
-                                  safety=self.safety.safety(), seed=seed, check_level=s.check_level,
+            options = {} if s.surrogates is None else {"surrogates": tuple(s.surrogates)}
+            options = SafeOptions(acquisition=s.acquisition, check_level=s.check_level,
                                   check="trajectory" if s.model_check == "outputs" else "cost",
-                                  find_limits=self.model.input_limits in (None, "find"))
-        k = {"model-based": 0, "mixed": s.n_queries, "model-free": setting.max_queries}[s.name]
-        return FixedSplit(setting, k, seed=seed)
+                                  find_limits=self.model.input_limits in (None, "find"), **options)
+            return SafeSequential(problem, n_mb=self._auto_split(), options=options, safety=self.safety.safety(),
+                                  seed=seed)
+        k = {"model-based": 0, "mixed": s.n_queries, "model-free": problem.max_queries}[s.name]
+        return FixedSplit(problem, k, seed=seed)
 
     def make_plant(self, random_state=None):
         """The simulated plant of ``[plant]`` (for `study simulate` and `mixtune run`)."""

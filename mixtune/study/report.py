@@ -22,43 +22,42 @@ def study_figure(study: Study, path) -> Path:
     budget = study.store.budget()
     if rec is None:
         raise MixtuneError("the study has no told experiment yet, so there is nothing to plot; tell one first")
-    setting = study.strategy.setting
-    box, names = setting.box, setting.policy.param_names
+    problem = study.strategy.problem
+    box, names = problem.box, problem.policy.param_names
     d = box.shape[0]
     fig, axes = plt.subplots(1, d, figsize=(6.5 * d, 4.2), squeeze=False)
     for k, ax in enumerate(axes[0]):
         grid = np.linspace(box[k, 0], box[k, 1], 301)
         pts = np.tile(rec.theta_star, (grid.size, 1))
         pts[:, k] = grid
-        m, v = rec.gp.predict(pts, warped=True)
+        m, v = rec.surrogate.predict(pts, warped=True)
         sd = np.sqrt(np.maximum(v, 0))
-        back = np.exp if rec.gp.design.warp == "log" else (lambda z: z)
+        back = np.exp if rec.surrogate.design.warp == "log" else (lambda z: z)
         ax.plot(grid, back(m), "k-", lw=1.5, label="fusion GP (median)", zorder=4)
         ax.fill_between(grid, back(m - 1.96 * sd), back(m + 1.96 * sd), color="k", alpha=0.15, label="95 % band")
-        mb = rec.data.mb
+        mb = rec.evidence.mb
         if mb is not None:
             ax.errorbar(mb.theta[:, k], mb.mean, yerr=np.sqrt(mb.var), fmt="s", color="tab:blue", ms=5, capsize=3,
-                        label=f"model-based ({rec.data.n_mb} samples, {mb.returns.shape[0]} models)")
-        if rec.data.mf:
-            th = np.array([e.theta[k] for e in rec.data.mf])
-            jm = np.array([e.mean for e in rec.data.mf])
-            sm = np.sqrt([e.var_mean for e in rec.data.mf])
+                        label=f"model-based ({rec.evidence.n_mb} samples, {mb.returns.shape[0]} models)")
+        if rec.evidence.mf:
+            th = np.array([e.theta[k] for e in rec.evidence.mf])
+            jm = np.array([e.mean for e in rec.evidence.mf])
+            sm = np.sqrt([e.var_mean for e in rec.evidence.mf])
             ax.errorbar(th, jm, yerr=sm, fmt="o", color="tab:red", ms=6, capsize=3, label=f"plant queries ({th.size})")
             for i, (a, b) in enumerate(zip(th, jm), start=1):
                 ax.annotate(str(i), (a, b), textcoords="offset points", xytext=(4, 4), fontsize=8, color="tab:red")
         ax.axvline(rec.theta_star[k], color="tab:green", ls="--", lw=1.2,
                    label=f"theta* = {np.round(rec.theta_star, 4).tolist()}")
-        positive = rec.gp.design.warp == "log"
+        positive = rec.surrogate.design.warp == "log"
         ax.set(xlabel=names[k], ylabel="return J", yscale="log" if positive else "linear")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     title = (f"{study.strategy.name}: {budget['used']} of {budget['n_tot']} samples used, "
              f"predicted J(theta*) = {rec.predicted_cost:.4g} [{rec.band[0]:.4g}, {rec.band[1]:.4g}]")
-    checks = rec.details.get("model_checks")
-    if checks:
-        title += "\n" + model_check_line(checks)
-    if rec.details.get("input_limits"):
-        title += "; " + limits_line(rec.details["input_limits"])
+    if rec.model_checks is not None:
+        title += "\n" + rec.model_checks.line()
+    if rec.input_limits:
+        title += "; " + limits_line(rec.input_limits)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
@@ -74,13 +73,3 @@ def limits_line(limits) -> str:
     """What the figure says of actuator limits the strategy found (``None``: an open side)."""
     low, high = ("open" if x is None else f"{x:.3g}" for x in limits)
     return f"actuator limits found: [{low}, {high}]"
-
-
-def model_check_line(checks: dict, level: float = 0.05) -> str:
-    """One line on what the plant's queries say of the model (``Recommendation.details['model_checks']``)."""
-    from ..strategies import ADAPTIVE_MISFIT
-
-    verdict = "contradict" if checks["p"] < level or checks["misfit"] > ADAPTIVE_MISFIT else "agree with"
-    return (f"the queries {verdict} the model (p = {checks['p']:.2g}: costs {checks['cost_p']:.2g}, "
-            f"outputs {checks['simulation_p']:.2g}, gain {checks['gain']:+.0%} at {checks['gain_p']:.2g}; "
-            f"misfit {checks['misfit']:.2f})")

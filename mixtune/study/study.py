@@ -23,7 +23,8 @@ import numpy as np
 from .. import __version__
 from ..errors import BudgetExhaustedError, MixtuneError, StoreError
 from ..plants import BudgetedPlant, Plant
-from ..strategies import Experiment, Recommendation, Record, Strategy
+from ..asktell import Experiment, Recommendation, Record
+from ..strategies import Strategy
 from .config import StudyConfig
 from .._files import write_atomic
 from .store import Store, StoredExperiment
@@ -62,9 +63,10 @@ class Study:
 
     Examples
     --------
-    >>> from mixtune.strategies import FixedSplit, Setting
+    >>> from mixtune.problem import TuningProblem
+    >>> from mixtune.strategies import FixedSplit
     >>> from mixtune.plants import make_plant
-    >>> study = Study.simulated(FixedSplit(Setting(n_mc=50), n_queries=2, seed=0))
+    >>> study = Study.simulated(FixedSplit(TuningProblem(n_mc=50), n_queries=2, seed=0))
     >>> exp = study.ask()
     >>> exp.kind, exp.n_samples
     ('identify', 100)
@@ -110,7 +112,7 @@ class Study:
     @classmethod
     def simulated(cls, strategy: Strategy) -> "Study":
         """An in-memory study (same engine, nothing on disk)."""
-        return cls(Store.memory({"n_tot": strategy.setting.n_total, "stale_after_s": None}), strategy)
+        return cls(Store.memory({"n_tot": strategy.problem.n_total, "stale_after_s": None}), strategy)
 
     def close(self):
         self.store.close()
@@ -212,7 +214,7 @@ class Study:
         """Answer every ask with ``plant`` until the strategy is done or the budget is spent."""
         budget = self.store.budget()
         oracle = BudgetedPlant(plant, budget["left"] + budget["reserved"])
-        policy = self.strategy.setting.policy
+        policy = self.strategy.problem.policy
         bar = _Bar(budget["n_tot"], budget["used"], progress)
         with bar:
             while True:
@@ -234,7 +236,7 @@ class Study:
             raise MixtuneError(f"{out / clash[0]} already exists; choose another --out (exports are never overwritten)")
         out.mkdir(parents=True, exist_ok=True)
         rows = self.store.experiments()
-        spec = self.strategy.setting.spec
+        spec = self.strategy.problem.spec
         exp_csv, smp_csv = io.StringIO(), io.StringIO()
         w = csv.writer(exp_csv)
         d = max([r.theta.size for r in rows if r.theta is not None] or [0])

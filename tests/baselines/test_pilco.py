@@ -130,13 +130,13 @@ def test_pilco_pendulum_smoke():
 def test_pilco_narx_is_reproducible_and_charges_the_budget():
     from mixtune.baselines.pilco import PilcoNarxConfig, pilco_narx
     from mixtune.plants import BudgetedPlant, make_plant
-    from mixtune.strategies import Setting
+    from mixtune.problem import TuningProblem
 
     cfg = PilcoNarxConfig(lbfgs_iter=3, n_scan=3, max_points=60)
     out = []
     for _ in range(2):
         oracle = BudgetedPlant(make_plant("prototype", random_state=0), 100)
-        res = pilco_narx(oracle, Setting(), cfg, random_state=0)
+        res = pilco_narx(oracle, TuningProblem(), cfg, random_state=0)
         theta, hist = res.theta_star[0], res.history
         out.append(theta)
         assert oracle.remaining == 0 and [r.kind for r in oracle.records] == ["identification", "query"]

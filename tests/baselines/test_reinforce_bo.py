@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from mixtune.baselines import bo_on_plant, reinforce, score_function_gradient
-from mixtune.strategies import Setting, next_query
+from mixtune.problem import TuningProblem
+from mixtune.strategies import next_query
 from mixtune.fusion import FusionGP, GPDesign
 from mixtune.plants import BudgetedPlant, make_plant
 
@@ -26,10 +27,10 @@ def test_baseline_reduces_the_variance_of_the_estimate(rng):
 
 def test_reinforce_spends_the_budget_and_stays_in_theta():
     oracle = BudgetedPlant(make_plant("prototype", random_state=0), 500)
-    res = reinforce(oracle, Setting(), random_state=0)
+    res = reinforce(oracle, TuningProblem(), random_state=0)
     assert len(res.history) == 10 and oracle.remaining == 0
     assert all(0 <= h[0] <= 0.5 for h in res.history) and 0 <= res.theta_star[0] <= 0.5
-    again = reinforce(BudgetedPlant(make_plant("prototype", random_state=0), 500), Setting(), random_state=0)
+    again = reinforce(BudgetedPlant(make_plant("prototype", random_state=0), 500), TuningProblem(), random_state=0)
     assert again.theta_star == res.theta_star
 
 
@@ -37,10 +38,10 @@ def test_bo_queries_where_ei_is_largest_and_spends_the_budget():
     gp = FusionGP((0, 1), GPDesign(warp="none")).fit([[0.1], [0.5], [0.9]], [5.0, 1.0, 5.0], [1e-4] * 3)
     assert abs(next_query(gp)[0] - 0.5) < 0.15
     oracle = BudgetedPlant(make_plant("prototype", random_state=1), 200)
-    res = bo_on_plant(oracle, Setting(), random_state=1)
+    res = bo_on_plant(oracle, TuningProblem(), random_state=1)
     assert len(res.history) == 4 and oracle.remaining == 0 and 0 <= res.theta_star[0] <= 0.5
     assert [r.kind for r in oracle.records] == ["query"] * 4
-    again = bo_on_plant(BudgetedPlant(make_plant("prototype", random_state=1), 200), Setting(), random_state=1)
+    again = bo_on_plant(BudgetedPlant(make_plant("prototype", random_state=1), 200), TuningProblem(), random_state=1)
     assert again.theta_star == res.theta_star
     with pytest.raises(ValueError, match="does not allow one query"):
-        bo_on_plant(BudgetedPlant(make_plant("prototype"), 10), Setting())
+        bo_on_plant(BudgetedPlant(make_plant("prototype"), 10), TuningProblem())

@@ -90,7 +90,8 @@ def test_simulate_report_and_run(tmp_path):
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["true_cost"] >= 8.0139 and 0 <= out["theta_star"][0] <= 0.5
     # what the plant's queries said of the model comes with the recommendation
-    assert set(out["model_checks"]) == {"misfit", "cost_p", "simulation_p", "gain", "gain_p", "p"}
+    assert set(out["model_checks"]) == {"misfit", "cost_p", "simulation_p", "gain", "gain_p", "p", "level", "by",
+                                        "rejected"}
     assert all(0 <= out["model_checks"][k] <= 1 for k in ("cost_p", "simulation_p", "gain_p", "p"))
     assert mt("study", "report", db, "--out", tmp_path / "rep").returncode == 0
     assert (tmp_path / "rep" / "study.png").stat().st_size > 10_000

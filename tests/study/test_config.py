@@ -4,7 +4,8 @@ import pytest
 from mixtune.errors import MixtuneError
 from mixtune.policies import SeedIntegrator
 from mixtune.study import TEMPLATE, load_config, parse_config
-from mixtune.strategies import FixedSplit, SafeSequential, Setting
+from mixtune.problem import TuningProblem
+from mixtune.strategies import FixedSplit, SafeSequential
 
 from .conftest import MIXED2, config_dict
 
@@ -13,7 +14,7 @@ def test_the_template_is_the_prototype(tmp_path):
     p = tmp_path / "study.toml"
     p.write_text(TEMPLATE)
     cfg = load_config(p)
-    st, ref = cfg.setting(), Setting()
+    st, ref = cfg.problem(), TuningProblem()
     assert isinstance(st.policy, SeedIntegrator) and st.n_total == 200 and st.spec == ref.spec
     np.testing.assert_allclose(st.grid, ref.grid)
     np.testing.assert_array_equal(st.box, [[0.0, 0.5]])
@@ -66,15 +67,15 @@ def test_a_bad_config_is_one_line_naming_the_key(changes, message):
 def test_declared_input_limits_reach_the_model():
     from mixtune.plants import Saturation
 
-    st = parse_config(config_dict({("model", "input_limits"): [-0.3, 0.3]})).setting()
+    st = parse_config(config_dict({("model", "input_limits"): [-0.3, 0.3]})).problem()
     assert st.actuator == Saturation(-0.3, 0.3) and st.mb_noise == "none"
-    assert parse_config(config_dict({})).setting().actuator is None
-    assert parse_config(config_dict({})).setting().mb_noise == "exact"
+    assert parse_config(config_dict({})).problem().actuator is None
+    assert parse_config(config_dict({})).problem().mb_noise == "exact"
     find = parse_config(config_dict({("model", "input_limits"): "find"}))
-    assert find.setting().actuator is None and find.setting().mb_noise == "exact"
+    assert find.problem().actuator is None and find.problem().mb_noise == "exact"
     assert find.strategy_object(0).find_limits and parse_config(config_dict({})).strategy_object(0).find_limits
     linear = parse_config(config_dict({("model", "input_limits"): "none"}))
-    assert linear.setting().actuator is None and not linear.strategy_object(0).find_limits
+    assert linear.problem().actuator is None and not linear.strategy_object(0).find_limits
 
 
 def test_files_that_are_not_configs(tmp_path):

@@ -20,7 +20,7 @@ def test_the_first_schema_still_opens_and_continues(schema1_store):
         assert st["budget"] == {"n_tot": 200, "used": 150, "reserved": 50, "left": 0}
         exp = study.ask()  # the pending experiment is asked again
         assert exp.id == 4 and exp.kind == "query"
-        traj = make_plant("prototype", random_state=1).run(study.strategy.setting.policy, exp.theta, 50, exp.reference)
+        traj = make_plant("prototype", random_state=1).run(study.strategy.problem.policy, exp.theta, 50, exp.reference)
         best = study.tell(exp.id, traj.u, traj.y)
         assert 0 <= best.theta_star[0] <= 0.5 and best.band[0] <= best.predicted_cost <= best.band[1]
         assert study.store.budget() == {"n_tot": 200, "used": 200, "reserved": 0, "left": 0}

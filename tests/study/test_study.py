@@ -1,14 +1,13 @@
 import csv
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from mixtune.errors import BudgetExceededError, MixtuneError
 from mixtune.experiments.prototype import PrototypeConfig, _one_run
-from mixtune.plants import BudgetedPlant, CallablePlant, LTIPlant, ManualPlant, Plant, make_plant
-from mixtune.policies import SeedIntegrator
-from mixtune.strategies import make_strategy
+from mixtune.plants import make_plant
 from mixtune.study import Study, parse_config
 from mixtune.study.study import answer
 
@@ -16,7 +15,7 @@ from .conftest import MIXED2, config_dict
 
 
 def _answer(study, exp, plant):
-    return answer(exp, plant, study.strategy.setting.policy)
+    return answer(exp, plant, study.strategy.problem.policy)
 
 
 def test_a_file_study_gives_the_theta_star_of_the_matching_reproduce_run(tmp_path):
@@ -92,65 +91,16 @@ def test_export_holds_every_sample(tmp_path, small_config):
     assert all(float(e["J_mf"]) > 0 for e in q)
 
 
-def test_every_kind_of_plant_fits_the_protocol_and_the_oracle():
-    lti = make_plant("prototype", noise_variance=0.0)
-    state = {"y": 0.0, "hist": []}
-
-    def reset():
-        state["hist"] = []
-        return 0.0
-
-    def step(u):  # the same plant, one sample at a time
-        state["hist"].append(u)
-        return float(lti.model.simulate(np.r_[state["hist"], 0.0])[-1])
-
-    stepped = CallablePlant(step, reset)
-    manual = ManualPlant(lambda req: (req["u"], lti.identify(req["u"])) if req["kind"] == "identify"
-                         else (lambda t: (t.u, t.y))(lti.run(SeedIntegrator(), req["theta"], req["n_samples"], req["reference"])))
-    u = np.random.default_rng(0).standard_normal(30)
-    for plant in (lti, stepped, manual):
-        assert isinstance(plant, Plant)
-        oracle = BudgetedPlant(plant, 80)
-        np.testing.assert_allclose(oracle.identify(u), lti.identify(u), atol=1e-12)
-        traj = oracle.run(SeedIntegrator(), 0.12, 50)
-        ref = lti.run(SeedIntegrator(), 0.12, 50)
-        np.testing.assert_allclose(traj.y, ref.y, atol=1e-12)
-        np.testing.assert_allclose(traj.u, ref.u, atol=1e-12)
-        assert oracle.remaining == 0
-
-
-def test_the_oracle_validates_before_it_charges():
-    oracle = BudgetedPlant(make_plant("prototype", random_state=0), 200)
-    for bad in (lambda: oracle.run(SeedIntegrator(), [0.1, 0.2], 50), lambda: oracle.run(SeedIntegrator(), 0.1, 50, np.ones(49)),
-                lambda: oracle.identify([0.0, np.nan])):
-        with pytest.raises(MixtuneError):
-            bad()
-    assert oracle.remaining == 200 and oracle.records == ()
-    with pytest.raises(AttributeError):
-        oracle.used = -1000  # the ledger is append-only
-    for n in (float("nan"), -1, 2.5, "many"):
-        with pytest.raises(MixtuneError, match="n_tot"):
-            BudgetedPlant(make_plant("prototype"), n)
-
-
-def test_tf_plants_take_num_then_den_everywhere():
-    import control
-
-    sys = control.tf([0.0, 0.5], [1.0, -0.5], dt=1)
-    p = LTIPlant.from_transfer_function(sys)
-    q = LTIPlant([0.0, 0.5], [1.0, -0.5])
-    np.testing.assert_allclose(p.identify(np.ones(5)), q.identify(np.ones(5)))
-    np.testing.assert_allclose(q.identify(np.ones(4)), [0.0, 0.5, 0.75, 0.875])  # y_t = 0.5 y_{t-1} + 0.5 u_{t-1}
-
-
 def test_the_model_check_line_says_whether_the_queries_contradict_the_model():
-    from mixtune.study.report import model_check_line
+    from mixtune.checks import ModelChecks
 
-    ok = {"misfit": 0.07, "cost_p": 0.4, "simulation_p": 0.3, "gain": -0.04, "gain_p": 0.6, "p": 0.35}
-    assert model_check_line(ok) == ("the queries agree with the model (p = 0.35: costs 0.4, outputs 0.3, "
-                                    "gain -4% at 0.6; misfit 0.07)")
-    assert "contradict" in model_check_line({**ok, "simulation_p": 1e-5, "p": 3e-4})
-    assert "contradict" in model_check_line({**ok, "misfit": 0.6})  # the model misses its own data
+    ok = ModelChecks(misfit=0.07, cost_p=0.4, simulation_p=0.3, gain=-0.04, gain_p=0.6, p=0.35)
+    assert ok.line() == "the queries agree with the model (p = 0.35: costs 0.4, outputs 0.3, gain -4% at 0.6; misfit 0.07)"
+    assert "contradict" in replace(ok, simulation_p=1e-5, p=3e-4).line()
+    assert "contradict" in replace(ok, misfit=0.6).line()  # the model misses its own data
+    # the level is the strategy's: p = 0.03 rejects at 5 % and not at 1 %
+    assert replace(ok, p=0.03).rejected and not replace(ok, p=0.03, level=0.01).rejected
+    assert ModelChecks.from_dict(ok.to_dict()) == ok
     from mixtune.study.report import limits_line
 
     assert limits_line([-0.31234, None]) == "actuator limits found: [-0.312, open]"

@@ -124,7 +124,7 @@ def test_the_tc_boundary_case_reaches_the_likelihood_optimum():
 
 
 def test_a_slow_pole_at_snr_1_reaches_the_grid_optimum():
-    """tests/sysid/data/slow_pole.csv: system 22 of `mixtune bench`'s accuracy setting with a pole pair at
+    """tests/sysid/data/slow_pole.csv: system 22 of `mixtune bench`'s accuracy problem with a pole pair at
     |z| = 0.98, N = 500, SNR 1. The likelihood has an all-noise plateau at small lambda and its best
     ridge at beta ~ 0.995; the search used to refine three plateau points and end 16.7 below the grid."""
     from pathlib import Path

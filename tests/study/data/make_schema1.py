@@ -17,7 +17,7 @@ def main():
     st = Study.create(path, config, seed=11)
     e = st.ask(); st.tell(e.id, e.u, plant.identify(e.u), recommend=False)
     e = st.ask(); st.cancel(e.id)
-    e = st.ask(); tr = plant.run(config.setting().policy, e.theta, e.n_samples, e.reference); st.tell(e.id, tr.u, tr.y, recommend=False)
+    e = st.ask(); tr = plant.run(config.problem().policy, e.theta, e.n_samples, e.reference); st.tell(e.id, tr.u, tr.y, recommend=False)
     e = st.ask()  # left pending
     print(st.status(with_best=False))
     st.close()

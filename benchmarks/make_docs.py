@@ -1,0 +1,144 @@
+"""Write ``docs/results.md`` from the files under ``benchmarks/results``.
+
+    python benchmarks/make_docs.py            # writes docs/results.md
+    python benchmarks/make_docs.py --check    # exit 1 if docs/results.md is not what the files give
+
+Every number in the page comes from a ``results.json`` (a sweep) or ``bench-full.json``
+(``mixtune bench --full``); the figures are the PNGs the sweeps wrote beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from mismatch_tables import LABELS, case_table, pct, targets_table
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "results"
+DOCS = ROOT.parent / "docs"
+CASES = ("prototype", "arx22", "saturation", "drift")
+TASKS = ("pi", "pid", "cartpole")
+
+
+def _load(folder: Path) -> dict | None:
+    f = folder / "results.json"
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+def _figures(folder: Path) -> list[str]:
+    return [f"![{folder.name} {p.stem}](../benchmarks/results/{folder.name}/{p.name})" for p in sorted(folder.glob("*.png"))]
+
+
+def mismatch_section() -> list[str]:
+    out = ["## When the model is wrong: `mixtune reproduce mismatch --case CASE`", "",
+           "Regret `J(theta*) / J_opt - 1` of every strategy, the queries whose true cost is over the cost limit "
+           "(2 x the true cost of the open loop), and the one-sided Mann-Whitney p of `auto` lower.", ""]
+    results = {}
+    for case in CASES:
+        d = _load(RESULTS / f"mismatch-{case}")
+        if d is None:
+            continue
+        results[case] = d
+        out += [f"### {case}", "", case_table(d), ""]
+        limits = d["strategies"].get("auto", {}).get("limits_found")
+        if limits:
+            found = [x for x in limits if x]
+            out += [f"auto found actuator limits in {len(found)} of {len(limits)} runs.", ""]
+        out += _figures(RESULTS / f"mismatch-{case}") + [""]
+    if "prototype" in results:
+        out += ["### Targets", "", targets_table(results), ""]
+    return out
+
+
+def controllers_section() -> list[str]:
+    out = ["## Vector theta: `mixtune reproduce controllers --task TASK`", ""]
+    for task in TASKS:
+        d = _load(RESULTS / f"controllers-{task}")
+        if d is None:
+            continue
+        st = d["settings"]
+        out += [f"### {task}: {d['description']}", "",
+                f"J_opt = {d['j_opt']:.4g} at theta = {[round(x, 4) for x in d['theta_opt']]}; cost limit "
+                f"{st['cost_limit']:.3g}; {st['runs']} runs, {st['wall_time_s']:.0f} s on {st['workers']} workers.", "",
+                "| strategy | median regret | IQR | p90 | queries over the limit (runs) | auto lower, MWU p |",
+                "|---|---|---|---|---|---|"]
+        for name, v in d["strategies"].items():
+            sm, p = v["summary"], d["auto_less_than_p"].get(name)
+            out.append(f"| {LABELS.get(name, name)} | {pct(sm['median'])} | {pct(sm['iqr'])} | {pct(sm['p90'])} | "
+                       f"{v['unsafe_queries']} ({v['runs_with_unsafe_query']}) | {'' if p is None else f'{p:.2g}'} |")
+        out += [""] + _figures(RESULTS / f"controllers-{task}") + [""]
+    return out
+
+
+def _num(x) -> str:
+    if x is None:
+        return ""
+    if isinstance(x, bool):
+        return str(x)
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.4g}"
+
+
+def bench_section() -> list[str]:
+    f = RESULTS / "bench-full.json"
+    if not f.is_file():
+        return []
+    d = json.loads(f.read_text())
+    m = d["machine"]
+    out = ["## Benchmarks: `mixtune bench --full`", "",
+           f"{m['cpu']}, {m['cores']} cores, Python {m['python']}, NumPy {m['numpy']}, SciPy {m['scipy']}. "
+           "Each figure beside a peer measured in the same run.", "",
+           "| benchmark | figure | value | peer | peer value | ratio | target | met |", "|---|---|---|---|---|---|---|---|"]
+    for r in d["figures"]:
+        target = "" if r["target"] is None else ("<= " if r["target_is_max"] else ">= ") + _num(r["target"])
+        met = {True: "yes", False: "**no**", None: ""}[r["met"]]
+        out.append(f"| {r['benchmark']} | {r['name']} | {_num(r['value'])} {r['unit']} | {r['peer'] or ''} | "
+                   f"{_num(r['peer_value'])} | {_num(r['ratio'])} | {target} | {met} |")
+    out += ["", "Wall time per benchmark (s): " + ", ".join(f"{k} {v:.0f}" for k, v in d["wall_s"].items()), ""]
+    return out
+
+
+def behaviour_section() -> list[str]:
+    f = RESULTS / "behaviour" / "before.json"
+    if not f.is_file():
+        return []
+    d = json.loads(f.read_text())
+    n = sum(len(t) for s in d["sweeps"].values() for t in s.values())
+    return ["## Behaviour check", "",
+            f"`benchmarks/behaviour_check.py` records every strategy's theta* run by run ({n} in all: "
+            + ", ".join(f"{k} {len(v)} strategies" for k, v in d["sweeps"].items())
+            + f"; {d['runs']} runs each, seed {d['seed']}) through the CLI, and compares a later run with "
+            "`benchmarks/results/behaviour/before.json` to the last digit.", ""]
+
+
+def page() -> str:
+    lines = ["# Results", "",
+             "Generated by `python benchmarks/make_docs.py` from `benchmarks/results`; do not edit by hand.", ""]
+    for section in (mismatch_section, controllers_section, bench_section, behaviour_section):
+        lines += section()
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--check", action="store_true", help="fail if docs/results.md is out of date")
+    a = p.parse_args(argv)
+    text, target = page(), DOCS / "results.md"
+    if a.check:
+        ok = target.is_file() and target.read_text() == text
+        print("docs/results.md is " + ("up to date" if ok else "out of date: run python benchmarks/make_docs.py"))
+        return 0 if ok else 1
+    DOCS.mkdir(exist_ok=True)
+    tmp = target.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(target)
+    print(f"wrote {target} ({len(text.splitlines())} lines)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

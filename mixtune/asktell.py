@@ -1,0 +1,150 @@
+"""The ask/tell vocabulary: what a strategy asks of the plant, what the plant told, and
+what the strategy recommends.
+
+An :class:`Experiment` is asked (an identification input, or a ``theta`` to run in
+closed loop), a :class:`Record` is what the plant returned to it, a history is the
+tuple of records told so far (:class:`History` reads it), and a
+:class:`Recommendation` is the ``theta*`` to deploy with its predicted cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+__all__ = ["Kind", "State", "Experiment", "Record", "History", "Recommendation"]
+
+
+class Kind(StrEnum):
+    """What an experiment does on the plant."""
+
+    #: apply an input open loop from rest (identification, ``N`` samples)
+    IDENTIFY = "identify"
+    #: run the policy with a ``theta`` for ``L`` steps from rest
+    QUERY = "query"
+
+
+class State(StrEnum):
+    """Where a stored experiment stands."""
+
+    PENDING = "pending"
+    TOLD = "told"
+    CANCELLED = "cancelled"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """What a strategy asks the plant to do.
+
+    ``kind == Kind.IDENTIFY``: apply the input ``u`` (``n_samples``) open loop from rest.
+    ``kind == Kind.QUERY``: run the policy with ``theta`` for ``n_samples = L`` steps
+    from rest, following ``reference``. ``id`` is set once a study has stored it.
+    """
+
+    kind: Kind
+    n_samples: int
+    u: np.ndarray | None = None
+    theta: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    id: int | None = None
+
+    def to_dict(self) -> dict:
+        out = {"id": self.id, "kind": str(self.kind), "n_samples": int(self.n_samples)}
+        if self.kind == Kind.IDENTIFY:
+            out["u"] = np.asarray(self.u).tolist()
+        else:
+            out["theta"] = np.asarray(self.theta).tolist()
+            out["reference"] = np.asarray(self.reference).tolist()
+        return out
+
+
+@dataclass(frozen=True)
+class Record:
+    """A told experiment: what was asked and what the plant returned."""
+
+    id: int
+    kind: Kind
+    n_samples: int
+    u: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray | None = None
+    reference: np.ndarray | None = None
+
+
+class History:
+    """Read a history (a tuple of :class:`Record`, in the order they were told)."""
+
+    __slots__ = ("records",)
+
+    def __init__(self, records):
+        self.records = tuple(records)
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(r.id for r in self.records)
+
+    @property
+    def identification(self) -> tuple[Record, ...]:
+        return tuple(r for r in self.records if r.kind == Kind.IDENTIFY)
+
+    @property
+    def queries(self) -> tuple[Record, ...]:
+        return tuple(r for r in self.records if r.kind == Kind.QUERY)
+
+    @property
+    def identification_ids(self) -> tuple[int, ...]:
+        return tuple(r.id for r in self.identification)
+
+    @property
+    def query_ids(self) -> tuple[int, ...]:
+        return tuple(r.id for r in self.queries)
+
+    @property
+    def n_identification_samples(self) -> int:
+        return sum(r.n_samples for r in self.identification)
+
+
+@dataclass
+class Recommendation:
+    """The deployed ``theta*``, its predicted cost and a 95 % band, with the fit behind them.
+
+    ``surrogate`` is the fitted predictor of the plant's cost (a
+    :class:`~mixtune.fusion.FusionGP` or a :class:`~mixtune.surrogates.Surrogate`: both
+    give ``predict(theta, warped)``); ``evidence`` the points it was fitted to. The other
+    fields are what the safe sequential strategy adds, ``None`` or empty otherwise.
+    """
+
+    theta_star: np.ndarray
+    predicted_cost: float
+    band: tuple[float, float]
+    surrogate: object
+    evidence: object
+    #: name of the surrogate chosen, its selection scores and learned trust parameters
+    surrogate_name: str | None = None
+    scores: dict = field(default_factory=dict)
+    trust: dict = field(default_factory=dict)
+    #: the cost limit of the safe set and the safe set itself (a :class:`~mixtune.acquisition.SafeSet`)
+    cost_limit: float | None = None
+    safe_set: object | None = None
+    #: what the plant's queries say of the model (:class:`~mixtune.checks.ModelChecks`)
+    model_checks: object | None = None
+    #: actuator limits found by the strategy, ``[low, high]`` (an open side is ``None``)
+    input_limits: list | None = None
+    #: why a hyperparameter fit behind the recommendation did not converge, if it did not
+    fit_warning: str | None = None
+
+    def to_dict(self) -> dict:
+        out = {"theta_star": np.asarray(self.theta_star).tolist(), "predicted_cost": float(self.predicted_cost),
+               "band": [float(self.band[0]), float(self.band[1])]}
+        if self.surrogate_name is not None:
+            out.update(surrogate=self.surrogate_name, scores=self.scores, trust=self.trust,
+                       cost_limit=self.cost_limit, safe_interval=self.safe_set.interval())
+        if self.model_checks is not None:
+            out["model_checks"] = self.model_checks.to_dict()
+        if self.input_limits is not None:
+            out["input_limits"] = self.input_limits
+        if self.fit_warning is not None:
+            out["fit_warning"] = self.fit_warning
+        return out

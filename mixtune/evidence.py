@@ -1,0 +1,208 @@
+"""The model-based evidence of a history: the identified model, its samples, the actuator
+in front of it and the model-based cost curve, as one object.
+
+:class:`ModelEvidence` is built once per set of identification records (or once for a
+simulator the user already has) and derives every random draw it makes from the seed
+streams it is given, so that the same records and seed give the same object in any
+process. The strategies (:mod:`mixtune.strategies`) read it; nothing else is cached
+about the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .checks import MAX_MISFIT, NOISE_REFERENCE, larger_noise, misfit_of
+from .estimate import ModelBasedCost, model_based_cost
+from .fusion import FusionGP, GPDesign
+from .problem import TuningProblem
+from .simulators import simulator_cost
+from .sysid.base import clone
+
+__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS"]
+
+#: Local refinement of the model-based design for d > 1: rounds x (half-width as a share of
+#: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser.
+LOCAL_ROUNDS = (0.125, 0.04)
+
+#: Noisy runs of the identified model per query for the floor of the query variances
+#: (:meth:`ModelEvidence.run_variance`).
+QUERY_VARIANCE_RUNS = 200
+
+
+def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
+    """Two model-based costs of the same sampled models at different thetas, as one."""
+    return ModelBasedCost(theta=np.concatenate([a.theta, b.theta]), mean=np.concatenate([a.mean, b.mean]),
+                          var=np.concatenate([a.var, b.var]), returns=np.concatenate([a.returns, b.returns], axis=1),
+                          unstable_fraction=np.concatenate([a.unstable_fraction, b.unstable_fraction]),
+                          open_loop_unstable_fraction=a.open_loop_unstable_fraction, noise=a.noise)
+
+
+@dataclass(eq=False)
+class ModelEvidence:
+    """What the identification records (or the simulator) say about the plant's cost.
+
+    Attributes
+    ----------
+    problem : TuningProblem
+    records : tuple of Record
+        The identification records (empty with a simulator).
+    estimator : fitted estimator or None
+        The model, fitted behind ``actuator`` (``None`` with a simulator).
+    actuator : callable or None
+        The actuator the model is simulated behind: declared, found, or none.
+    search : SaturationSearch or None
+        The search for actuator limits, when one ran.
+    samples : ModelSamples or None
+        ``n_mc`` models drawn from the posterior.
+    noise_seed : int or None
+        The one noise draw of the sampled models' noisy runs (the same at every theta).
+    simulator_seed : int or None
+        The one seed of every simulator call (the same variants at every theta).
+    curve : ModelBasedCost
+        The model-based cost on the design (for d > 1 refined around the model's optimum).
+    """
+
+    problem: TuningProblem
+    records: tuple
+    estimator: object | None
+    actuator: object | None
+    search: object | None
+    samples: object | None
+    noise_seed: int | None
+    simulator_seed: int | None
+    curve: ModelBasedCost | None = None
+    _misfit: float | None = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ builders
+    @classmethod
+    def identify(cls, problem: TuningProblem, records, grid, models_rng, noise_rng,
+                 find_limits: bool = False) -> "ModelEvidence":
+        """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
+        if ``find_limits`` (see :meth:`_with_actuator`), draw ``n_mc`` models with ``models_rng``
+        and evaluate the model-based cost on ``grid``."""
+        records = tuple(records)
+        est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
+        actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
+        samples = est.sample(problem.n_mc, random_state=models_rng)
+        noise_seed = int(noise_rng.integers(2**63))
+        ev = cls(problem, records, est, actuator, search, samples, noise_seed, None)
+        return ev._evaluated(grid)
+
+    @classmethod
+    def from_simulator(cls, problem: TuningProblem, grid, seed_rng) -> "ModelEvidence":
+        """The simulator's variants as the model-based source."""
+        ev = cls(problem, (), None, problem.actuator, None, None, None, int(seed_rng.integers(2**63 - 1)))
+        return ev._evaluated(grid)
+
+    @staticmethod
+    def _with_actuator(problem, records, est, find_limits):
+        """With ``find_limits``, no declared actuator and a linear model that misses its own
+        identification data (misfit > :data:`~mixtune.checks.MAX_MISFIT`), look for actuator
+        limits (:func:`mixtune.sysid.find_input_saturation`); when the evidence finds them, the
+        model fitted behind them is used as if they were declared."""
+        from .plants import Saturation
+        from .sysid import find_input_saturation
+
+        if not find_limits or problem.actuator is not None or est.log_marginal_likelihood_ is None:
+            return problem.actuator, est, None
+        if misfit_of(est, records) <= MAX_MISFIT:
+            return None, est, None
+        found = find_input_saturation(problem.estimator, [r.u for r in records], [r.y for r in records])
+        if found.limits is None:
+            return None, est, found
+        return Saturation(*found.limits), found.estimator, found
+
+    def _evaluated(self, grid) -> "ModelEvidence":
+        mb = self.cost_at(grid)
+        if self.problem.box.shape[0] > 1:
+            mb = self._local_design(mb)
+        self.curve = mb
+        return self
+
+    def _local_design(self, mb: ModelBasedCost) -> ModelBasedCost:
+        """For d > 1, the curve refined where the model puts the optimum: a space-filling design of
+        a few hundred points leaves the minimiser of a GP through them far from the minimiser of
+        the model's cost."""
+        from scipy.stats import qmc
+
+        box = self.problem.box
+        d = box.shape[0]
+        width = box[:, 1] - box[:, 0]
+        for r, share in enumerate(LOCAL_ROUNDS):
+            gp = FusionGP(box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=1024)
+            gp.fit(mb.theta, np.maximum(mb.mean, 1e-300), mb.var)
+            centre = np.asarray(gp.theta_star_, dtype=float)
+            lo = np.clip(centre - share * width, box[:, 0], box[:, 1])
+            hi = np.clip(centre + share * width, box[:, 0], box[:, 1])
+            pts = lo + qmc.Sobol(d, seed=100 + r).random_base2(d + 3) * (hi - lo)
+            mb = _join(mb, self.cost_at(pts))
+        return mb
+
+    # ------------------------------------------------------------------ reading
+    @property
+    def identified(self) -> bool:
+        return self.estimator is not None
+
+    @property
+    def found_limits(self):
+        """The actuator the strategy found (not declared), or ``None``."""
+        return self.actuator if self.actuator is not None and self.actuator is not self.problem.actuator else None
+
+    def received(self, u) -> np.ndarray:
+        """What the model's input is of a record's input ``u``: ``actuator(u)``."""
+        return self.problem.received(u, self.actuator)
+
+    def cost_at(self, theta) -> ModelBasedCost:
+        """The model-based cost at ``theta`` (``n x d``), with the same sampled models (or
+        simulator variants) and the same noise draw as the curve."""
+        p = self.problem
+        if self.samples is None:
+            return simulator_cost(p.simulator, p.policy, theta, p.spec, p.reference_signal(), p.n_mc,
+                                  self.simulator_seed)
+        # a clipped loop has no closed-form noise term: behind a found actuator each model runs once
+        # with its own noise (``noise='sample'``), so that its returns scatter as a query's do
+        noise = p.mb_noise if self.found_limits is None else "sample"
+        return model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
+                                noise_variance=self.estimator.output_noise_variance_, actuator=self.actuator,
+                                random_state=self.noise_seed)
+
+    @property
+    def misfit(self) -> float:
+        """The model's error on its identification data beyond the noise: the simulation residual
+        variance less a flexible model's noise estimate (:data:`~mixtune.checks.NOISE_REFERENCE`
+        fitted to the same records, behind the actuator in use), over the output variance, as an
+        sd ratio (0 without an identified model).
+
+        The plain residual ratio counts the noise as model error: on clipped, low-output records
+        a model behind the true limits would look biased for the noise floor alone."""
+        if self.estimator is None:
+            return 0.0
+        if self._misfit is None:
+            est = self.estimator
+            params = {**NOISE_REFERENCE.get_params(), "nk": getattr(self.problem.estimator, "nk", 1)}
+            # the problem's own estimator is often the reference, fitted to the same inputs already
+            if type(est) is type(NOISE_REFERENCE) and est.get_params() == params:
+                ref = est
+            else:
+                ref = clone(NOISE_REFERENCE, **params).fit([self.received(r.u) for r in self.records],
+                                                           [r.y for r in self.records])
+            self._misfit = misfit_of(est, self.records, noise_variance=ref.noise_variance_)
+        return self._misfit
+
+    def run_variance(self, q_theta, rng) -> np.ndarray:
+        """Variance of one run's return at each theta: :data:`QUERY_VARIANCE_RUNS` runs of the
+        identified (posterior mean) model, with white output noise of the larger of its simulation
+        residual and innovation variance, through the same loop and cost."""
+        from .closed_loop import simulate
+
+        p = self.problem
+        num, den = self.estimator.input_polynomials()
+        sd = np.sqrt(larger_noise(self.estimator))
+        e = sd * rng.standard_normal((QUERY_VARIANCE_RUNS, q_theta.shape[0], p.spec.L))
+        tr = simulate(num, den, p.policy, q_theta, p.spec.L, p.reference_signal(), noise=e, actuator=self.actuator)
+        with np.errstate(over="ignore", invalid="ignore"):
+            r = p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r))
+        return np.nan_to_num(r.var(axis=0, ddof=1), nan=0.0, posinf=0.0)

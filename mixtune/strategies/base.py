@@ -1,0 +1,213 @@
+"""The interface every strategy shares, and the thesis's fusion of its points.
+
+A strategy looks at the history of a study (the experiments told so far) and proposes
+the next experiment -- an identification input of ``N`` samples or a ``theta`` to run
+in closed loop for ``L`` samples -- or ``None`` when it has spent what it planned. Its
+recommendation ``theta*`` is computed from the same history. A strategy keeps no state
+of its own besides memos of what it derived from a history, and every random draw is
+derived from its seed and the step number, so a study resumed from its store continues
+exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from enum import IntEnum
+
+import numpy as np
+
+from ..asktell import Experiment, History, Kind, Recommendation, Record
+from ..estimate import ModelBasedCost, ModelFreeEstimate, model_free_estimate
+from ..evidence import ModelEvidence
+from ..fusion import FusionGP, GPDesign
+from ..problem import TuningProblem
+from ..sysid import PolynomialEstimator
+
+__all__ = ["Strategy", "Evidence", "DEFAULT_DESIGN", "Stream", "training_points", "choose_theta"]
+
+#: The fusion design the strategies use unless told otherwise (measured best on the prototype).
+DEFAULT_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
+
+
+class Stream(IntEnum):
+    """Purposes of the random streams derived from a strategy's seed."""
+
+    PROPOSE = 0
+    MODELS = 1
+    QUERY_VARIANCE = 2
+    MODEL_NOISE = 3
+
+
+@dataclass
+class Evidence:
+    """What a strategy learned from the plant: the model-based curve and the model-free points."""
+
+    name: str
+    n_mb: int
+    mb: ModelBasedCost | None
+    mf: list[ModelFreeEstimate]
+    estimator: PolynomialEstimator | None = None
+
+
+def training_points(data: Evidence, design: GPDesign):
+    """``(theta, y, var)`` of the fusion GP from a strategy's evidence (``theta``: ``n x d``)."""
+    th, y, v = [], [], []
+    if data.mb is not None:
+        th.append(data.mb.theta)
+        y.append(data.mb.mean)
+        v.append(data.mb.var)
+    if data.mf:
+        th.append(np.array([m.theta for m in data.mf]))
+        y.append(np.array([m.mean for m in data.mf]))
+        v.append(np.array([m.var_mean if design.mf_variance == "mean" else m.var_seed for m in data.mf]))
+    return np.concatenate(th), np.concatenate(y), np.concatenate(v)
+
+
+def choose_theta(data: Evidence, problem: TuningProblem, design: GPDesign) -> FusionGP:
+    """Fit the fusion GP to a strategy's points; its ``theta_star_`` is the deployed theta."""
+    theta, y, var = training_points(data, design)
+    if design.prior_mean == "model" and data.mb is None:
+        design = replace(design, prior_mean="high")  # model-free: no model-based curve to use
+    prior = None if data.mb is None else (data.mb.theta[:, 0], data.mb.mean)
+    return FusionGP(problem.box, design).fit(theta, y, var, prior_points=prior)
+
+
+def fusion_recommendation(gp: FusionGP, data: Evidence) -> Recommendation:
+    """``theta*`` of a fitted fusion GP with its predicted cost and 95 % band."""
+    th = np.asarray(gp.theta_star_, dtype=float).reshape(1, -1)
+    m, v = gp.predict(th, warped=True)
+    sd = float(np.sqrt(max(v[0], 0.0)))
+    lo, hi = m[0] - 1.96 * sd, m[0] + 1.96 * sd
+    if gp.design.warp == "log":
+        pred, band = float(np.exp(m[0])), (float(np.exp(lo)), float(np.exp(hi)))
+    else:
+        pred, band = float(m[0]), (float(lo), float(hi))
+    return Recommendation(theta_star=th[0], predicted_cost=pred, band=band, surrogate=gp, evidence=data,
+                          fit_warning=getattr(gp, "fit_warning_", None))
+
+
+class Strategy:
+    """Base class of the sequential strategies.
+
+    Parameters
+    ----------
+    problem : TuningProblem
+    design : GPDesign
+        Fusion design of :meth:`recommend`.
+    seed : int or numpy.random.SeedSequence
+        Root of every random draw (identification inputs, query thetas, sampled models).
+    """
+
+    name = "strategy"
+    #: whether the strategy uses the model-based source at all
+    uses_model = True
+
+    def __init__(self, problem: TuningProblem, design: GPDesign = DEFAULT_DESIGN, seed=0):
+        self.problem = problem
+        self.design = design
+        self.seed = seed
+        self._models: dict[tuple[int, ...], ModelEvidence] = {}
+        self._fusion: dict[tuple, FusionGP] = {}
+
+    @property
+    def mb_grid(self) -> np.ndarray:
+        """Thetas of the model-based cost curve (the problem's grid)."""
+        return self.problem.grid
+
+    @property
+    def n_planned_identification(self) -> int:
+        """Identification samples the strategy plans before its first query."""
+        return 0
+
+    @property
+    def n_planned_queries(self) -> int:
+        """Queries the strategy plans at most."""
+        return self.problem.max_queries
+
+    def _rng(self, *key: int) -> np.random.Generator:
+        ss = self.seed if isinstance(self.seed, np.random.SeedSequence) else np.random.SeedSequence(self.seed)
+        return np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=tuple(ss.spawn_key) + key))
+
+    def propose(self, history: tuple[Record, ...], step: int, budget_left: int) -> Experiment | None:
+        """The next experiment after ``history`` (``step``: experiments asked so far), or ``None``."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    # ------------------------------------------------------------ shared pieces
+    def _identification(self, step: int, n: int) -> Experiment:
+        u = self.problem.input_std * self._rng(Stream.PROPOSE, step).standard_normal(int(n))
+        return Experiment(Kind.IDENTIFY, int(n), u=u)
+
+    def _query(self, theta) -> Experiment:
+        p = self.problem
+        theta = np.clip(np.asarray(theta, dtype=float).reshape(-1), p.box[:, 0], p.box[:, 1])
+        return Experiment(Kind.QUERY, p.spec.L, theta=theta, reference=p.reference_signal())
+
+    def _uniform_query(self, step: int) -> Experiment:
+        box = self.problem.box
+        return self._query(self._rng(Stream.PROPOSE, step).uniform(box[:, 0], box[:, 1]))
+
+    #: whether :meth:`model_evidence` looks for actuator limits the problem does not declare
+    find_limits = False
+
+    def model_evidence(self, history) -> ModelEvidence | None:
+        """The model-based evidence of the history's identification records (or of the
+        problem's simulator); ``None`` before any identification. Built once per set of records.
+
+        Its curve is evaluated on :attr:`mb_grid`; for ``d > 1`` it is then refined where the
+        model puts the optimum (:meth:`ModelEvidence._local_design`).
+        """
+        p = self.problem
+        ident = History(history).identification
+        if p.simulator is None and not ident:
+            return None
+        key = tuple(r.id for r in ident)
+        if key not in self._models:
+            if p.simulator is not None:
+                ev = ModelEvidence.from_simulator(p, self.mb_grid, self._rng(Stream.MODELS, 0))
+            else:
+                ev = ModelEvidence.identify(p, ident, self.mb_grid, self._rng(Stream.MODELS, len(ident)),
+                                            self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits)
+            self._models[key] = ev
+        return self._models[key]
+
+    def actuator(self, history):
+        """The actuator the model of this history is simulated behind (declared, found, or ``None``)."""
+        ev = self.model_evidence(history)
+        return self.problem.actuator if ev is None or not ev.identified else ev.actuator
+
+    def model_returns(self, history, theta) -> np.ndarray | None:
+        """The sampled models' returns at other thetas (``M x n``; the same models as the
+        model-based curve), or ``None`` without a model."""
+        ev = self.model_evidence(history)
+        return None if ev is None else ev.cost_at(theta).returns
+
+    def model_free(self, history) -> list[ModelFreeEstimate]:
+        """Model-free estimate (5.36) of every told query."""
+        spec = self.problem.spec
+        return [model_free_estimate(spec.stage_costs(r.y, r.u, r.reference), spec, r.theta)
+                for r in History(history).queries]
+
+    def evidence(self, history) -> Evidence:
+        """The model-based curve (if the strategy uses the model) and the model-free points."""
+        ev = self.model_evidence(history) if self.uses_model else None
+        return Evidence(name=self.name, n_mb=History(history).n_identification_samples,
+                        mb=None if ev is None else ev.curve, mf=self.model_free(history),
+                        estimator=None if ev is None else ev.estimator)
+
+    def fusion(self, history, design: GPDesign | None = None) -> Recommendation | None:
+        """``theta*`` of the thesis's fusion GP (``design``, default the strategy's) on the history."""
+        data = self.evidence(history)
+        if data.mb is None and not data.mf:
+            return None
+        design = self.design if design is None else design
+        ids = History(history).ids
+        key = (design,) + ids
+        if key not in self._fusion:
+            # keep the fits of other designs on the same history; drop those of older histories
+            self._fusion = {k: v for k, v in self._fusion.items() if k[1:] == ids}
+            self._fusion[key] = choose_theta(data, self.problem, design)
+        return fusion_recommendation(self._fusion[key], data)
+
+    def recommend(self, history, design: GPDesign | None = None) -> Recommendation | None:
+        """``theta*`` from the told history (``None`` before any data)."""
+        return self.fusion(history, design)

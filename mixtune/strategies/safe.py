@@ -1,0 +1,462 @@
+"""The safe sequential strategy (``auto``): identify, then query one theta at a time inside
+the safe set, and learn from the plant's answers how far to trust the model."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from ..asktell import History, Kind, Recommendation
+from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, run_checks
+from ..errors import MixtuneError
+from ..problem import TuningProblem
+from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
+
+__all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance",
+           "Selection", "AUTO_SPLIT", "SUGGESTIVE_EVIDENCE", "default_n_mb"]
+
+#: Identification share of the ``auto`` strategy: ``N_mb`` is ``AUTO_SPLIT * N_tot`` rounded
+#: up to whole query lengths ``L``, the rest goes to queries (200 = 50 + 3 x 50 on the prototype).
+AUTO_SPLIT = 0.25
+
+#: With ``find_limits``, a search for actuator limits on the first identification record that
+#: gains more than this many nats of log marginal likelihood over the linear model (a Bayes
+#: factor of about 4.5; the limits are kept at 3) asks for a second record before the first query.
+SUGGESTIVE_EVIDENCE = 1.5
+
+#: surrogates that take the model's curve for data about the plant: not chosen once the plant
+#: contradicts the model
+_TRUSTING = ("data",)
+
+
+class Split(StrEnum):
+    """Where the budget left after the first query goes."""
+
+    #: to more identification when the queries confirm the model, else to queries
+    ADAPTIVE = "adaptive"
+    #: to queries
+    FIXED = "fixed"
+
+
+class Guard(StrEnum):
+    """Which discrepancy GP judges the safe set."""
+
+    #: its amplitude counts how the discrepancy varies between the queries, not its level
+    SHAPE = "shape"
+    #: the acquisition's GP, whose amplitude counts the level too
+    TOTAL = "total"
+
+
+class CheckNoise(StrEnum):
+    """The output noise variance of the simulation check."""
+
+    #: the larger of the simulation residual and the innovation variance
+    LARGER = "larger"
+    #: the simulation residual alone (sharper, more false alarms on a short record)
+    RESIDUAL = "residual"
+
+
+class QueryVariance(StrEnum):
+    """The variance of a query's return."""
+
+    #: its own estimate (5.36), floored by the spread of one noisy run under the identified model
+    MODEL = "model"
+    #: its own estimate (5.36) alone
+    OWN = "own"
+
+
+class Selection(StrEnum):
+    """How :func:`mixtune.surrogates.select` picks the surrogate."""
+
+    PREQUENTIAL = "prequential"
+    CHECK = "check"
+
+
+def default_n_mb(n_total: int, L: int) -> int:
+    """``AUTO_SPLIT * N_tot`` rounded up to whole queries; all of it when not even two queries fit."""
+    n = int(n_total)
+    if n < 2 * L:
+        return n
+    return n - max(1, int(np.floor((1 - AUTO_SPLIT) * n / L + 1e-9))) * L
+
+
+@dataclass(frozen=True)
+class SafeOptions:
+    """How :class:`SafeSequential` decides; the defaults are ``auto``'s.
+
+    Parameters
+    ----------
+    surrogates : tuple of str
+        Candidates of the surrogate selection (:data:`mixtune.surrogates.SURROGATES`).
+    acquisition : {'lcb', 'logei', 'model-density'}
+        Where to query inside the safe set.
+    n_candidates : int
+        Candidate thetas of the acquisition and of the safe set (a grid in d = 1, a Sobol
+        design of the next power of two in d > 1).
+    selection, split, guard, check, check_noise, query_variance
+        See :class:`Selection`, :class:`Split`, :class:`Guard`, :class:`~mixtune.checks.CheckBy`,
+        :class:`CheckNoise`, :class:`QueryVariance`.
+    check_level : float
+        The level at which the queries reject the model (:attr:`ModelChecks.rejected`).
+    find_limits : bool
+        Search for actuator limits when the linear model misses its identification data.
+    """
+
+    surrogates: tuple = ("data", "discrepancy", "cokriging")
+    acquisition: str = "lcb"
+    n_candidates: int = 101
+    selection: Selection = Selection.PREQUENTIAL
+    split: Split = Split.ADAPTIVE
+    guard: Guard = Guard.SHAPE
+    check: CheckBy = CheckBy.TRAJECTORY
+    check_noise: CheckNoise = CheckNoise.LARGER
+    query_variance: QueryVariance = QueryVariance.MODEL
+    check_level: float = 0.05
+    find_limits: bool = True
+
+    def __post_init__(self):
+        from ..acquisition import ACQUISITIONS
+        from ..surrogates import SURROGATES
+
+        for name, kind in (("selection", Selection), ("split", Split), ("guard", Guard), ("check", CheckBy),
+                           ("check_noise", CheckNoise), ("query_variance", QueryVariance)):
+            value = getattr(self, name)
+            try:
+                object.__setattr__(self, name, kind(value))
+            except ValueError:
+                raise MixtuneError(f"{name}={value!r} must be one of {', '.join(repr(str(k)) for k in kind)}") from None
+        if not 0 < self.check_level < 1:
+            raise MixtuneError(f"check_level={self.check_level} must lie in (0, 1)")
+        surrogates = tuple(self.surrogates)
+        unknown = [c for c in surrogates if c not in SURROGATES]
+        if unknown or not surrogates:
+            raise MixtuneError(f"unknown surrogate(s) {unknown}; choose from {', '.join(SURROGATES)}")
+        object.__setattr__(self, "surrogates", surrogates)
+        if self.acquisition not in ACQUISITIONS:
+            raise MixtuneError(f"unknown acquisition {self.acquisition!r}; choose from {', '.join(ACQUISITIONS)}")
+        object.__setattr__(self, "find_limits", bool(self.find_limits))
+        object.__setattr__(self, "n_candidates", int(self.n_candidates))
+
+
+@dataclass
+class SafeState:
+    """What :class:`SafeSequential` derived from one history: the evidence, the surrogate
+    selected and its scores, the safe set, the acquisition's guard and the source data."""
+
+    evidence: Evidence
+    surrogate: object
+    scores: dict
+    safe: object
+    guard: object
+    source: object
+
+
+@dataclass
+class _Memo:
+    """What a :class:`SafeSequential` keeps between calls, by history."""
+
+    #: surrogate fits by (name, identification ids, query ids of the prefix)
+    fits: dict = field(default_factory=dict)
+    #: the state and theta* of the latest history
+    states: dict = field(default_factory=dict)
+    theta_stars: dict = field(default_factory=dict)
+    checks: dict = field(default_factory=dict)
+    rejected: dict = field(default_factory=dict)
+
+
+class _PrefixFits:
+    """The ``(name, n)`` -> fit mapping of :func:`mixtune.surrogates.select` over a memo's fits,
+    keyed by the identification and the first ``n`` query ids."""
+
+    def __init__(self, fits: dict, ident: tuple, qids: tuple):
+        self.fits, self.ident, self.qids = fits, ident, qids
+
+    def _key(self, k):
+        name, n = k
+        return (name, self.ident, self.qids[:n])
+
+    def __contains__(self, k):
+        return self._key(k) in self.fits
+
+    def __getitem__(self, k):
+        return self.fits[self._key(k)]
+
+    def __setitem__(self, k, v):
+        self.fits[self._key(k)] = v
+
+
+class SafeSequential(Strategy):
+    """Identify, then query one theta at a time where the acquisition says, inside the safe set.
+
+    After the identification experiment (``n_mb`` samples; 0 for none, and none with a
+    simulator) the model-based cost is computed on the options' candidates (for ``d > 1`` a
+    Sobol design refined around the model's optimum). With the adaptive split the budget left
+    after the first query goes to one more identification record when the queries do not
+    reject the model (:attr:`ModelChecks.rejected`), otherwise to queries. Before each query
+    every candidate surrogate is scored by the prequential density of the queries so far and
+    the best is refitted (:func:`mixtune.surrogates.select`); the first query goes where the
+    model puts the optimum, each later one maximises the acquisition over the safe set
+    (:mod:`mixtune.acquisition`), judged by the ``discrepancy`` surrogate (which keeps the
+    model's error bars) and a guard GP. ``theta*`` is the minimiser of the selected
+    surrogate's predicted plant cost over the safe set (:func:`mixtune.acquisition.theta_star`).
+    Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
+    from a surrogate that treats the model's curve as plant data.
+
+    With ``find_limits``, no declared actuator and a linear model that misses its own
+    identification data, actuator limits are searched for by the marginal likelihood and,
+    when found, used as if declared; when the first record's evidence is suggestive but not
+    conclusive (:data:`SUGGESTIVE_EVIDENCE`), a second record is identified first.
+
+    Parameters
+    ----------
+    problem : TuningProblem
+    n_mb : int, optional
+        Identification samples before the first query (default :func:`default_n_mb`).
+    options : SafeOptions
+    safety : mixtune.acquisition.Safety, optional
+        The safe theta, the cost limit and the two safety checks' levels.
+    seed : int or numpy.random.SeedSequence
+    name : str
+    """
+
+    def __init__(self, problem: TuningProblem, n_mb: int | None = None, options: SafeOptions | None = None,
+                 safety=None, seed=0, name: str = "auto"):
+        from ..acquisition import Safety
+
+        super().__init__(problem, DEFAULT_DESIGN, seed)
+        self.options = SafeOptions() if options is None else options
+        L, n = problem.spec.L, problem.n_total
+        if problem.simulator is not None:
+            if n_mb:
+                raise MixtuneError("with a simulator as the model nothing is identified; leave N_mb at 0")
+            n_mb = 0
+        n_mb = default_n_mb(n, L) if n_mb is None else int(n_mb)
+        if not 0 <= n_mb <= n:
+            raise MixtuneError(f"N_mb = {n_mb} must lie between 0 and the budget {n}")
+        if problem.box.shape[0] != 1 and "posterior" in self.options.surrogates:
+            raise MixtuneError("the 'posterior' surrogate needs a scalar theta; drop it from the surrogates for d > 1")
+        self.n_mb = n_mb
+        self.n_queries = (n - n_mb) // L
+        self.safety = Safety() if safety is None else safety
+        self.safety.theta0(problem.box)  # validate now, not at the first query
+        self.find_limits = self.options.find_limits
+        self._name = name
+        self._memo = _Memo()
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def n_planned_identification(self) -> int:
+        return self.n_mb
+
+    @property
+    def n_planned_queries(self) -> int:
+        return self.n_queries
+
+    @property
+    def mb_grid(self) -> np.ndarray:
+        box, n = self.problem.box, self.options.n_candidates
+        if box.shape[0] == 1:
+            return np.linspace(box[0, 0], box[0, 1], n)[:, None]
+        from scipy.stats import qmc
+
+        m = int(np.ceil(np.log2(max(n, 2))))  # a Sobol design of 2^m points
+        return box[:, 0] + qmc.Sobol(box.shape[0], seed=0).random_base2(m) * (box[:, 1] - box[:, 0])
+
+    # ------------------------------------------------------------------ the state of a history
+    def state(self, history) -> SafeState | None:
+        """Surrogate, scores, safe set and guard for the told history (``None`` before any data)."""
+        from ..acquisition import cost_limit, safe_set
+        from ..surrogates import SourceData, fit_surrogate, select
+
+        h = History(history)
+        if h.ids in self._memo.states:
+            return self._memo.states[h.ids]
+        data = self.evidence(history)
+        mb, mf = data.mb, data.mf
+        if mb is None and not mf:
+            return None
+        ev = self.model_evidence(history)
+        misfit = 0.0 if ev is None else ev.misfit
+        q_theta = np.array([e.theta for e in mf]).reshape(len(mf), self.problem.dim)
+        src = SourceData.from_costs(
+            self.problem.box,
+            None if mb is None else mb.theta, None if mb is None else np.maximum(mb.mean, 1e-300),
+            None if mb is None else mb.var,
+            q_theta, [e.mean for e in mf], self._query_variances(ev, mf, q_theta, misfit),
+            misfit=misfit,
+            mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
+        )
+        fits = _PrefixFits(self._memo.fits, h.identification_ids, h.query_ids)
+        opts = self.options
+        candidates = opts.surrogates
+        if opts.check == CheckBy.TRAJECTORY and src.n_queries and self._model_rejected(history, src):
+            # the plant contradicts the model: no surrogate that takes its curve for plant data
+            candidates = tuple(c for c in candidates if c not in _TRUSTING) or candidates
+        surrogate, scores = select(src, candidates, fits, prefer=candidates[0], rule=str(opts.selection))
+        # where to query is decided by the surrogate that trusts the model no more than its prior
+        # allows (the discrepancy surrogate), whether it is safe by the guard
+        guard = safe_guard = surrogate
+        if mb is not None:
+            names = ("discrepancy", "guard") if opts.guard == Guard.SHAPE else ("discrepancy",)
+            for name in names:
+                if (name, src.n_queries) not in fits:
+                    fits[(name, src.n_queries)] = fit_surrogate(name, src)
+            guard = fits[("discrepancy", src.n_queries)]
+            safe_guard = fits[(names[-1], src.n_queries)]
+        cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
+        limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
+                           None if mb is None else mb.mean)
+        safe = safe_set(cand, safe_guard, self.safety, limit, mb)
+        state = SafeState(data, surrogate, scores, safe, guard, src)
+        self._memo.states = {h.ids: state}
+        self._memo.theta_stars = {}
+        return state
+
+    def _query_variances(self, ev, mf, q_theta, misfit: float) -> np.ndarray:
+        """The variance of each query's return: its own estimate (5.36), floored by the spread of
+        one noisy run's return under the identified model (``QueryVariance.MODEL``, when the model
+        reproduces its own data: a biased model's residual is model error, not noise), and with a
+        simulator by the spread of the simulator's episodes at that theta.
+
+        One run's windows share its initial state, so (5.36) misses the scatter from one run to
+        the next; a simulator's sampled episodes show it (with the parameter uncertainty on top:
+        a conservative floor)."""
+        var = np.array([e.var_mean for e in mf], dtype=float)
+        if ev is None or not mf:
+            return var
+        if ev.identified:
+            if self.options.query_variance == QueryVariance.MODEL and misfit <= MAX_MISFIT:
+                return np.maximum(var, ev.run_variance(q_theta, self._rng(Stream.QUERY_VARIANCE, 0)))
+            return var
+        return np.maximum(var, ev.cost_at(q_theta).returns.var(axis=0, ddof=1))
+
+    # ------------------------------------------------------------------ model checks
+    def model_checks(self, history, src=None) -> ModelChecks | None:
+        """What the plant's data say of the model (:class:`~mixtune.checks.ModelChecks`); ``None``
+        without an identified model or before a query. ``src``: the history's source data, when
+        the caller is building its state."""
+        from ..surrogates import model_check
+
+        h = History(history)
+        key = (h.identification_ids, h.query_ids)
+        if key not in self._memo.checks:
+            out = None
+            ev = self.model_evidence(history) if h.identification and h.queries else None
+            if ev is not None and ev.identified:
+                src = self.state(history).source if src is None else src
+                # the in-sample simulation residual underestimates the noise of a small record
+                est = ev.estimator
+                noise = larger_noise(est) if self.options.check_noise == CheckNoise.LARGER \
+                    else est.output_noise_variance_
+                records = [(ev.received(r.u), r.y) for r in h.queries]
+                out = run_checks(ev.samples, records, noise, src.misfit, model_check(src)[2],
+                                 self.options.check_level, self.options.check)
+            self._memo.checks[key] = out
+        return self._memo.checks[key]
+
+    def _model_rejected(self, history, src=None) -> bool:
+        """Whether the plant has contradicted the model at any query so far: once rejected, a
+        model stays rejected (a later check that passes does not undo what an earlier one saw)."""
+        ends = [i + 1 for i, r in enumerate(history) if r.kind == Kind.QUERY]
+        return any(self._rejected_at(history[:e], src if e == len(history) else None) for e in ends)
+
+    def _rejected_at(self, history, src=None) -> bool:
+        """Whether the checks of this history alone reject the model (memo per history)."""
+        ids = History(history).ids
+        if ids not in self._memo.rejected:
+            checks = self.model_checks(history, src) if History(history).identification else None
+            self._memo.rejected[ids] = checks is not None and checks.rejected
+        return self._memo.rejected[ids]
+
+    def _wants_another_record(self, history) -> bool:
+        """With ``find_limits``, whether the first identification record's search for actuator
+        limits gained more than :data:`SUGGESTIVE_EVIDENCE` nats over the linear model."""
+        h = History(history)
+        if not self.find_limits or len(h.identification) != 1 or self.problem.actuator is not None:
+            return False
+        found = self.model_evidence(history).search  # the search runs when the linear model misses its data
+        return found is not None and found.log_evidence_gain > SUGGESTIVE_EVIDENCE
+
+    # ------------------------------------------------------------------ ask
+    def propose(self, history, step, budget_left):
+        from ..acquisition import propose, refine_safely
+
+        h = History(history)
+        L = self.problem.spec.L
+        n_ident, n_done = len(h.identification), len(h.queries)
+        if self.n_mb > 0 and n_ident == 0:
+            return self._identification(step, self.n_mb)
+        if n_done == 0 and budget_left - self.n_mb >= L and self._wants_another_record(history):
+            return self._identification(step, self.n_mb)  # the actuator's limits need more data
+        first_query = next((i for i, r in enumerate(history) if r.kind == Kind.QUERY), len(history))
+        n_first = len(History(history[:first_query]).identification)  # identified before querying
+        if n_ident > n_first:  # the adaptive split spent the rest on identification
+            return None
+        if self.options.split == Split.ADAPTIVE and n_ident >= 1 and n_done >= 1 and budget_left > 0:
+            if not self._model_rejected(history, self.state(history).source):
+                # the queries confirm the model: more data sharpens it more than another query would
+                return self._identification(step, budget_left)
+        if n_done >= self.n_queries or budget_left < L:
+            return None
+        state = self.state(history)
+        if state is None:  # model-free, nothing told yet: start at the declared safe theta
+            return self._query(self.safety.theta0(self.problem.box))
+        if n_done == 0:
+            return self._query(self._theta_star(history, state))  # where the model puts the optimum
+        mb_mean = None if state.evidence.mb is None else state.evidence.mb.mean
+        # where to learn is decided with the model's error bars (the discrepancy surrogate): a
+        # surrogate that trusts the model has none, and would ask for the same theta again
+        guard, safe, kind = state.guard, state.safe, self.options.acquisition
+        theta = propose(guard, safe.theta, safe.mask, kind=kind, rng=self._rng(Stream.PROPOSE, step),
+                        mb_mean=mb_mean)
+        if self.problem.dim > 1 and kind in ("lcb", "logei"):
+            best = float(guard.predict_log(guard.data.q_theta)[0].min())
+            refined = refine_safely(guard, safe.guard, safe, self.safety, self._returns_at(history), kind=kind,
+                                    best_log=best)
+            theta = theta if refined is None else refined
+        return self._query(theta)
+
+    def _returns_at(self, history):
+        return None if self.model_evidence(history) is None else (lambda th: self.model_returns(history, th))
+
+    def _theta_star(self, history, state: SafeState) -> np.ndarray:
+        """:func:`mixtune.acquisition.theta_star` of the state, memo per history (the first query
+        and the recommendation alike)."""
+        from ..acquisition import theta_star
+
+        ids = History(history).ids
+        if ids not in self._memo.theta_stars:
+            box = self.problem.box[0]
+            spacing = (box[1] - box[0]) / max(self.options.n_candidates - 1, 1)
+            self._memo.theta_stars[ids] = theta_star(state.surrogate, state.safe, self.safety,
+                                                     self._returns_at(history), spacing)
+        return self._memo.theta_stars[ids]
+
+    # ------------------------------------------------------------------ recommend
+    def recommend(self, history, design=None) -> Recommendation | None:
+        if design is not None:  # the thesis's fusion on the same data, for comparison
+            return self.fusion(history, design)
+        state = self.state(history)
+        if state is None:
+            return None
+        sur = state.surrogate
+        th = self._theta_star(history, state)
+        m, v = sur.predict_log(th[None, :])
+        sd = float(np.sqrt(v[0]))
+        found = None
+        ev = self.model_evidence(history)
+        if ev is not None and ev.found_limits is not None:
+            # an open side is null, not JSON's non-standard Infinity
+            found = [float(x) if np.isfinite(x) else None for x in (ev.actuator.low, ev.actuator.high)]
+        return Recommendation(
+            theta_star=th, predicted_cost=float(np.exp(m[0])),
+            band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
+            surrogate=sur, evidence=state.evidence, surrogate_name=sur.name,
+            scores={k: float(x) for k, x in state.scores.items()}, trust=dict(sur.params),
+            cost_limit=state.safe.limit, safe_set=state.safe, model_checks=self.model_checks(history),
+            input_limits=found, fit_warning=getattr(sur, "fit_warning_", None))

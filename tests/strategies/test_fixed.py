@@ -1,0 +1,71 @@
+"""The thesis's fixed splits, BO on the plant, and the registry of strategy names."""
+
+import numpy as np
+import pytest
+
+from mixtune.asktell import Kind
+from mixtune.errors import MixtuneError
+from mixtune.plants import make_plant
+from mixtune.policies import PI
+from mixtune.problem import TuningProblem
+from mixtune.strategies import STRATEGIES, BOPlant, FixedSplit, SafeSequential, make_strategy, split_of, strategy_names
+from mixtune.study import Study
+
+
+def test_splits_of_the_prototype():
+    st = TuningProblem()
+    assert strategy_names(st) == ["model-based", "mixed-1", "mixed-2", "mixed-3", "model-free"]
+    assert [split_of(n, st) for n in strategy_names(st)] == [(200, 0), (150, 1), (100, 2), (50, 3), (0, 4)]
+    with pytest.raises(ValueError, match="do not fit"):
+        split_of("mixed-5", st)
+    with pytest.raises(ValueError, match="inside Theta"):
+        TuningProblem(grid=np.array([0.0, 0.7]))
+
+
+def test_a_simulated_study_spends_exactly_the_budget():
+    st = TuningProblem(n_mc=20)
+    strategy = make_strategy("mixed-2", st, seed=0)
+    study = Study.simulated(strategy)
+    study.optimize(make_plant("prototype", random_state=0), progress=False)
+    d = strategy.evidence(study.history())
+    assert d.n_mb == 100 and len(d.mf) == 2 and d.mb.returns.shape == (20, 6)
+    assert all(0 <= e.theta[0] <= 0.5 for e in d.mf)
+    assert study.status(with_best=False)["budget"] == {"n_tot": 200, "used": 200, "reserved": 0, "left": 0}
+
+
+def test_a_fixed_split_identifies_once_then_queries_uniformly_and_reproducibly():
+    problem = TuningProblem(policy=PI(), bounds=((-0.2, 0.2), (0.0, 0.2)), grid=[[0.0, 0.0]], n_mc=20)
+    a, b, c = (FixedSplit(problem, 2, seed=s) for s in (3, 3, 4))
+    first = a.propose((), 0, 200)
+    assert first.kind == Kind.IDENTIFY and first.n_samples == 100 and np.isclose(np.std(first.u), 1.0, atol=0.2)
+    np.testing.assert_array_equal(first.u, b.propose((), 0, 200).u)  # the same seed, the same input
+    assert not np.array_equal(first.u, c.propose((), 0, 200).u)
+    with Study.simulated(a) as study:
+        study.optimize(make_plant("prototype", random_state=0), progress=False)
+        history = study.history()
+    q = np.array([r.theta for r in history if r.kind == Kind.QUERY])
+    assert [r.kind for r in history] == ["identify", "query", "query"] and a.propose(history, 3, 0) is None
+    assert np.all((q >= [-0.2, 0.0]) & (q <= [0.2, 0.2])) and len({tuple(t) for t in q}) == 2
+    assert (a.n_planned_identification, a.n_planned_queries) == (100, 2)
+
+
+def test_bo_on_the_plant_never_uses_the_model():
+    problem = TuningProblem(n_mc=20)
+    bo = BOPlant(problem, seed=0)
+    with Study.simulated(bo) as study:
+        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+        history = study.history()
+    assert [r.kind for r in history] == ["query"] * 4 and rec.evidence.mb is None
+    assert bo.evidence(history).n_mb == 0 and len(rec.evidence.mf) == 4
+
+
+def test_the_registry_builds_every_name_and_refuses_others():
+    problem = TuningProblem(n_mc=20)
+    assert set(STRATEGIES) == {"auto", "model-based", "mixed", "model-free", "bo-plant"}
+    built = {n: make_strategy(n, problem, seed=0) for n in ("auto", "model-based", "mixed-2", "model-free", "bo-plant")}
+    assert isinstance(built["auto"], SafeSequential) and isinstance(built["bo-plant"], BOPlant)
+    assert [(s.n_planned_identification, s.n_planned_queries) for s in built.values()] == \
+        [(50, 3), (200, 0), (100, 2), (0, 4), (0, 4)]
+    assert make_strategy("mixed", problem, n_queries=3).name == "mixed-3"
+    with pytest.raises(MixtuneError, match="unknown strategy 'fancy'; choose from model-based, mixed-1"):
+        make_strategy("fancy", problem)

@@ -1,0 +1,262 @@
+"""The safe sequential strategy (``auto``): safety, the adaptive split, the model checks, theta*."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mixtune.acquisition import Safety, check_points
+from mixtune.asktell import Record
+from mixtune.errors import MixtuneError
+from mixtune.plants import make_plant
+from mixtune.problem import TuningProblem
+from mixtune.strategies import SafeOptions, SafeSequential, default_n_mb
+
+GRID = np.linspace(0.0, 0.5, 101)[:, None]
+
+
+def _run_safe(seed, problem, safety, split="fixed", plant=None, guard="shape", check="trajectory"):
+    """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
+    strategy = SafeSequential(problem, options=SafeOptions(split=split, guard=guard, check=check), safety=safety,
+                              seed=seed)
+    plant = make_plant("prototype", random_state=seed) if plant is None else plant
+    history, step = [], 0
+    while True:
+        exp = strategy.propose(tuple(history), step, problem.n_total - sum(r.n_samples for r in history))
+        if history:
+            yield tuple(history), strategy.state(tuple(history)), exp
+        if exp is None:
+            return
+        if exp.kind == "identify":
+            rec = Record(step + 1, "identify", exp.n_samples, exp.u, plant.identify(exp.u))
+        else:
+            tr = plant.run(problem.policy, exp.theta, exp.n_samples, exp.reference)
+            rec = Record(step + 1, "query", exp.n_samples, tr.u, tr.y, exp.theta, exp.reference)
+        history.append(rec)
+        step += 1
+
+
+def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confirmed():
+    problem = TuningProblem(n_mc=200)
+    true = make_plant("prototype")
+    limit = 2 * float(true.expected_return(problem.policy, [0.0], problem.spec)[0])
+    safety = Safety(safe_theta=(0.0,), limit=limit)
+    theta_opt = 0.1307
+    j_grid = true.expected_return(problem.policy, GRID[:, 0], problem.spec)
+    for seed in range(3):
+        for history, state, exp in _run_safe(seed, problem, safety):
+            safe = state.safe
+            assert np.all(j_grid[safe.mask] < limit), "a theta whose true cost exceeds the limit is in the safe set"
+            if exp is not None and exp.kind == "query":
+                assert safe.mask[np.argmin(np.abs(GRID[:, 0] - exp.theta[0]))]
+        assert sum(r.kind == "query" for r in history) == 3
+        assert safe.mask[np.argmin(np.abs(GRID[:, 0] - theta_opt))]
+        rec = SafeSequential(problem, options=SafeOptions(split="fixed"), safety=safety, seed=seed).recommend(history)
+        assert abs(rec.theta_star[0] - theta_opt) < 0.011 and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+
+
+def test_with_a_biased_model_the_shape_guard_stays_safe_and_lets_the_queries_go_further():
+    """ARX(2,2) puts the prototype's cost ~4x too high: a level the mean's constant learns.
+    Counting that level in the guard's amplitude ('total') pins the queries to a few
+    hundredths around theta = 0; the shape guard lets them go further, and its safe set never
+    holds a theta whose true cost exceeds the limit (the 'total' guard's learned lengthscale
+    let one in, in one of these runs: that is not asserted for it)."""
+    from mixtune.sysid import ARX
+
+    problem = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    true = make_plant("prototype")
+    limit = 2 * float(true.expected_return(problem.policy, [0.0], problem.spec)[0])
+    safety = Safety(safe_theta=(0.0,), limit=limit)
+    j_grid = true.expected_return(problem.policy, GRID[:, 0], problem.spec)
+    reach = {}
+    for guard in ("shape", "total"):
+        for seed in range(3):
+            for history, state, exp in _run_safe(seed, problem, safety, guard=guard):
+                safe = state.safe
+                if guard == "shape":
+                    assert np.all(j_grid[safe.mask] < limit), "an unsafe theta is in the safe set"
+            reach[guard, seed] = max(r.theta[0] for r in history if r.kind == "query")
+            assert safe.guard.name == ("guard" if guard == "shape" else "discrepancy")
+    assert all(reach["shape", seed] >= reach["total", seed] for seed in range(3))
+    assert np.mean([reach["shape", s] - reach["total", s] for s in range(3)]) > 0.01
+
+
+def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
+    """A right model (ARX(10,10)) reproduces its data and agrees with the first query: the rest
+    of the budget identifies. ARX(2,2) misses the prototype's resonance: all of it is queried."""
+    from mixtune.sysid import ARX
+
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    right = TuningProblem(n_mc=200)
+    *_, (history, state, _) = list(_run_safe(1, right, safety, split="adaptive"))
+    assert [r.kind for r in history] == ["identify", "query", "identify"] and sum(r.n_samples for r in history) == 200
+    assert state.source.misfit < 0.2
+    biased = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    *_, (history, state, _) = list(_run_safe(1, biased, safety, split="adaptive"))
+    assert [r.kind for r in history] == ["identify", "query", "query", "query"] and state.source.misfit > 0.5
+    with pytest.raises(MixtuneError, match="split='sometimes' must be one of 'adaptive', 'fixed'"):
+        SafeOptions(split="sometimes")
+
+
+def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not():
+    """After identification the plant's gain grows by 30 %: at the model's optimum that moves the
+    cost by 7 %, about one query's noise, and the cost check confirms the stale model. In these
+    two runs the queries' outputs contradict it (check='trajectory'): the rest of the budget is
+    queried and theta* comes from a surrogate that learns the model's error, never from 'data'.
+    A model once rejected stays rejected, though a later check may pass."""
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant
+
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    for seed in (0, 5):
+        kinds = {}
+        for check in ("cost", "trajectory"):
+            plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, seed)
+            *_, (history, state, _) = list(_run_safe(seed, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant,
+                                                      check=check))
+            kinds[check] = [r.kind for r in history]
+            if check == "trajectory":
+                strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check=check), safety=safety,
+                                          seed=seed)
+                c = strategy.model_checks(history)
+                assert c.simulation_p < 0.05 and c.p < 0.05 and c.rejected
+                assert state.surrogate.name != "data"
+                assert 0.15 < c.gain < 0.45  # the gain check measures the 30 % drift
+                # the in-sample residual as the noise variance makes the check sharper still
+                sharp = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check=check, check_noise="residual"),
+                                       safety=safety, seed=seed)
+                assert sharp.model_checks(history).simulation_p <= c.simulation_p
+        assert kinds == {"cost": ["identify", "query", "identify"], "trajectory": ["identify", "query", "query", "query"]}
+    # here the cost check rejects the model at the first query only; it stays rejected
+    plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, 7)
+    *_, (history, _, _) = list(_run_safe(7, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant, check="cost"))
+    strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check="cost"), safety=safety, seed=7)
+    assert [r.kind for r in history] == ["identify", "query", "query", "query"]
+    assert [strategy._rejected_at(history[:e]) for e in (2, 3, 4)] == [True, False, False]
+    assert strategy._model_rejected(history)
+    with pytest.raises(MixtuneError, match="check='outputs' must be one of 'trajectory', 'cost'"):
+        SafeOptions(check="outputs")
+    with pytest.raises(MixtuneError, match="check_noise='innovation' must be one of 'larger', 'residual'"):
+        SafeOptions(check_noise="innovation")
+
+
+def test_the_model_check_alone_would_refuse_what_the_sampled_models_call_ruinous():
+    problem = TuningProblem(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=20.2, beta=float("inf"))  # no plant check: the models decide
+    history, state, exp = next(_run_safe(0, problem, safety))
+    safe = state.safe
+    assert exp.kind == "query"
+    assert np.all(safe.exceed_fraction[safe.mask] <= 0.05) and not safe.mask[GRID[:, 0] >= 0.3].any()
+    # theta = 0.13, the optimum, is asymptotically unstable for every sampled model, yet safe
+    i = np.argmin(np.abs(GRID[:, 0] - 0.13))
+    assert safe.unstable_fraction[i] > 0.95 and safe.mask[i]
+
+
+def test_auto_splits_the_budget_and_validates_its_options():
+    s = SafeSequential(TuningProblem())
+    assert (s.n_mb, s.n_queries, s.options.acquisition, s.name) == (50, 3, "lcb", "auto")
+    assert default_n_mb(80, 50) == 80  # not two queries: the model alone
+    with pytest.raises(MixtuneError, match="unknown acquisition"):
+        SafeOptions(acquisition="ei")
+    with pytest.raises(MixtuneError, match="unknown surrogate"):
+        SafeOptions(surrogates=("kriging",))
+    with pytest.raises(MixtuneError, match="must be a point of Theta"):
+        SafeSequential(TuningProblem(), safety=Safety(safe_theta=(1.0,)))
+    with pytest.raises(MixtuneError, match="between 0 and the budget"):
+        SafeSequential(replace(TuningProblem(), n_total=100), n_mb=150)
+    with pytest.raises(MixtuneError, match="guard='level' must be one of 'shape', 'total'"):
+        SafeOptions(guard="level")
+    with pytest.raises(MixtuneError, match="check_level=1.5 must lie in"):
+        SafeOptions(check_level=1.5)
+
+
+def test_auto_runs_a_two_parameter_pi_study_with_the_model_prior_surrogates():
+    from mixtune.policies import PI
+    from mixtune.study import Study
+
+    box = np.array([[-0.2, 0.2], [0.0, 0.2]])
+    problem = TuningProblem(policy=PI(), bounds=box, grid=np.array([[0.0, 0.0], [0.05, 0.02]]), n_mc=200)
+    strategy = SafeSequential(problem, options=SafeOptions(split="fixed"), safety=Safety(limit=20.2, safe_theta=(0.0, 0.0)),
+                              seed=0)
+    assert strategy.options.surrogates == ("data", "discrepancy", "cokriging") and strategy.mb_grid.shape == (128, 2)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+        history = study.history()
+    queries = np.array([r.theta for r in history if r.kind == "query"])
+    assert queries.shape == (3, 2) and len({tuple(q) for q in queries.round(6)}) == 3  # three distinct queries
+    true = make_plant("prototype").expected_return(PI(), queries, problem.spec)
+    assert np.all(true < 20.2) and rec.band[0] <= rec.predicted_cost <= rec.band[1]
+    # theta* and the queries are refined off the 128 Sobol candidates, and theta* is checked for safety there
+    mb = strategy.model_evidence(history).curve
+    assert mb.theta.shape == (128 + 2 * 32, 2)  # the Sobol design and two local rounds around the optimum
+    assert np.min(np.linalg.norm(mb.theta - rec.theta_star, axis=1)) > 1e-6
+    ok, exceed, _ = check_points(rec.theta_star, rec.surrogate, strategy.safety, 20.2,
+                                 strategy.model_returns(history, rec.theta_star[None, :]))
+    assert ok[0] and exceed[0] <= 0.05
+    j_opt = 1.129  # tests/test_controllers.py: the true optimum of this box
+    assert make_plant("prototype").expected_return(PI(), rec.theta_star[None, :], problem.spec)[0] < 1.1 * j_opt  # J(0) = 10.1
+
+
+def test_auto_without_identification_queries_a_two_parameter_box():
+    from mixtune.policies import PI
+    from mixtune.study import Study
+
+    problem = TuningProblem(policy=PI(), bounds=((0.0, 0.1), (0.0, 0.05)), grid=np.array([[0.0, 0.0]]), n_mc=50)
+    strategy = SafeSequential(problem, n_mb=0, safety=Safety(limit=20.2), seed=0)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(make_plant("prototype", random_state=0), progress=False)
+        queries = np.array([r.theta for r in study.history() if r.kind == "query"])
+    assert queries.shape == (4, 2) and np.all(queries[0] == 0.0)  # starts at the safe corner
+    assert rec.theta_star.shape == (2,) and np.all((queries >= 0) & (queries <= [0.1, 0.05]))
+
+
+def test_the_model_floor_of_a_query_s_variance_is_the_plant_s_run_to_run_spread():
+    """(5.36) sees one run's windows, which share its noise: at theta = 0.13 it gives about half
+    the sd of the return from one run to the next. query_variance='model' floors it by the
+    spread of noisy runs of the identified model, which matches the plant's own spread; a model
+    that misses its own data (ARX(2,2)) gets no floor: its residual is model error, not noise."""
+    from mixtune.estimate import model_free_estimate
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
+    from mixtune.sysid import ARX
+
+    problem = TuningProblem(n_mc=50)
+    rng = np.random.default_rng(4)
+    plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, rng)
+    theta = np.array([[0.13]])
+    runs = [plant.run(problem.policy, theta, 50) for _ in range(600)]
+    ests = [model_free_estimate(problem.spec.stage_costs(r.y, r.u, r.r), problem.spec, theta[0]) for r in runs]
+    spread = np.var([e.mean for e in ests], ddof=1)
+    assert np.median([e.var_mean for e in ests]) < 0.5 * spread  # (5.36) misses most of it
+
+    u = rng.standard_normal(1000)
+    ident = Record(1, "identify", 1000, u, plant.identify(u))
+    query = Record(2, "query", 50, runs[0].u, runs[0].y, theta[0], runs[0].r)
+    history = (ident, query)
+    floor = SafeSequential(problem, seed=0).state(history).source  # the default
+    own = SafeSequential(problem, options=SafeOptions(query_variance="own"), seed=0).state(history).source
+    # the floor is the plant's spread, on the safe side: its noise is the larger of the model's two
+    # noise estimates, and an ARX model's innovation variance exceeds this output-error plant's noise
+    var_log = spread / ests[0].mean**2
+    assert 0.8 * var_log < floor.q_var[0] < 1.8 * var_log and own.q_var[0] < 0.6 * floor.q_var[0]
+    biased = replace(problem, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    a = SafeSequential(biased, seed=0).state(history).source
+    b = SafeSequential(biased, options=SafeOptions(query_variance="own"), seed=0).state(history).source
+    assert a.misfit > 0.2 and a.q_var[0] == b.q_var[0]
+    with pytest.raises(MixtuneError, match="query_variance='simulated' must be one of 'model', 'own'"):
+        SafeOptions(query_variance="simulated")
+
+
+def test_theta_star_is_refined_between_the_candidates():
+    """On an 11-point candidate grid (spacing 0.05) the optimum 0.1307 lies between 0.10 and
+    0.15; theta* is the surrogate's minimiser between the neighbours, not the best grid point."""
+    from mixtune.study import Study
+
+    problem = TuningProblem(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    # seed 1: the query agrees with the model and the rest is identified (at seed 0 the checks
+    # raise one of their 5 % false alarms, and three queries leave theta* on a queried grid point)
+    strategy = SafeSequential(problem, options=SafeOptions(n_candidates=11), safety=safety, seed=1)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(make_plant("prototype", random_state=1), progress=False)
+        assert [r.kind for r in study.history()] == ["identify", "query", "identify"]
+    assert abs(rec.theta_star[0] - 0.1307) < 0.005
+    assert min(abs(rec.theta_star[0] - g) for g in np.linspace(0, 0.5, 11)) > 1e-3

@@ -1,0 +1,41 @@
+"""The model-based evidence of a set of identification records."""
+
+import numpy as np
+
+from mixtune.asktell import Kind, Record
+from mixtune.evidence import ModelEvidence
+from mixtune.plants import make_plant
+from mixtune.problem import TuningProblem
+from mixtune.sysid import ARX
+
+GRID = np.linspace(0.0, 0.5, 11)[:, None]
+
+
+def _records(n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(n)
+    return (Record(1, Kind.IDENTIFY, n, u, make_plant("prototype", random_state=rng).identify(u)),)
+
+
+def _evidence(problem, records, seed=0):
+    return ModelEvidence.identify(problem, records, GRID, np.random.default_rng(seed), np.random.default_rng(seed + 1))
+
+
+def test_the_evidence_of_a_right_model_predicts_the_true_cost_and_is_reproducible():
+    problem = TuningProblem(n_mc=200)
+    records = _records()
+    ev = _evidence(problem, records)
+    true = make_plant("prototype").expected_return(problem.policy, GRID[:, 0], problem.spec)
+    i = int(np.argmin(np.abs(GRID[:, 0] - 0.1)))
+    assert abs(ev.curve.mean[i] / true[i] - 1) < 0.03  # J(0.1) = 8.247
+    assert ev.misfit < 0.1 and ev.found_limits is None and ev.search is None
+    # the same records and seed streams give the same evidence; other seeds other samples
+    np.testing.assert_array_equal(ev.curve.returns, _evidence(problem, records).curve.returns)
+    assert not np.array_equal(ev.curve.returns, _evidence(problem, records, seed=5).curve.returns)
+    # later thetas are judged by the same sampled models
+    np.testing.assert_array_equal(ev.cost_at(GRID[3:5]).returns, ev.curve.returns[:, 3:5])
+
+
+def test_a_biased_model_misses_its_data():
+    problem = TuningProblem(n_mc=50, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    assert _evidence(problem, _records(n=200)).misfit > 0.5
