@@ -50,6 +50,9 @@ class Experiment:
     reference: np.ndarray | None = None
     id: int | None = None
 
+    def __post_init__(self):
+        object.__setattr__(self, "kind", Kind(self.kind))
+
     def to_dict(self) -> dict:
         out = {"id": self.id, "kind": str(self.kind), "n_samples": int(self.n_samples)}
         if self.kind == Kind.IDENTIFY:
@@ -71,6 +74,9 @@ class Record:
     y: np.ndarray
     theta: np.ndarray | None = None
     reference: np.ndarray | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "kind", Kind(self.kind))
 
 
 class History:

@@ -18,7 +18,7 @@ from enum import StrEnum
 import numpy as np
 from scipy import stats
 
-from .sysid import ARX
+from .problem import default_estimator
 
 __all__ = ["CheckBy", "ModelChecks", "MAX_MISFIT", "NOISE_REFERENCE", "misfit_of", "larger_noise", "run_checks"]
 
@@ -29,7 +29,7 @@ MAX_MISFIT = 0.2
 
 #: The flexible model whose innovation variance is the noise floor of the misfit (its delay
 #: ``nk`` that of the problem's estimator).
-NOISE_REFERENCE = ARX(na=10, nb=10, nk=1, kernel="tc")
+NOISE_REFERENCE = default_estimator()
 
 
 class CheckBy(StrEnum):

@@ -188,7 +188,7 @@ def identify(
         err_console.print(f"[bold yellow]warning:[/] {escape(w)}", highlight=False)
 
 
-reproduce_app = typer.Typer(help="Reproduce the seed's experiments (JSON + PNG).", no_args_is_help=True)
+reproduce_app = typer.Typer(help="Reproduce the thesis's experiments (JSON + PNG).", no_args_is_help=True)
 app.add_typer(reproduce_app, name="reproduce")
 
 
@@ -219,13 +219,13 @@ def _print_prototype_table(results: dict) -> None:
 @reproduce_app.command("prototype")
 @user_errors
 def reproduce_prototype(
-    runs: int = typer.Option(20, "--runs", help="Independent repetitions (the seed's figure uses many; 200 for the report)."),
+    runs: int = typer.Option(20, "--runs", help="Independent repetitions (the thesis's figure uses many; 200 for the report)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
     mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
-    grid_points: int = typer.Option(6, "--grid-points", help="Model-based grid points in [0, 0.5] (6 = the seed's 0:0.1:0.5)."),
+    grid_points: int = typer.Option(6, "--grid-points", help="Model-based grid points in [0, 0.5] (6 = the thesis's 0:0.1:0.5)."),
     na: int = typer.Option(10, "--na", help="ARX order of A of the identified model."),
     nb: int = typer.Option(10, "--nb", help="ARX order of B of the identified model."),
-    mb_noise: str = typer.Option("exact", "--mb-noise", help="'exact' (default, measured better): add the expected output-noise cost to model-based returns; 'none': the seed's noise-free return."),
+    mb_noise: str = typer.Option("exact", "--mb-noise", help="'exact' (default, measured better): add the expected output-noise cost to model-based returns; 'none': the thesis's noise-free return."),
     workers: int = typer.Option(1, "--workers", help="Start a Dask LocalCluster with this many workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler (tcp://host:port)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder (must not hold results yet). Default: a new out/prototype[-N]."),
@@ -335,7 +335,7 @@ def reproduce_moments(
 
     res = run_moments(MomentsConfig(seed=seed, n_mc=mc), out)
     mom = Table(title=f"mean / variance of J: Monte Carlo ({mc} runs per theta) vs propagation")
-    for col in ("theta", "MC", "1st order (seed)", "2nd order"):
+    for col in ("theta", "MC", "1st order (thesis)", "2nd order"):
         mom.add_column(col, justify="right")
     for i, th in enumerate(res["theta"]):
         mom.add_row(f"{th:g}", *(f"{res[k]['mean'][i]:.3f} / {res[k]['var'][i]:.3f}" for k in ("mc", "gaussian", "second_order")))
@@ -363,7 +363,7 @@ def reproduce_baselines(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/baselines[-N]."),
 ):
-    """PILCO, REINFORCE and BO on the plant vs the best mixed strategy, same budget (seed ch. 4)."""
+    """PILCO, REINFORCE and BO on the plant vs the best mixed strategy, same budget (thesis ch. 4)."""
     from rich.table import Table
 
     from .experiments.baselines import BaselinesConfig, run_baselines
@@ -414,7 +414,7 @@ def reproduce_pilco_pendulum(
 def cost(
     theta: list[float] = typer.Option(..., "--theta", help="Policy parameter(s); repeat --theta for several."),
     plant: str = typer.Option("prototype", "--plant", help="Registered plant."),
-    policy: str = typer.Option("seed-integrator", "--policy", help="proportional, seed-integrator, integrator."),
+    policy: str = typer.Option("thesis-integrator", "--policy", help="proportional, thesis-integrator, integrator."),
     T: int = typer.Option(10, "--T", help="Window length."),
     L: int = typer.Option(50, "--L", help="Query length."),
     sigma2: float = typer.Option(0.01, "--sigma2", help="Output-noise variance."),
@@ -464,7 +464,13 @@ def _open_study(store: Path):
 
 
 def _best_json(rec) -> dict:
-    return {"theta_star": None, "predicted_cost": None, "band": None} if rec is None else rec.to_dict()
+    """A recommendation as JSON; a hyperparameter fit that did not converge is also said on stderr."""
+    if rec is None:
+        return {"theta_star": None, "predicted_cost": None, "band": None}
+    if rec.fit_warning is not None:
+        err_console.print(f"[bold yellow]warning:[/] the surrogate's hyperparameter fit did not converge "
+                          f"({escape(rec.fit_warning)}); its prior-based hyperparameters are used", highlight=False)
+    return rec.to_dict()
 
 
 @study_app.command("template")

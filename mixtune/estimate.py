@@ -34,7 +34,7 @@ class ModelBasedCost:
         (NaN for policies without a transfer function).
     open_loop_unstable_fraction : float
     noise : str
-        ``'none'`` (the seed's noise-free return) or ``'exact'`` (expected noise contribution added).
+        ``'none'`` (the thesis's noise-free return) or ``'exact'`` (expected noise contribution added).
     """
 
     theta: np.ndarray
@@ -150,8 +150,8 @@ class ModelFreeEstimate:
     theta : ndarray, ``d``
     mean : float
         Mean of the ``L - T + 1`` window sums.
-    var_seed : float
-        The seed's reliability: sample variance of the (overlapping) window sums.
+    var_thesis : float
+        The thesis's reliability: sample variance of the (overlapping) window sums.
     var_mean : float
         Variance of the mean corrected for the overlap: a Bartlett (Newey-West)
         long-run variance of the window sums with bandwidth ``T``, divided by the
@@ -161,7 +161,7 @@ class ModelFreeEstimate:
 
     theta: np.ndarray
     mean: float
-    var_seed: float
+    var_thesis: float
     var_mean: float
     window_sums: np.ndarray
 
@@ -174,11 +174,11 @@ def model_free_estimate(costs, spec: ReturnSpec, theta=None) -> ModelFreeEstimat
     s = spec.window_sums(costs)
     n = s.size
     mean = float(s.mean())
-    var_seed = float(np.sum((s - mean) ** 2) / (n - 1)) if n > 1 else 0.0
+    var_thesis = float(np.sum((s - mean) ** 2) / (n - 1)) if n > 1 else 0.0
     d = s - mean
     lrv = float(d @ d / n)
     for k in range(1, min(spec.T, n - 1) + 1):
         lrv += 2.0 * (1.0 - k / (spec.T + 1)) * float(d[k:] @ d[:-k] / n)
     var_mean = max(lrv, float(d @ d / n)) / n
     th = None if theta is None else np.atleast_1d(np.asarray(theta, dtype=float))
-    return ModelFreeEstimate(theta=th, mean=mean, var_seed=var_seed, var_mean=var_mean, window_sums=s)
+    return ModelFreeEstimate(theta=th, mean=mean, var_thesis=var_thesis, var_mean=var_mean, window_sums=s)

@@ -16,7 +16,7 @@ import numpy as np
 
 from .checks import MAX_MISFIT, NOISE_REFERENCE, larger_noise, misfit_of
 from .estimate import ModelBasedCost, model_based_cost
-from .fusion import FusionGP, GPDesign
+from .fusion import LOG_DESIGN, FusionGP
 from .problem import TuningProblem
 from .simulators import simulator_cost
 from .sysid.base import clone
@@ -75,6 +75,8 @@ class ModelEvidence:
     simulator_seed: int | None
     curve: ModelBasedCost | None = None
     _misfit: float | None = field(default=None, repr=False)
+    #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
+    memo: dict = field(default_factory=dict, repr=False)
 
     # ------------------------------------------------------------------ builders
     @classmethod
@@ -132,7 +134,7 @@ class ModelEvidence:
         d = box.shape[0]
         width = box[:, 1] - box[:, 0]
         for r, share in enumerate(LOCAL_ROUNDS):
-            gp = FusionGP(box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=1024)
+            gp = FusionGP(box, LOG_DESIGN, n_grid=1024)
             gp.fit(mb.theta, np.maximum(mb.mean, 1e-300), mb.var)
             centre = np.asarray(gp.theta_star_, dtype=float)
             lo = np.clip(centre - share * width, box[:, 0], box[:, 1])

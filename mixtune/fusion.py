@@ -5,7 +5,7 @@ minimiser of its posterior mean over ``Theta``.
 Built on BoTorch's ``SingleTaskGP`` with fixed per-point noise (``train_Yvar``).
 The prior mean is handled by fitting the GP (zero mean) to the residuals
 ``y - m(theta)``, which is exactly a GP with prior mean ``m``:
-a high constant (the seed) or the model-based cost curve.
+a high constant (the thesis) or the model-based cost curve.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from .errors import MixtuneError
 
-__all__ = ["FusionGP", "GPDesign", "SEED_DESIGN", "fit_seeded", "local_optima"]
+__all__ = ["FusionGP", "GPDesign", "THESIS_DESIGN", "LOG_DESIGN", "fit_seeded", "local_optima"]
 
 
 def fit_seeded(model) -> str | None:
@@ -74,12 +74,12 @@ class GPDesign:
         posterior median of ``J``.
     prior_mean : {'high', 'model'} or float
         ``'high'``: a constant equal to the largest observed value (in the fitted
-        scale), as in the seed; ``'model'``: the model-based curve (natural
+        scale), as in the thesis; ``'model'``: the model-based curve (natural
         cubic spline through the model-based points); a float: that constant
         (in the fitted scale).
-    mf_variance : {'mean', 'seed'}
+    mf_variance : {'mean', 'thesis'}
         Which model-free reliability to use: the overlap-corrected variance of
-        the mean, or the seed's variance of the window sums, Eq. (5.36).
+        the mean, or the thesis's variance of the window sums, Eq. (5.36).
     var_floor : float
         Relative floor of the per-point variances (times the variance of the
         fitted values), e.g. for theta = 0 where every sampled model agrees.
@@ -93,14 +93,17 @@ class GPDesign:
     def __post_init__(self):
         if self.warp not in ("none", "log"):
             raise MixtuneError(f"warp={self.warp!r} must be 'none' or 'log'")
-        if self.mf_variance not in ("mean", "seed"):
-            raise MixtuneError(f"mf_variance={self.mf_variance!r} must be 'mean' or 'seed'")
+        if self.mf_variance not in ("mean", "thesis"):
+            raise MixtuneError(f"mf_variance={self.mf_variance!r} must be 'mean' or 'thesis'")
         if not (self.prior_mean in ("high", "model") or isinstance(self.prior_mean, (int, float))):
             raise MixtuneError(f"prior_mean={self.prior_mean!r} must be 'high', 'model' or a number")
 
 
-#: The seed's plain design and the project's default.
-SEED_DESIGN = GPDesign(warp="none", prior_mean="high", mf_variance="seed")
+#: The thesis's plain design and the project's default.
+THESIS_DESIGN = GPDesign(warp="none", prior_mean="high", mf_variance="thesis")
+#: The log-warped design: ``log J`` with delta-method variances, a high constant prior mean and
+#: the overlap-corrected model-free variance (the strategies' fusion and the d > 1 model curves).
+LOG_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
 
 
 class FusionGP:
@@ -118,6 +121,9 @@ class FusionGP:
     --------------------------
     theta_star_ : ndarray, ``d``
     model_ : botorch.models.SingleTaskGP
+    fit_warning_ : str or None
+        Why the hyperparameter fit did not converge (the prior-based hyperparameters are kept),
+        or ``None``.
     """
 
     def __init__(self, bounds=(0.0, 0.5), design: GPDesign = GPDesign(), n_grid: int = 1001):
@@ -174,9 +180,7 @@ class FusionGP:
             # the residuals are deliberately not centred: the prior mean is part of the design
             warnings.simplefilter("ignore", InputDataWarning)
             gp = SingleTaskGP(tx, ty, tv, mean_module=ZeroMean(), outcome_transform=None)
-        msg = fit_seeded(gp)
-        if msg is not None:
-            self.fit_warning_ = msg
+        self.fit_warning_ = fit_seeded(gp)
         gp.eval()
         self.model_ = gp
         grid = self._candidates(b)

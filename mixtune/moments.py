@@ -4,7 +4,7 @@ For a FIR posterior ``h ~ N(h_hat, Sigma)`` (``y_t = sum_k h_k u_{t-k} + e_t``,
 Eq. (5.8)) and a policy, two approximations of the distribution of the return
 ``J = sum_{t<T} (y_t - r_t)^2`` over ``T`` steps from rest:
 
-* :func:`propagate_first_order` follows the seed literally: Gaussian ``y_t``
+* :func:`propagate_first_order` follows the thesis literally: Gaussian ``y_t``
   and ``u_t`` treated as mutually independent and independent of ``h``
   ((5.23)-(5.24), iterated), the policy linearised in the current output and
   its own memory ((5.20)-(5.22)), costs linearised ((5.25)), with the corrected
@@ -85,7 +85,7 @@ def _step(policy, theta, y, r, state):
 
 def propagate_first_order(post: FIRPosterior, policy: Policy, theta: float, T: int = 10, reference=1.0,
                           eps: float = 1e-6) -> Moments:
-    """The seed's first-order propagation, Eqs. (5.16)-(5.29), with the square of (5.26) restored."""
+    """The thesis's first-order propagation, Eqs. (5.16)-(5.29), with the square of (5.26) restored."""
     th = policy.check_theta(theta)
     r = np.broadcast_to(np.asarray(reference, dtype=float), (T,))
     h, S = post.mean, post.cov

@@ -365,12 +365,12 @@ class BudgetedPlant:
 
     Examples
     --------
-    >>> from mixtune.policies import SeedIntegrator
+    >>> from mixtune.policies import ThesisIntegrator
     >>> oracle = BudgetedPlant(make_plant("prototype", random_state=0), n_total=100)
     >>> _ = oracle.identify(np.zeros(60))
     >>> oracle.remaining
     40
-    >>> oracle.query(SeedIntegrator(), 0.1, ReturnSpec(L=50))
+    >>> oracle.query(ThesisIntegrator(), 0.1, ReturnSpec(L=50))
     Traceback (most recent call last):
     ...
     mixtune.errors.BudgetExceededError: a query of 50 samples exceeds the budget: 60 of 100 samples are spent, 40 remain; raise the budget (n_tot) or plan fewer/shorter experiments

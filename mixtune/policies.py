@@ -20,7 +20,7 @@ from .errors import MixtuneError
 __all__ = [
     "Policy",
     "Proportional",
-    "SeedIntegrator",
+    "ThesisIntegrator",
     "Integrator",
     "PI",
     "PID",
@@ -87,10 +87,10 @@ class Proportional(Policy):
         return th[:, None], np.ones((th.size, 1))
 
 
-class SeedIntegrator(Policy):
-    """The seed's "integrator" ``u_t = theta (u_{t-1} + r_t - y_t)``, Eq. (5.38), taken literally."""
+class ThesisIntegrator(Policy):
+    """The thesis's "integrator" ``u_t = theta (u_{t-1} + r_t - y_t)``, Eq. (5.38), taken literally."""
 
-    name = "seed-integrator"
+    name = "thesis-integrator"
 
     def step(self, theta, y, r, state):
         u = _p(theta) * (state["u"] + r - y)
@@ -269,7 +269,7 @@ class LQRPolicy(Policy):
 
 POLICIES = {
     "proportional": Proportional,
-    "seed-integrator": SeedIntegrator,
+    "thesis-integrator": ThesisIntegrator,
     "integrator": Integrator,
     "pi": PI,
     "pid": PID,

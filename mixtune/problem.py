@@ -15,14 +15,14 @@ import numpy as np
 from .closed_loop import reference_signal
 from .costs import ReturnSpec
 from .errors import MixtuneError
-from .policies import Policy, SeedIntegrator
+from .policies import Policy, ThesisIntegrator
 from .sysid import ARX, PolynomialEstimator
 
 __all__ = ["TuningProblem", "default_estimator", "MB_NOISE"]
 
 #: How the model-based return treats output noise: ``'exact'`` adds the expected cost of output
 #: noise (variance: the model's simulation residual) to every sampled model's return and needs a
-#: linear loop; ``'none'`` is the seed's noise-free return; ``'sample'`` runs each sampled model
+#: linear loop; ``'none'`` is the thesis's noise-free return; ``'sample'`` runs each sampled model
 #: once with its own noise (any loop, an actuator's too).
 MB_NOISE = ("exact", "none", "sample")
 
@@ -69,7 +69,7 @@ class TuningProblem:
 
     n_total: int = 200
     spec: ReturnSpec = field(default_factory=ReturnSpec)
-    policy: Policy = field(default_factory=SeedIntegrator)
+    policy: Policy = field(default_factory=ThesisIntegrator)
     bounds: tuple = (0.0, 0.5)
     grid: np.ndarray = field(default_factory=lambda: np.round(np.arange(0.0, 0.51, 0.1), 10))
     n_mc: int = 1000

@@ -37,12 +37,12 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .errors import MixtuneError
-from .fusion import FusionGP, GPDesign, fit_seeded as _fit
+from .fusion import LOG_DESIGN, FusionGP, GPDesign, fit_seeded as _fit
 
 __all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
 
@@ -86,6 +86,9 @@ class SourceData:
     #: ``log`` of every sampled model's return at ``mb_theta`` (``M x K``): the model
     #: posterior as a distribution over cost curves, for the ``posterior`` surrogate
     mb_samples: np.ndarray | None = None
+    #: what is derived from the model curve alone (the smooth curve of ``d > 1``), shared by
+    #: every :meth:`first` prefix and by whoever passes the same dict for the same curve
+    memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def discrepancy_prior_sd(self) -> float:
@@ -95,7 +98,7 @@ class SourceData:
 
     @classmethod
     def from_costs(cls, box, mb_theta, mb_mean, mb_var, q_theta, q_mean, q_var, misfit: float = 0.0,
-                   mb_returns=None) -> "SourceData":
+                   mb_returns=None, memo: dict | None = None) -> "SourceData":
         box = np.atleast_2d(np.asarray(box, dtype=float))
         d = box.shape[0]
 
@@ -119,7 +122,7 @@ class SourceData:
             if r.ndim != 2 or r.shape[1] != mb[0].shape[0] or np.any(r <= 0) or not np.all(np.isfinite(r)):
                 raise MixtuneError("mb_returns must be a positive finite M x K array, K = the model-based thetas")
             samples = np.log(r)
-        return cls(box, *mb, q_theta, ql, qv, float(misfit), samples)
+        return cls(box, *mb, q_theta, ql, qv, float(misfit), samples, {} if memo is None else memo)
 
     @property
     def n_queries(self) -> int:
@@ -127,8 +130,7 @@ class SourceData:
 
     def first(self, n: int) -> "SourceData":
         """The same model curve with only the first ``n`` queries."""
-        return SourceData(self.box, self.mb_theta, self.mb_log, self.mb_var,
-                          self.q_theta[:n], self.q_log[:n], self.q_var[:n], self.misfit, self.mb_samples)
+        return replace(self, q_theta=self.q_theta[:n], q_log=self.q_log[:n], q_var=self.q_var[:n])
 
     def unit(self, theta) -> np.ndarray:
         theta = np.asarray(theta, dtype=float).reshape(-1, self.box.shape[0])
@@ -149,6 +151,8 @@ class Surrogate:
         self.offset, self.scale = float(offset), float(scale)
         self.params = {} if params is None else dict(params)
         self.task = task
+        #: why the hyperparameter fit did not converge, or ``None``
+        self.fit_warning_ = None
 
     def _x(self, theta):
         import torch
@@ -245,17 +249,13 @@ class _SmoothCurve:
             return self.torch(torch.as_tensor(np.asarray(x, dtype=float), dtype=torch.float64)).numpy().reshape(-1)
 
 
-_CURVES: dict = {}
-
-
 def smooth_curve(data: SourceData) -> _SmoothCurve:
-    """The ``d > 1`` model curve of ``data`` (one fit per model-based curve, reused by every surrogate)."""
-    key = (data.box.tobytes(), data.mb_theta.tobytes(), data.mb_log.tobytes(), data.mb_var.tobytes())
-    if key not in _CURVES:
-        if len(_CURVES) >= 8:
-            _CURVES.pop(next(iter(_CURVES)))
-        _CURVES[key] = _SmoothCurve(data)
-    return _CURVES[key]
+    """The ``d > 1`` model curve of ``data`` (one fit per model-based curve, kept in ``data.memo``
+    and reused by every surrogate fitted to it)."""
+    key = ("smooth-curve", data.box.tobytes(), data.mb_theta.tobytes(), data.mb_log.tobytes(), data.mb_var.tobytes())
+    if key not in data.memo:
+        data.memo[key] = _SmoothCurve(data)
+    return data.memo[key]
 
 
 def _torch_interp(gx, table, x):
@@ -377,17 +377,23 @@ def _fit_data(data: SourceData) -> Surrogate:
     if y.size == 0:
         raise MixtuneError("the 'data' surrogate needs model-based points or queries")
     # FusionGP takes costs; feed it exp(log) with the log variances mapped back (delta method)
-    gp = FusionGP(data.box, GPDesign(warp="log", prior_mean="high", mf_variance="mean"), n_grid=4)
+    gp = FusionGP(data.box, LOG_DESIGN, n_grid=4)
     gp.fit(th, np.exp(y), v * np.exp(2 * y))
     # the BoTorch model's outcome is (log J - prior constant) / scale, as for the other surrogates
-    s = Surrogate("data", data, gp.model_, offset=float(gp._prior(th[:1])[0]), scale=gp._scale)
-    s.predict_log = lambda theta, _gp=gp: _fusion_predict(_gp, theta)
-    return s
+    return _FusionSurrogate(data, gp, offset=float(gp._prior(th[:1])[0]))
 
 
-def _fusion_predict(gp: FusionGP, theta):
-    m, v = gp.predict(theta, warped=True)
-    return m, np.maximum(v, 0.0)
+class _FusionSurrogate(Surrogate):
+    """The ``data`` surrogate: the thesis's fusion GP, its predictions in log scale."""
+
+    def __init__(self, data: SourceData, gp: FusionGP, offset: float):
+        super().__init__("data", data, gp.model_, offset=offset, scale=gp._scale)
+        self.gp = gp
+        self.fit_warning_ = gp.fit_warning_
+
+    def predict_log(self, theta) -> tuple[np.ndarray, np.ndarray]:
+        m, v = self.gp.predict(theta, warped=True)
+        return m, np.maximum(v, 0.0)
 
 
 def _fit_model_prior(data: SourceData, learn_rho: bool, centred: bool = False) -> Surrogate:
@@ -424,7 +430,7 @@ def _fit_model_prior(data: SourceData, learn_rho: bool, centred: bool = False) -
         params["c"] = float(mean.c.detach()) * scale + (1.0 - rho) * offset
     params["discrepancy_sd"] = float(np.sqrt(gp.covar_module.outputscale.detach())) * scale
     s = Surrogate(name, data, gp, offset, scale, params)
-    s.fit_warning = warn
+    s.fit_warning_ = warn
     return s
 
 
@@ -458,7 +464,7 @@ def _fit_two_task(data: SourceData) -> Surrogate:
     except (AttributeError, IndexError, RuntimeError):  # pragma: no cover - BoTorch internals moved
         params["correlation"] = float("nan")
     s = Surrogate("two-task", data, gp, offset, scale, params, task=1)
-    s.fit_warning = warn
+    s.fit_warning_ = warn
     return s
 
 
@@ -515,7 +521,7 @@ def _fit_posterior(data: SourceData) -> Surrogate:
     gp.eval()
     s = Surrogate("posterior", curve_data, gp, offset, 1.0)
     s.data = data
-    s.fit_warning = warn
+    s.fit_warning_ = warn
     return s
 
 

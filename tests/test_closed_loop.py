@@ -4,7 +4,7 @@ import pytest
 from mixtune.closed_loop import closed_loop_stable, expected_stage_costs, simulate, stability_interval
 from mixtune.costs import ReturnSpec
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, make_plant
-from mixtune.policies import PI, PID, CallablePolicy, Integrator, Proportional, SeedIntegrator
+from mixtune.policies import PI, PID, CallablePolicy, Integrator, Proportional, ThesisIntegrator
 
 A, B = np.array(PROTOTYPE_A), np.array(PROTOTYPE_B)
 SPEC = ReturnSpec(T=10, L=50)
@@ -12,14 +12,14 @@ SPEC = ReturnSpec(T=10, L=50)
 
 def test_spec_facts_of_the_prototype():
     plant = make_plant("prototype")
-    j = plant.expected_return(SeedIntegrator(), [0, 0.1, 0.13, 0.2, 0.3, 0.5], SPEC)
+    j = plant.expected_return(ThesisIntegrator(), [0, 0.1, 0.13, 0.2, 0.3, 0.5], SPEC)
     np.testing.assert_allclose(j[:5], [10.10, 8.247, 8.014, 12.71, 277.2], rtol=5e-4)
     assert 3.8e5 < j[5] < 4.0e5
 
 
 @pytest.mark.parametrize(
     "policy, interval",
-    [(SeedIntegrator(), (-0.317, 0.069)), (Integrator(), (0.0, 0.047)), (Proportional(), (-0.426, 0.074))],
+    [(ThesisIntegrator(), (-0.317, 0.069)), (Integrator(), (0.0, 0.047)), (Proportional(), (-0.426, 0.074))],
 )
 def test_stability_intervals_of_errata_1(policy, interval):
     (lo, hi), = stability_interval(B, A, policy, -1.0, 1.0)
@@ -30,14 +30,14 @@ def test_exact_expected_cost_matches_monte_carlo_on_the_noisy_plant(rng):
     theta = np.array([0.0, 0.1, 0.2])
     n = 20000
     noise = 0.1 * rng.standard_normal((n, 3, SPEC.L))
-    traj = simulate(B, A, SeedIntegrator(), theta, SPEC.L, 1.0, noise=noise)
+    traj = simulate(B, A, ThesisIntegrator(), theta, SPEC.L, 1.0, noise=noise)
     j_mc = SPEC.returns((traj.y - 1.0) ** 2)
-    exact = SPEC.returns(expected_stage_costs(B, A, SeedIntegrator(), theta, SPEC.L, 0.01))
+    exact = SPEC.returns(expected_stage_costs(B, A, ThesisIntegrator(), theta, SPEC.L, 0.01))
     se = j_mc.std(axis=0) / np.sqrt(n)
     assert np.all(np.abs(j_mc.mean(axis=0) - exact) < 4 * se)
     # and through the plant interface (one query at a time)
     plant = make_plant("prototype", random_state=0)
-    runs = [SPEC.returns((plant.run(SeedIntegrator(), 0.1, SPEC.L).y - 1) ** 2) for _ in range(2000)]
+    runs = [SPEC.returns((plant.run(ThesisIntegrator(), 0.1, SPEC.L).y - 1) ** 2) for _ in range(2000)]
     assert abs(np.mean(runs) - exact[1]) < 4 * np.std(runs) / np.sqrt(2000)
 
 
@@ -59,7 +59,7 @@ def test_vectorised_simulation_equals_per_model_loop(rng):
     den = np.column_stack([np.ones(m), 0.2 * rng.standard_normal((m, 3))])
     num = np.column_stack([np.zeros(m), rng.standard_normal((m, 2))])
     theta = np.array([-0.3, 0.05, 0.4])
-    traj = simulate(num, den, SeedIntegrator(), theta, 30)
+    traj = simulate(num, den, ThesisIntegrator(), theta, 30)
     for i in range(m):
         for k, th in enumerate(theta):
             x, u = _loop_by_hand(num[i], den[i], th, 30, lambda th, y, up: th * (up + 1.0 - y))
@@ -81,19 +81,19 @@ def test_controller_polynomials_agree_with_the_simulation(policy, theta):
 def test_callable_policy_and_input_checks():
     pol = CallablePolicy(lambda th, y, r, u: th[:, 0] * (u + r - y))
     a = simulate(B, A, pol, [0.1], 50).y
-    b = simulate(B, A, SeedIntegrator(), [0.1], 50).y
+    b = simulate(B, A, ThesisIntegrator(), [0.1], 50).y
     np.testing.assert_allclose(a, b)
     with pytest.raises(ValueError, match="not linear"):
         expected_stage_costs(B, A, pol, [0.1], 50, 0.01)
     with pytest.raises(ValueError, match="direct feedthrough"):
-        simulate([1.0, 0.5], [1.0, -0.5], SeedIntegrator(), [0.1], 10)
+        simulate([1.0, 0.5], [1.0, -0.5], ThesisIntegrator(), [0.1], 10)
     with pytest.raises(ValueError, match="dimension 2"):
         simulate(B, A, PI(), [[0.1, 0.2, 0.3]], 10)
     with pytest.raises(ValueError, match="horizon"):
-        simulate(B, A, SeedIntegrator(), [0.1], 10, reference=np.ones(9))
+        simulate(B, A, ThesisIntegrator(), [0.1], 10, reference=np.ones(9))
 
 
-@pytest.mark.parametrize("policy, d", [(SeedIntegrator(), 1), (Proportional(), 1), (Integrator(), 1), (PI(), 2), (PID(), 3)])
+@pytest.mark.parametrize("policy, d", [(ThesisIntegrator(), 1), (Proportional(), 1), (Integrator(), 1), (PI(), 2), (PID(), 3)])
 def test_characteristic_polynomial_path_equals_the_step_by_step_loop(rng, policy, d):
     # a noise-free loop of a linear policy runs through A_p A_c + B_p B_c; an actuator (here the
     # identity) forces the step-by-step loop, which must give the same signals

@@ -5,7 +5,7 @@ from mixtune.closed_loop import simulate
 from mixtune.costs import ReturnSpec
 from mixtune.estimate import model_based_cost, model_free_estimate
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, make_plant
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 from mixtune.sysid import ARX, ModelSamples, Orders
 
 SPEC = ReturnSpec(T=10, L=50)
@@ -27,10 +27,10 @@ def test_engine_equals_per_model_simulation(prototype_data):
     est = ARX(na=4, nb=4, kernel="tc").fit(u, y)
     samples = est.sample(40, random_state=0)
     theta = np.array([0.0, 0.05, 0.1, 0.3])
-    mb = model_based_cost(samples, SeedIntegrator(), theta, SPEC)
+    mb = model_based_cost(samples, ThesisIntegrator(), theta, SPEC)
     p = samples.polynomials
     per_model = np.array(
-        [[SPEC.returns((simulate(p["b"][i], p["a"][i], SeedIntegrator(), [th], 50).y[0] - 1) ** 2) for th in theta] for i in range(40)]
+        [[SPEC.returns((simulate(p["b"][i], p["a"][i], ThesisIntegrator(), [th], 50).y[0] - 1) ** 2) for th in theta] for i in range(40)]
     )
     np.testing.assert_allclose(mb.returns, per_model, rtol=1e-10)
     np.testing.assert_allclose(mb.mean, per_model.mean(0), rtol=1e-10)
@@ -42,8 +42,8 @@ def test_engine_on_the_true_model_with_exact_noise_equals_the_expected_cost():
     orders = Orders(na=4, nb=2, nk=3)
     theta_true = np.r_[PROTOTYPE_A[1:], PROTOTYPE_B[3:]]
     samples = ModelSamples(np.tile(theta_true, (3, 1)), orders, noise_variance=0.01)
-    mb = model_based_cost(samples, SeedIntegrator(), [0.1, 0.2], SPEC, noise="exact")
-    exact = make_plant("prototype").expected_return(SeedIntegrator(), [0.1, 0.2], SPEC)
+    mb = model_based_cost(samples, ThesisIntegrator(), [0.1, 0.2], SPEC, noise="exact")
+    exact = make_plant("prototype").expected_return(ThesisIntegrator(), [0.1, 0.2], SPEC)
     np.testing.assert_allclose(mb.mean, exact, rtol=1e-12)
     assert np.all(mb.unstable_fraction == 1.0)  # both thetas are outside the stability interval
 
@@ -56,36 +56,36 @@ def test_sampled_noise_averages_to_the_exact_noise_term_and_is_seeded():
     theta_true = np.r_[PROTOTYPE_A[1:], PROTOTYPE_B[3:]]
     samples = ModelSamples(np.tile(theta_true, (4000, 1)), orders, noise_variance=0.01)  # the plant's
     thetas = [0.0, 0.1, 0.2]
-    mb = model_based_cost(samples, SeedIntegrator(), thetas, SPEC, noise="sample", random_state=3)
-    exact = make_plant("prototype").expected_return(SeedIntegrator(), thetas, SPEC)
+    mb = model_based_cost(samples, ThesisIntegrator(), thetas, SPEC, noise="sample", random_state=3)
+    exact = make_plant("prototype").expected_return(ThesisIntegrator(), thetas, SPEC)
     se = np.sqrt(mb.var / 4000)
     assert np.all(np.abs(mb.mean - exact) < 4 * se) and np.all(mb.var > 0)
-    again = model_based_cost(samples, SeedIntegrator(), thetas[1:], SPEC, noise="sample", random_state=3)
+    again = model_based_cost(samples, ThesisIntegrator(), thetas[1:], SPEC, noise="sample", random_state=3)
     np.testing.assert_array_equal(again.returns, mb.returns[:, 1:])  # common random numbers across thetas
-    other = model_based_cost(samples, SeedIntegrator(), thetas, SPEC, noise="sample", random_state=4)
+    other = model_based_cost(samples, ThesisIntegrator(), thetas, SPEC, noise="sample", random_state=4)
     assert not np.allclose(other.returns, mb.returns)
     with pytest.raises(ValueError, match="'none', 'exact' or 'sample'"):
-        model_based_cost(samples, SeedIntegrator(), thetas, SPEC, noise="noisy")
+        model_based_cost(samples, ThesisIntegrator(), thetas, SPEC, noise="noisy")
 
 
 def test_model_free_variances_against_the_exact_variance(rng):
     """Var of the window mean has a closed form for Gaussian y: Var(x'Wx) = 2 tr((W S)^2) + 4 m'WSWm."""
     theta = 0.1
-    det = simulate(PROTOTYPE_B, PROTOTYPE_A, SeedIntegrator(), [theta], 50)
+    det = simulate(PROTOTYPE_B, PROTOTYPE_A, ThesisIntegrator(), [theta], 50)
     m = det.y[0] - 1.0
     imp = np.r_[1.0, np.zeros(49)]
-    h = simulate(PROTOTYPE_B, PROTOTYPE_A, SeedIntegrator(), [theta], 50, 0.0, noise=imp).y[0]
+    h = simulate(PROTOTYPE_B, PROTOTYPE_A, ThesisIntegrator(), [theta], 50, 0.0, noise=imp).y[0]
     G = np.array([[h[t - k] if t >= k else 0.0 for k in range(50)] for t in range(50)])
     S = 0.01 * G @ G.T
     W = np.diag(SPEC.weights())
     exact_var = 2 * np.trace(W @ S @ W @ S) + 4 * m @ W @ S @ W @ m
     plant = make_plant("prototype", random_state=1)
-    est = [model_free_estimate((plant.run(SeedIntegrator(), theta, 50).y - 1) ** 2, SPEC, theta) for _ in range(3000)]
+    est = [model_free_estimate((plant.run(ThesisIntegrator(), theta, 50).y - 1) ** 2, SPEC, theta) for _ in range(3000)]
     means = np.array([e.mean for e in est])
     assert abs(means.var() / exact_var - 1) < 0.1
-    seed_var = np.mean([e.var_seed for e in est])
+    seed_var = np.mean([e.var_thesis for e in est])
     corr_var = np.mean([e.var_mean for e in est])
-    # the seed's variance is far off the variance of the mean; the corrected one is much closer
+    # the thesis's variance is far off the variance of the mean; the corrected one is much closer
     assert abs(np.log(corr_var / exact_var)) < abs(np.log(seed_var / exact_var))
 
 

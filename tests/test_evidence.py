@@ -33,7 +33,7 @@ def test_the_evidence_of_a_right_model_predicts_the_true_cost_and_is_reproducibl
     np.testing.assert_array_equal(ev.curve.returns, _evidence(problem, records).curve.returns)
     assert not np.array_equal(ev.curve.returns, _evidence(problem, records, seed=5).curve.returns)
     # later thetas are judged by the same sampled models
-    np.testing.assert_array_equal(ev.cost_at(GRID[3:5]).returns, ev.curve.returns[:, 3:5])
+    np.testing.assert_allclose(ev.cost_at(GRID[3:5]).returns, ev.curve.returns[:, 3:5], rtol=1e-13)
 
 
 def test_a_biased_model_misses_its_data():

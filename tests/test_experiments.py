@@ -38,7 +38,7 @@ def test_reproduce_cli_schema_and_errors(tmp_path):
     assert r.returncode == 0, r.stderr
     d = json.loads((out / "results.json").read_text())
     assert d["experiment"] == "prototype" and d["settings"]["N_tot"] == 200 and d["settings"]["runs"] == 2
-    assert set(d["strategies"]) == {"model-based", "mixed-1", "mixed-2", "mixed-3", "model-free"}
+    assert set(d["strategies"]) == {"model-based", "mixed-1", "mixed-2", "mixed-3", "model-free", "auto"}
     assert d["strategies"]["mixed-1"]["n_mb"] == 150 and len(d["strategies"]["mixed-1"]["true_cost"]) == 2
     assert min(min(s["true_cost"]) for s in d["strategies"].values()) >= d["j_opt"] - 1e-9
     for args, msg in ((["--workers", "0"], "--workers"), (["--mc", "1"], "--mc"), (["--mb-noise", "x"], "--mb-noise"),

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mixtune.fusion import SEED_DESIGN, FusionGP, GPDesign
+from mixtune.fusion import THESIS_DESIGN, FusionGP, GPDesign
 
 
 def test_recovers_the_minimum_of_a_smooth_curve():
@@ -23,11 +23,11 @@ def test_per_point_noise_weights_the_points():
 
 
 def test_log_warp_avoids_the_raw_scale_ringing_of_the_prototype_grid():
-    # SPEC section 7: the raw-scale GP on the seed's grid puts theta* near 0.36, the log-scale fit does not
+    # SPEC section 7: the raw-scale GP on the thesis's grid puts theta* near 0.36, the log-scale fit does not
     th = np.arange(0, 0.51, 0.1)
     j = np.array([10.10, 8.247, 12.71, 277.2, 1.1e4, 3.9e5])
     var = (0.05 * j) ** 2
-    raw = FusionGP((0, 0.5), SEED_DESIGN).fit(th, j, var)
+    raw = FusionGP((0, 0.5), THESIS_DESIGN).fit(th, j, var)
     log = FusionGP((0, 0.5), GPDesign(warp="log")).fit(th, j, var)
     assert raw.theta_star_[0] > 0.3
     assert 0.08 < log.theta_star_[0] < 0.16

@@ -12,12 +12,12 @@ from mixtune.closed_loop import simulate
 from mixtune.errors import MixtuneError
 from mixtune.experiments.mismatch import CASES, MismatchConfig, TrueCost, cost_limit, run_mismatch
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 from mixtune.problem import TuningProblem
 
 
 def test_the_actuator_clips_what_the_plant_receives_not_what_the_policy_holds():
-    pol, L = SeedIntegrator(), 30
+    pol, L = ThesisIntegrator(), 30
     tr = simulate(PROTOTYPE_B, PROTOTYPE_A, pol, [[0.4]], L, 1.0, actuator=Saturation(-0.3, 0.3))
     # the same loop written out sample by sample
     b, a = np.array(PROTOTYPE_B), np.array(PROTOTYPE_A)
@@ -33,7 +33,7 @@ def test_the_actuator_clips_what_the_plant_receives_not_what_the_policy_holds():
 
 
 def test_monte_carlo_return_matches_the_exact_cost_when_the_actuator_never_clips():
-    spec, pol = TuningProblem().spec, SeedIntegrator()
+    spec, pol = TuningProblem().spec, ThesisIntegrator()
     wide = HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Saturation(-1e9, 1e9), noise_variance=0.01)
     th = np.array([0.0, 0.1, 0.15])
     mean, se = wide.monte_carlo_return(pol, th, spec, n_runs=3000, seed=1)
@@ -60,7 +60,7 @@ def test_sampled_models_behind_a_declared_actuator_cost_what_the_clipped_loop_co
     from mixtune.estimate import model_based_cost
     from mixtune.sysid import ARX, ModelSamples
 
-    spec, pol, act = TuningProblem().spec, SeedIntegrator(), Saturation(-0.3, 0.3)
+    spec, pol, act = TuningProblem().spec, ThesisIntegrator(), Saturation(-0.3, 0.3)
     # noise-free data: ARX(4,4) recovers the prototype exactly; three copies of it as "samples"
     u = np.random.default_rng(0).standard_normal(400)
     est = ARX(na=4, nb=4, nk=1, kernel=None).fit(u, LTIPlant(PROTOTYPE_B, PROTOTYPE_A).identify(u))
@@ -141,7 +141,7 @@ def test_a_drifting_plant_is_identified_nominal_and_queried_with_the_new_gain():
     nominal = LTIPlant(PROTOTYPE_B, PROTOTYPE_A)
     u = np.random.default_rng(0).standard_normal(40)
     np.testing.assert_allclose(d.identify(u), nominal.identify(u))
-    pol = SeedIntegrator()
+    pol = ThesisIntegrator()
     np.testing.assert_allclose(d.run(pol, [0.1], 30).y, LTIPlant(1.3 * np.array(PROTOTYPE_B), PROTOTYPE_A).run(pol, [0.1], 30).y)
     assert cost_limit(CASES["drift"], TuningProblem()) == pytest.approx(2 * 10.1)
 

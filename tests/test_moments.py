@@ -11,7 +11,7 @@ from mixtune.moments import (
     propagate_first_order,
     propagate_second_order,
 )
-from mixtune.policies import PI, Proportional, SeedIntegrator
+from mixtune.policies import PI, Proportional, ThesisIntegrator
 from mixtune.sysid import FIR
 
 SIGMA2 = 0.1
@@ -41,7 +41,7 @@ def test_theta_zero_is_a_scaled_noncentral_chi_square(posterior):
     assert first.j_mean == pytest.approx(10.0) and first.j_var == pytest.approx(4.0)
 
 
-@pytest.mark.parametrize("policy, theta", [(Proportional(), 0.4), (SeedIntegrator(), 0.2), (PI(), [0.2, 0.1])])
+@pytest.mark.parametrize("policy, theta", [(Proportional(), 0.4), (ThesisIntegrator(), 0.2), (PI(), [0.2, 0.1])])
 def test_zero_covariance_propagation_equals_plain_simulation(posterior, policy, theta):
     post = FIRPosterior(posterior.mean, np.zeros((20, 20)), SIGMA2)
     sim = simulate(np.r_[0.0, post.mean], [1.0], policy, [theta] if np.ndim(theta) == 0 else [theta], 10).y[0]

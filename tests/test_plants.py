@@ -6,7 +6,7 @@ import pytest
 from mixtune.costs import ReturnSpec
 from mixtune.errors import BudgetExceededError, MixtuneError
 from mixtune.plants import BudgetedPlant, CallablePlant, LTIPlant, ManualPlant, Plant, make_plant
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 
 SPEC = ReturnSpec(T=10, L=50)
 
@@ -25,14 +25,14 @@ def test_every_kind_of_plant_fits_the_protocol_and_the_oracle():
 
     stepped = CallablePlant(step, reset)
     manual = ManualPlant(lambda req: (req["u"], lti.identify(req["u"])) if req["kind"] == "identify"
-                         else (lambda t: (t.u, t.y))(lti.run(SeedIntegrator(), req["theta"], req["n_samples"], req["reference"])))
+                         else (lambda t: (t.u, t.y))(lti.run(ThesisIntegrator(), req["theta"], req["n_samples"], req["reference"])))
     u = np.random.default_rng(0).standard_normal(30)
     for plant in (lti, stepped, manual):
         assert isinstance(plant, Plant)
         oracle = BudgetedPlant(plant, 80)
         np.testing.assert_allclose(oracle.identify(u), lti.identify(u), atol=1e-12)
-        traj = oracle.run(SeedIntegrator(), 0.12, 50)
-        ref = lti.run(SeedIntegrator(), 0.12, 50)
+        traj = oracle.run(ThesisIntegrator(), 0.12, 50)
+        ref = lti.run(ThesisIntegrator(), 0.12, 50)
         np.testing.assert_allclose(traj.y, ref.y, atol=1e-12)
         np.testing.assert_allclose(traj.u, ref.u, atol=1e-12)
         assert oracle.remaining == 0
@@ -40,7 +40,7 @@ def test_every_kind_of_plant_fits_the_protocol_and_the_oracle():
 
 def test_the_oracle_validates_before_it_charges():
     oracle = BudgetedPlant(make_plant("prototype", random_state=0), 200)
-    for bad in (lambda: oracle.run(SeedIntegrator(), [0.1, 0.2], 50), lambda: oracle.run(SeedIntegrator(), 0.1, 50, np.ones(49)),
+    for bad in (lambda: oracle.run(ThesisIntegrator(), [0.1, 0.2], 50), lambda: oracle.run(ThesisIntegrator(), 0.1, 50, np.ones(49)),
                 lambda: oracle.identify([0.0, np.nan])):
         with pytest.raises(MixtuneError):
             bad()
@@ -65,10 +65,10 @@ def test_tf_plants_take_num_then_den_everywhere():
 def test_budget_is_enforced_and_recorded():
     oracle = BudgetedPlant(make_plant("prototype", random_state=0), n_total=200)
     oracle.identify(np.ones(100))
-    oracle.query(SeedIntegrator(), 0.1, SPEC)
-    oracle.query(SeedIntegrator(), 0.2, SPEC)
+    oracle.query(ThesisIntegrator(), 0.1, SPEC)
+    oracle.query(ThesisIntegrator(), 0.2, SPEC)
     with pytest.raises(BudgetExceededError, match="0 remain"):
-        oracle.query(SeedIntegrator(), 0.3, SPEC)
+        oracle.query(ThesisIntegrator(), 0.3, SPEC)
     with pytest.raises(BudgetExceededError):
         oracle.identify(np.ones(1))
     assert oracle.used == 200 and [r.kind for r in oracle.records] == ["identification", "query", "query"]

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from mixtune.costs import ReturnSpec
 from mixtune.errors import MixtuneError
 from mixtune.plants import BudgetedPlant, make_plant
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 from mixtune.sysid import read_io_csv
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -53,7 +53,7 @@ call = st.one_of(
 @given(n_total=st.integers(min_value=0, max_value=400), calls=st.lists(call, max_size=12))
 def test_no_sequence_of_calls_overspends_or_loses_a_record(n_total, calls):
     oracle = BudgetedPlant(make_plant("prototype", random_state=0), n_total)
-    spec, pol = ReturnSpec(), SeedIntegrator()
+    spec, pol = ReturnSpec(), ThesisIntegrator()
     ok = []
     for kind, arg in calls:
         try:

@@ -1,4 +1,4 @@
-"""Baselines of the seed's chapter 4, one tuner signature for all:
+"""Baselines of the thesis's chapter 4, one tuner signature for all:
 ``tuner(oracle, problem, config=None, random_state=None) -> TuneResult``.
 PILCO (Algorithm 1), REINFORCE (Algorithm 2) and Bayesian optimisation on the plant alone."""
 

@@ -43,6 +43,6 @@ def bo_on_plant(oracle: BudgetedPlant, problem: TuningProblem, config: BOConfig 
     with Study.simulated(strategy) as study:
         rec = study.optimize(oracle, progress=False)
         mf = strategy.model_free(study.history())
-    var = lambda e: e.var_mean if config.design.mf_variance == "mean" else e.var_seed
+    var = lambda e: e.var_mean if config.design.mf_variance == "mean" else e.var_thesis
     return TuneResult(theta_star=rec.theta_star, history=[(float(e.theta[0]), e.mean, var(e)) for e in mf],
                       extra={"gp": rec.surrogate})

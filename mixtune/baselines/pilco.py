@@ -471,10 +471,10 @@ def pilco_narx(oracle, problem, config: PilcoNarxConfig | None = None, random_st
 
     ``history``: ``(theta, predicted return, measured return or None)`` per policy optimisation.
     """
-    from ..policies import SeedIntegrator
+    from ..policies import ThesisIntegrator
 
     cfg = PilcoNarxConfig() if config is None else config
-    if not isinstance(problem.policy, SeedIntegrator) or np.ndim(problem.reference) != 0:
+    if not isinstance(problem.policy, ThesisIntegrator) or np.ndim(problem.reference) != 0:
         raise MixtuneError("PILCO's NARX propagation is written for policy (5.38) with a step reference")
     spec, reference = problem.spec, float(problem.reference)
     rng = np.random.default_rng(random_state)
@@ -488,7 +488,7 @@ def pilco_narx(oracle, problem, config: PilcoNarxConfig | None = None, random_st
     weights = torch.tensor(spec.weights(), dtype=DT)
     z = torch.zeros((), dtype=DT, requires_grad=True)  # theta = lo + (hi - lo) sigmoid(z)
     hist = []
-    policy = SeedIntegrator()
+    policy = ThesisIntegrator()
     while True:
         gp = fit_dynamics(X, Y, cfg.max_points, random_state=rng.integers(1 << 31))
 

@@ -11,8 +11,8 @@ from ..closed_loop import closed_loop_stable, simulate
 from ..costs import ReturnSpec
 from ..estimate import model_based_cost
 from ..plants import make_plant
-from ..policies import PI, PID, SeedIntegrator
-from ..sysid import ARX
+from ..policies import PI, PID, ThesisIntegrator
+from ..problem import default_estimator
 from . import Figure, timed
 
 __all__ = ["run", "samples_of_the_prototype", "step_by_step_returns", "control_loop_returns", "scaling"]
@@ -23,7 +23,7 @@ def samples_of_the_prototype(m: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     plant = make_plant("prototype", random_state=seed)
     u = rng.standard_normal(200)
-    est = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, plant.identify(u))
+    est = default_estimator().fit(u, plant.identify(u))
     return est.sample(m, random_state=seed + 1)
 
 
@@ -38,7 +38,7 @@ def step_by_step_returns(samples, policy, thetas, spec):
 
 
 def control_loop_returns(samples, thetas, spec):
-    """Peer: per model and theta, python-control's feedback + forced_response (the seed integrator)."""
+    """Peer: per model and theta, python-control's feedback + forced_response (the thesis's integrator)."""
     import control
 
     num, den = samples.input_polynomials()
@@ -67,7 +67,7 @@ def scaling(samples, repeat=2):
             size = dict(base, **{key: base[key] * mult})
             sub = type(samples)(samples.parameters[: size["models"]], samples.orders, samples.noise_variance)
             spec = ReturnSpec(T=10, L=size["L"])
-            t, _ = _engine_time(sub, SeedIntegrator(), np.linspace(0, 0.5, size["thetas"]), spec, repeat)
+            t, _ = _engine_time(sub, ThesisIntegrator(), np.linspace(0, 0.5, size["thetas"]), spec, repeat)
             rows.append({"grown": key, "factor": mult, **size, "seconds": t})
     return rows
 
@@ -80,9 +80,9 @@ def run(full: bool = False) -> list[Figure]:
     thetas = np.linspace(0, 0.5, 51)
     out = []
     with threadpool_limits(1):
-        model_based_cost(s1000, SeedIntegrator(), thetas, spec)  # warm-up
-        t_ours, mb = _engine_time(s1000, SeedIntegrator(), thetas, spec, 5 if full else 3)
-        t_step, (ret_step, st_step) = timed(lambda: step_by_step_returns(s1000, SeedIntegrator(), thetas, spec), 2)
+        model_based_cost(s1000, ThesisIntegrator(), thetas, spec)  # warm-up
+        t_ours, mb = _engine_time(s1000, ThesisIntegrator(), thetas, spec, 5 if full else 3)
+        t_step, (ret_step, st_step) = timed(lambda: step_by_step_returns(s1000, ThesisIntegrator(), thetas, spec), 2)
         n_ctrl = 20 if full else 3
         sub = type(samples)(samples.parameters[:n_ctrl], samples.orders, samples.noise_variance)
         t_ctrl, ret_ctrl = timed(lambda: control_loop_returns(sub, thetas, spec))
@@ -105,7 +105,7 @@ def run(full: bool = False) -> list[Figure]:
         # memory at 10 000 models x 201 thetas (full) or 2000 x 201 (quick), peak traced by numpy's allocator
         big = samples_of_the_prototype(10_000) if full else samples
         tracemalloc.start()
-        t_big, _ = timed(lambda: model_based_cost(big, SeedIntegrator(), np.linspace(0, 0.5, 201), spec))
+        t_big, _ = timed(lambda: model_based_cost(big, ThesisIntegrator(), np.linspace(0, 0.5, 201), spec))
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         m_big = big.parameters.shape[0]
@@ -115,7 +115,7 @@ def run(full: bool = False) -> list[Figure]:
         # d = 1, 2, 3: 1000 models x 256 theta points (a Sobol design of the box)
         from scipy.stats import qmc
 
-        for d, policy, box in ((1, SeedIntegrator(), ([0.0], [0.5])), (2, PI(), ([0.0, 0.0], [0.3, 0.3])),
+        for d, policy, box in ((1, ThesisIntegrator(), ([0.0], [0.5])), (2, PI(), ([0.0, 0.0], [0.3, 0.3])),
                                (3, PID(), ([0.0, 0.0, 0.0], [0.3, 0.3, 0.1]))):
             pts = qmc.scale(qmc.Sobol(d, seed=0).random(256), *box)
             t_d, _ = _engine_time(s1000, policy, pts, spec, 2)

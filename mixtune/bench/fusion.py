@@ -47,7 +47,7 @@ def _case(d: int, n_queries: int, seed: int):
 def query_time(d: int, n_queries: int = 3, seed: int = 0, repeat: int = 3) -> tuple[float, float]:
     """Seconds of ``auto``'s work after query ``n_queries``, and of the peer, best of ``repeat``."""
     from ..acquisition import Safety, propose, refine_safely, safe_set
-    from ..fusion import FusionGP, GPDesign
+    from ..fusion import LOG_DESIGN, FusionGP
     from ..strategies import next_query
     from ..surrogates import fit_surrogate, select
 
@@ -82,7 +82,7 @@ def query_time(d: int, n_queries: int = 3, seed: int = 0, repeat: int = 3) -> tu
         v = np.concatenate([data.mb_var, data.q_var]) * y**2
 
         def work():
-            gp = FusionGP(data.box, GPDesign(warp="log", prior_mean="high", mf_variance="mean")).fit(th, y, v)
+            gp = FusionGP(data.box, LOG_DESIGN).fit(th, y, v)
             return next_query(gp)
 
         return timed(work, repeat)[0]

@@ -1,1 +1,1 @@
-"""Reproductions of the seed's experiments."""
+"""Reproductions of the thesis's experiments."""

@@ -1,4 +1,4 @@
-"""The seed's chapter-4 baselines against the mixed approach on the prototype, same budget.
+"""The thesis's chapter-4 baselines against the mixed approach on the prototype, same budget.
 
 Strategies per run: ``pilco`` (Algorithm 1, NARX state, policy (5.38)),
 ``reinforce`` (Algorithm 2), ``bo-plant`` (BoTorch LogEI on the plant only) and
@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +21,7 @@ from ..plants import BudgetedPlant, make_plant
 from ..problem import TuningProblem
 from ..strategies import make_strategy
 from ..study import Study
-from .prototype import seed_claims, summarise, true_optimum
+from .prototype import summarise, true_optimum
 from .figures import pyplot
 from .._files import claimed
 from .sweep import run_sweep

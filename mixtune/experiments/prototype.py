@@ -10,16 +10,15 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy import optimize, stats
 
 from ..closed_loop import stability_interval
-from ..fusion import SEED_DESIGN, GPDesign
+from ..fusion import LOG_DESIGN, THESIS_DESIGN, GPDesign
 from ..plants import make_plant
 from ..problem import TuningProblem
-from ..strategies import make_strategy, split_of, strategy_names
+from ..strategies import make_strategy, strategy_names
 from ..study import Study
 from ..sysid import ARX
 from .._files import claimed
@@ -28,10 +27,10 @@ from ..errors import MixtuneError
 
 __all__ = ["PrototypeConfig", "DESIGNS", "run_prototype", "true_optimum", "summarise"]
 
-#: GP designs compared in every run; ``seed`` is the thesis's plain design.
+#: GP designs compared in every run; ``thesis`` is the thesis's plain design.
 DESIGNS = {
-    "seed": SEED_DESIGN,
-    "log": GPDesign(warp="log", prior_mean="high", mf_variance="mean"),
+    "thesis": THESIS_DESIGN,
+    "log": LOG_DESIGN,
     "log-model-prior": GPDesign(warp="log", prior_mean="model", mf_variance="mean"),
 }
 DEFAULT_DESIGN = "log"
@@ -78,9 +77,9 @@ def _one_run(task):
     """One independent run: every strategy x every design. Picklable for Dask."""
     config, index, seed_seq, keep_curves = task
     problem = config.problem()
-    names = strategy_names(problem)
+    names = strategy_names(problem) + ["auto"]
     true_plant = make_plant("prototype", noise_variance=config.noise_variance)
-    out = {"theta_star": {}, "true_cost": {}, "curves": {}}
+    out = {"theta_star": {}, "true_cost": {}, "curves": {}, "split": {}}
     for name, child in zip(names, seed_seq.spawn(len(names))):
         plant_ss, strat_ss = child.spawn(2)
         plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(plant_ss))
@@ -88,8 +87,11 @@ def _one_run(task):
         study = Study.simulated(strategy)
         study.optimize(plant, progress=False)
         history = study.history()
+        out["split"][name] = [sum(r.n_samples for r in history if r.kind == "identify"),
+                              sum(r.kind == "query" for r in history)]
         for dname, design in config.designs.items():
-            rec = strategy.recommend(history, design)
+            # auto recommends by its own surrogate, whatever the thesis's fusion design
+            rec = strategy.recommend(history, None if name == "auto" else design)
             gp, data = rec.surrogate, rec.evidence
             th = float(rec.theta_star[0])
             out["theta_star"].setdefault(dname, {})[name] = th
@@ -127,7 +129,7 @@ def summarise(true_cost: dict, j_opt: float) -> dict:
 
 
 def seed_claims(true_cost: dict) -> dict:
-    """One-sided tests of the seed's two claims on the true costs of theta*.
+    """One-sided tests of the thesis's two claims on the true costs of theta*.
 
     1. Model-free has the larger spread: Mann-Whitney U on absolute deviations
        from the median, model-free greater than each other strategy.
@@ -175,12 +177,13 @@ def _run_prototype(config, out, workers, scheduler):
     curve_theta = np.linspace(-0.4, 0.6, 201)
     curve = plant.expected_return(problem.policy, curve_theta, problem.spec)
     interval = stability_interval(plant.num, plant.den, problem.policy, -2, 2)
-    names = strategy_names(problem)
+    names = strategy_names(problem) + ["auto"]
     by_design = {}
     for dname in config.designs:
         strategies = {}
         for name in names:
-            n_mb, k = split_of(name, problem)
+            # the split each run used (auto's adapts): the median over the runs
+            n_mb, k = np.median([r["split"][name] for r in runs], axis=0)
             strategies[name] = {
                 "n_mb": int(n_mb),
                 "n_queries": int(k),

@@ -19,14 +19,14 @@ import numpy as np
 from ..asktell import Experiment, History, Kind, Recommendation, Record
 from ..estimate import ModelBasedCost, ModelFreeEstimate, model_free_estimate
 from ..evidence import ModelEvidence
-from ..fusion import FusionGP, GPDesign
+from ..fusion import LOG_DESIGN, FusionGP, GPDesign
 from ..problem import TuningProblem
 from ..sysid import PolynomialEstimator
 
 __all__ = ["Strategy", "Evidence", "DEFAULT_DESIGN", "Stream", "training_points", "choose_theta"]
 
 #: The fusion design the strategies use unless told otherwise (measured best on the prototype).
-DEFAULT_DESIGN = GPDesign(warp="log", prior_mean="high", mf_variance="mean")
+DEFAULT_DESIGN = LOG_DESIGN
 
 
 class Stream(IntEnum):
@@ -59,7 +59,7 @@ def training_points(data: Evidence, design: GPDesign):
     if data.mf:
         th.append(np.array([m.theta for m in data.mf]))
         y.append(np.array([m.mean for m in data.mf]))
-        v.append(np.array([m.var_mean if design.mf_variance == "mean" else m.var_seed for m in data.mf]))
+        v.append(np.array([m.var_mean if design.mf_variance == "mean" else m.var_thesis for m in data.mf]))
     return np.concatenate(th), np.concatenate(y), np.concatenate(v)
 
 

@@ -14,6 +14,8 @@ __all__ = ["STRATEGIES", "make_strategy", "strategy_names", "split_of"]
 
 def _fixed(k_of):
     def build(problem: TuningProblem, design: GPDesign = DEFAULT_DESIGN, seed=0, n_queries: int | None = None):
+        if k_of is None and n_queries is None:
+            raise MixtuneError("strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)")
         k = k_of(problem) if n_queries is None else int(n_queries)
         n_mb = problem.n_total - k * problem.spec.L if k < problem.max_queries else 0
         return FixedSplit(problem, k, n_mb, design, seed)
@@ -57,7 +59,7 @@ def split_of(name: str, problem: TuningProblem) -> tuple[int, int]:
 def make_strategy(name: str, problem: TuningProblem, design: GPDesign = DEFAULT_DESIGN, seed=0, **options) -> Strategy:
     """A strategy by name: ``auto``, ``model-based``, ``mixed-K``, ``model-free`` or ``bo-plant``
     (``options``: the builder's keywords, e.g. ``n_queries`` of ``mixed``, ``safety`` of ``auto``)."""
-    if name in STRATEGIES and name != "mixed":
+    if name in STRATEGIES:
         return STRATEGIES[name](problem, design, seed, **options)
     n_mb, k = split_of(name, problem)
     return FixedSplit(problem, k, n_mb, design, seed)

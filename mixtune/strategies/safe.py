@@ -290,6 +290,7 @@ class SafeSequential(Strategy):
             q_theta, [e.mean for e in mf], self._query_variances(ev, mf, q_theta, misfit),
             misfit=misfit,
             mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
+            memo=None if ev is None else ev.memo,
         )
         fits = _PrefixFits(self._memo.fits, h.identification_ids, h.query_ids)
         opts = self.options

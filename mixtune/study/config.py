@@ -16,10 +16,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..errors import MixtuneError
 
-__all__ = ["StudyConfig", "load_config", "parse_config", "TEMPLATE", "POLICY_NAMES"]
+__all__ = ["StudyConfig", "load_config", "parse_config", "upgrade_stored", "TEMPLATE", "POLICY_NAMES"]
 
 #: Config names of the policies and the classes they build.
-POLICY_NAMES = {"thesis-integrator": "seed-integrator", "integrator": "integrator", "p": "proportional",
+POLICY_NAMES = {"thesis-integrator": "thesis-integrator", "integrator": "integrator", "p": "proportional",
                 "pi": "pi", "pid": "pid"}
 
 
@@ -66,29 +66,56 @@ class ThetaBox(_Section):
         return self
 
 
-class StrategySection(_Section):
-    name: Literal["auto", "model-based", "mixed", "model-free", "bo"] = "auto"
-    n_queries: int | None = Field(default=None, ge=1)
-    placement: Literal["uniform"] = "uniform"
+class _StrategyBase(_Section):
+    def build(self, problem, safety, seed, n_identify: int):
+        raise NotImplementedError  # pragma: no cover - abstract
+
+
+class AutoStrategy(_StrategyBase):
+    """``auto``: identify, then safe sequential queries and a fusion that learns how far to trust the model."""
+
+    name: Literal["auto"] = "auto"
     n_identify: int | None = Field(default=None, ge=0)
     acquisition: Literal["lcb", "logei", "model-density"] = "lcb"
     surrogates: list[Literal["data", "discrepancy", "cokriging", "two-task"]] | None = Field(default=None, min_length=1)
     model_check: Literal["outputs", "costs"] = "outputs"
     check_level: float = Field(default=0.05, gt=0, lt=1)
 
-    @model_validator(mode="after")
-    def _queries(self):
-        if self.name == "mixed" and self.n_queries is None:
-            raise MixtuneError("strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)")
-        if self.name != "mixed" and self.n_queries is not None:
-            raise MixtuneError(f"n_queries applies to strategy 'mixed' only, not {self.name!r}; remove it")
-        # by value, not by presence: a stored config holds every key with its default
-        auto_only = [k for k in ("n_identify", "surrogates") if getattr(self, k) is not None]
-        auto_only += [k for k, default in (("acquisition", "lcb"), ("model_check", "outputs"), ("check_level", 0.05))
-                      if getattr(self, k) != default]
-        if self.name != "auto" and auto_only:
-            raise MixtuneError(f"{auto_only[0]} applies to strategy 'auto' only, not {self.name!r}; remove it")
-        return self
+    def build(self, problem, safety, seed, find_limits: bool = True):
+        from ..strategies import SafeOptions, SafeSequential, default_n_mb
+
+        extra = {} if self.surrogates is None else {"surrogates": tuple(self.surrogates)}
+        options = SafeOptions(acquisition=self.acquisition, check_level=self.check_level,
+                              check="trajectory" if self.model_check == "outputs" else "cost",
+                              find_limits=find_limits, **extra)
+        n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
+        return SafeSequential(problem, n_mb=n_mb, options=options, safety=safety, seed=seed)
+
+
+class MixedStrategy(_StrategyBase):
+    """``mixed``: identify with ``n_tot - n_queries L`` samples, then ``n_queries`` uniform queries."""
+
+    name: Literal["mixed"]
+    n_queries: int = Field(ge=1)
+
+    def build(self, problem, safety, seed, find_limits: bool = True):
+        from ..strategies import make_strategy
+
+        return make_strategy("mixed", problem, seed=seed, n_queries=self.n_queries)
+
+
+class PlainStrategy(_StrategyBase):
+    """``model-based`` (all to identification), ``model-free`` (all to uniform queries), ``bo``."""
+
+    name: Literal["model-based", "model-free", "bo"]
+
+    def build(self, problem, safety, seed, find_limits: bool = True):
+        from ..strategies import make_strategy
+
+        return make_strategy({"bo": "bo-plant"}.get(self.name, self.name), problem, seed=seed)
+
+
+StrategySection = Annotated[Union[AutoStrategy, MixedStrategy, PlainStrategy], Field(discriminator="name")]
 
 
 class SafetySection(_Section):
@@ -201,11 +228,18 @@ class StudyConfig(_Section):
     budget: Budget
     policy: PolicySection
     theta: ThetaBox
-    strategy: StrategySection = StrategySection()
+    strategy: StrategySection = AutoStrategy()
     safety: SafetySection = SafetySection()
     model: ModelSection = ModelSection()
     plant: Annotated[Union[PrototypePlant, TFPlant, GymPlantSection], Field(discriminator="kind")] | None = None
     study: StudySection = StudySection()
+
+    @field_validator("strategy", mode="before")
+    @classmethod
+    def _auto_by_default(cls, value):
+        if isinstance(value, dict) and "name" not in value:
+            return {"name": "auto", **value}
+        return value
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -217,24 +251,26 @@ class StudyConfig(_Section):
                              f"{len(self.theta.low)}; give one bound per parameter")
         L, n = self.task.L, self.budget.n_tot
         s = self.strategy
-        if s.name == "auto":
-            n_mb = self._auto_split()
-            k = (n - n_mb) // L
-        else:
-            k = {"model-based": 0, "mixed": s.n_queries, "model-free": n // L, "bo": n // L}[s.name]
-            n_mb = n - k * L if s.name in ("model-based", "mixed") else 0
+        if s.name == "auto" and s.n_identify is not None and s.n_identify > n:
+            raise MixtuneError(f"[strategy] n_identify = {s.n_identify} exceeds the budget n_tot = {n}; lower it")
+        if s.name == "mixed" and s.n_queries * L > n:
+            raise MixtuneError(f"[strategy] n_queries = {s.n_queries} queries of L = {L} exceed the budget n_tot = {n}; "
+                               "use fewer queries or raise n_tot")
+        if s.name in ("model-free", "bo") and n < L:
+            raise MixtuneError(f"budget n_tot = {n} is too small for strategy {s.name!r}: one query takes L = {L} "
+                               f"samples; raise n_tot to at least {L}")
+        if s.name == "auto" and self.model.grid_points != ModelSection.model_fields["grid_points"].default:
+            raise MixtuneError("[model] grid_points applies to the thesis's fixed splits only; strategy 'auto' "
+                               "evaluates the model on its own candidates: remove it")
         if self.model.input_limits == "find" and s.name != "auto":
             raise MixtuneError(f'[model] input_limits = "find" applies to strategy \'auto\' only, not {s.name!r}; '
                                "declare the limits as [low, high] or remove the key")
-        if s.name == "auto" and n_mb > n:
-            raise MixtuneError(f"[strategy] n_identify = {n_mb} exceeds the budget n_tot = {n}; lower it")
         st = self.safety.safe_theta
         if st is not None and (len(st) != d or any(not lo <= v <= hi for v, lo, hi in zip(st, self.theta.low, self.theta.high))):
             raise MixtuneError(f"[safety] safe_theta = {st} must be a point of the box [theta] (one value per "
                                f"parameter, between low and high)")
-        if s.name in ("model-free", "bo") and k < 1:
-            raise MixtuneError(f"budget n_tot = {n} is too small for strategy {s.name!r}: one query takes L = {L} "
-                             f"samples; raise n_tot to at least {L}")
+        built = self.strategy_object(0)  # the split is the built strategy's
+        n_mb, k = built.n_planned_identification, built.n_planned_queries
         if s.name in ("model-based", "mixed") or (s.name == "auto" and n_mb > 0):
             need = self.min_identification_samples()
             if n_mb < need:
@@ -244,13 +280,6 @@ class StudyConfig(_Section):
                     + f": it leaves {n_mb} identification samples and the model needs at least {need}; "
                     + "raise n_tot, use fewer queries or lower the model orders")
         return self
-
-    def _auto_split(self) -> int:
-        from ..strategies import default_n_mb
-
-        if self.strategy.n_identify is not None:
-            return self.strategy.n_identify
-        return default_n_mb(self.budget.n_tot, self.task.L)
 
     def min_identification_samples(self) -> int:
         m = self.model
@@ -286,21 +315,8 @@ class StudyConfig(_Section):
 
     def strategy_object(self, seed=0):
         """The sequential strategy of this config."""
-        from ..strategies import BOPlant, FixedSplit, SafeOptions, SafeSequential
-
-        problem = self.problem()
-        s = self.strategy
-        if s.name == "bo":
-            return BOPlant(problem, seed=seed)
-        if s.name == "auto":
-            options = {} if s.surrogates is None else {"surrogates": tuple(s.surrogates)}
-            options = SafeOptions(acquisition=s.acquisition, check_level=s.check_level,
-                                  check="trajectory" if s.model_check == "outputs" else "cost",
-                                  find_limits=self.model.input_limits in (None, "find"), **options)
-            return SafeSequential(problem, n_mb=self._auto_split(), options=options, safety=self.safety.safety(),
-                                  seed=seed)
-        k = {"model-based": 0, "mixed": s.n_queries, "model-free": problem.max_queries}[s.name]
-        return FixedSplit(problem, k, seed=seed)
+        return self.strategy.build(self.problem(), self.safety.safety(), seed,
+                                   find_limits=self.model.input_limits in (None, "find"))
 
     def make_plant(self, random_state=None):
         """The simulated plant of ``[plant]`` (for `study simulate` and `mixtune run`)."""
@@ -323,8 +339,55 @@ class StudyConfig(_Section):
             raise MixtuneError(f"[plant] id = {p.id!r}: Gymnasium cannot make it ({exc})") from None
 
 
+#: discriminator tags in a validation error's location: not keys the user wrote
+_TAGS = ("prototype", "tf", "gym", "auto", "mixed", "model-based", "model-free", "bo")
+
+#: which strategies take each strategy key
+_STRATEGY_KEYS = {}
+for _cls in (AutoStrategy, MixedStrategy, PlainStrategy):
+    for _key in _cls.model_fields:
+        _STRATEGY_KEYS.setdefault(_key, []).append(_cls)
+
+
+def _strategy_error(err) -> str | None:
+    """A strategy key the chosen strategy does not take, or a missing one, in the user's terms."""
+    loc = err["loc"]
+    if err["type"] == "union_tag_invalid" and tuple(loc) == ("strategy",):
+        tags = err["ctx"]["expected_tags"]
+        return f"[strategy] name: Input should be one of {tags} (got {err['ctx']['tag']!r})"
+    if len(loc) != 3 or loc[0] != "strategy":
+        return None
+    tag, key = loc[1], loc[2]
+    if err["type"] == "extra_forbidden" and key in _STRATEGY_KEYS:
+        owners = sorted({n for c in _STRATEGY_KEYS[key] for n in c.model_fields["name"].annotation.__args__})
+        return (f"[strategy] {key} applies to strategy {' or '.join(repr(o) for o in owners)} only, not {tag!r}; "
+                "remove it")
+    if err["type"] == "missing" and tag == "mixed" and key == "n_queries":
+        return "[strategy] strategy 'mixed' needs n_queries (the number of plant queries, e.g. 2)"
+    return None
+
+
+def upgrade_stored(config: dict) -> dict:
+    """A config as stored by an earlier mixtune, in today's form: the strategy section held every
+    key with its default (a ``placement`` that was only ever "uniform", the auto-only keys of a
+    fixed split); the keys the chosen strategy does not take are dropped when they hold those
+    defaults, so that the stored study opens as it ran."""
+    config = dict(config)
+    s = dict(config.get("strategy") or {})
+    defaults = {"placement": "uniform", "n_queries": None, "n_identify": None, "acquisition": "lcb",
+                "surrogates": None, "model_check": "outputs", "check_level": 0.05}
+    name = s.get("name", "auto")
+    takes = next(c for c in (AutoStrategy, MixedStrategy, PlainStrategy)
+                 if name in c.model_fields["name"].annotation.__args__) if name in _TAGS else AutoStrategy
+    for key, default in defaults.items():
+        if key in s and key not in takes.model_fields and s[key] == default:
+            del s[key]
+    config["strategy"] = s
+    return config
+
+
 def _where(loc) -> str:
-    parts = [str(x) for x in loc if not isinstance(x, int) and x not in ("prototype", "tf", "gym")]
+    parts = [str(x) for x in loc if not isinstance(x, int) and x not in _TAGS]
     if not parts:
         return "the config"
     if len(parts) == 1:
@@ -339,7 +402,10 @@ def parse_config(data: dict, source: str = "the config") -> StudyConfig:
     except ValidationError as exc:
         err = exc.errors()[0]
         where, kind = _where(err["loc"]), err["type"]
-        if kind == "missing":
+        special = _strategy_error(err)
+        if special is not None:
+            msg = special
+        elif kind == "missing":
             msg = f"{where} is missing; add it (see `mixtune study template`)"
         elif kind == "extra_forbidden":
             msg = f"{where} is not a known key; remove it or check its spelling (see `mixtune study template`)"
@@ -347,7 +413,7 @@ def parse_config(data: dict, source: str = "the config") -> StudyConfig:
             text = err["msg"].removeprefix("Value error, ")
             got = err.get("input")
             shown = "" if isinstance(got, dict) or got is None else f" (got {got!r})"
-            msg = f"{where}: {text}{shown}"
+            msg = f"{text}{shown}" if where == "the config" else f"{where}: {text}{shown}"
         more = len(exc.errors()) - 1
         raise MixtuneError(f"{source}: {msg}" + (f" (and {more} more problem(s))" if more else "")) from None
 
@@ -392,7 +458,7 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
                        # "mixed" (with n_queries = k: identify with n_tot - k L, then k uniform
                        # queries), "model-free"; "bo": Bayesian optimisation on the plant alone
 # n_identify = 50      # auto: identification samples (default: a quarter of n_tot, rounded up to L)
-acquisition = "lcb"    # auto: "lcb" (lower confidence bound), "logei", or "model-density" (the
+# acquisition = "lcb"  # auto: "lcb" (lower confidence bound), "logei", or "model-density" (the
                        # thesis's proposal: theta drawn inversely to the model-based cost)
 # model_check = "outputs"  # auto: the queries judge the model by their outputs and costs
                        # ("outputs"), or by their costs alone ("costs"); a rejected model
@@ -413,7 +479,7 @@ na = 10
 nb = 10
 nk = 1
 n_mc = 1000            # sampled models for the model-based cost
-grid_points = 6        # model-based points in Theta
+# grid_points = 6      # the fixed splits' model-based points in Theta (auto uses its own candidates)
 input_std = 1.0        # standard deviation of the white-noise identification input
 # input_limits = [-0.3, 0.3]  # the actuator's limits, if the plant clips its input: the model is
                        # identified from the clipped input and simulated behind the same clip;

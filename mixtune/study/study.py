@@ -25,7 +25,7 @@ from ..errors import BudgetExhaustedError, MixtuneError, StoreError
 from ..plants import BudgetedPlant, Plant
 from ..asktell import Experiment, Recommendation, Record
 from ..strategies import Strategy
-from .config import StudyConfig
+from .config import StudyConfig, upgrade_stored
 from .._files import write_atomic
 from .store import Store, StoredExperiment
 
@@ -68,8 +68,8 @@ class Study:
     >>> from mixtune.plants import make_plant
     >>> study = Study.simulated(FixedSplit(TuningProblem(n_mc=50), n_queries=2, seed=0))
     >>> exp = study.ask()
-    >>> exp.kind, exp.n_samples
-    ('identify', 100)
+    >>> print(exp.kind, exp.n_samples)
+    identify 100
     >>> best = study.optimize(make_plant("prototype", random_state=0), progress=False)
     >>> study.status()["budget"]
     {'n_tot': 200, 'used': 200, 'reserved': 0, 'left': 0}
@@ -101,7 +101,7 @@ class Study:
         store = Store(path, timeout=timeout)
         meta = store.meta()
         try:
-            config = StudyConfig.model_validate(meta["config"])
+            config = StudyConfig.model_validate(upgrade_stored(meta["config"]))
             seed = _seed_from_json(meta["seed"])
         except (KeyError, TypeError, ValueError) as exc:
             store.close()

@@ -69,3 +69,17 @@ def test_the_registry_builds_every_name_and_refuses_others():
     assert make_strategy("mixed", problem, n_queries=3).name == "mixed-3"
     with pytest.raises(MixtuneError, match="unknown strategy 'fancy'; choose from model-based, mixed-1"):
         make_strategy("fancy", problem)
+
+
+def test_a_fit_that_did_not_converge_is_said_in_the_recommendation(monkeypatch):
+    import mixtune.fusion
+
+    problem = TuningProblem(n_mc=20)
+    strategy = FixedSplit(problem, 2, seed=0)
+    with Study.simulated(strategy) as study:
+        study.optimize(make_plant("prototype", random_state=0), progress=False)
+        history = study.history()
+    assert strategy.recommend(history).fit_warning is None and "fit_warning" not in strategy.recommend(history).to_dict()
+    monkeypatch.setattr(mixtune.fusion, "fit_seeded", lambda model: "ABNORMAL_TERMINATION_IN_LNSRCH")
+    rec = FixedSplit(problem, 2, seed=0).recommend(history)
+    assert rec.fit_warning == "ABNORMAL_TERMINATION_IN_LNSRCH" and rec.to_dict()["fit_warning"] == rec.fit_warning

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mixtune.plants import make_plant
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 from mixtune.costs import ReturnSpec
 from mixtune.study import Store
 
@@ -49,7 +49,7 @@ def test_a_whole_study_through_the_cli(tmp_path):
             u = np.array(exp["u"])
             y = lab.identify(u)
         else:
-            traj = lab.run(SeedIntegrator(), exp["theta"], exp["n_samples"], np.array(exp["reference"]))
+            traj = lab.run(ThesisIntegrator(), exp["theta"], exp["n_samples"], np.array(exp["reference"]))
             u, y = traj.u, traj.y
         data = tmp_path / f"run{exp['id']}.csv"
         np.savetxt(data, np.column_stack([u, y]), delimiter=",", header="u,y", comments="", fmt="%.17g")
@@ -70,7 +70,7 @@ def test_a_whole_study_through_the_cli(tmp_path):
     assert [e["state"] for e in status["experiments"]] == ["told"] * 3 and status["stale"] == []
     best = json.loads(mt("study", "best", db).stdout)
     assert best["band"][0] <= best["predicted_cost"] <= best["band"][1]
-    true_cost = make_plant("prototype").expected_return(SeedIntegrator(), best["theta_star"], ReturnSpec())[0]
+    true_cost = make_plant("prototype").expected_return(ThesisIntegrator(), best["theta_star"], ReturnSpec())[0]
     assert true_cost < 8.10  # J_opt = 8.014: within 1 % of the best controller
     # the operator's data leave the store whole
     assert mt("study", "export", db, "--out", tmp_path / "ex").returncode == 0

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from mixtune.errors import MixtuneError
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 from mixtune.study import TEMPLATE, load_config, parse_config
 from mixtune.problem import TuningProblem
 from mixtune.strategies import FixedSplit, SafeSequential
@@ -15,17 +15,17 @@ def test_the_template_is_the_prototype(tmp_path):
     p.write_text(TEMPLATE)
     cfg = load_config(p)
     st, ref = cfg.problem(), TuningProblem()
-    assert isinstance(st.policy, SeedIntegrator) and st.n_total == 200 and st.spec == ref.spec
+    assert isinstance(st.policy, ThesisIntegrator) and st.n_total == 200 and st.spec == ref.spec
     np.testing.assert_allclose(st.grid, ref.grid)
     np.testing.assert_array_equal(st.box, [[0.0, 0.5]])
     assert st.estimator.get_params() == ref.estimator.get_params()
     strat = cfg.strategy_object(0)
     # the default strategy: a quarter of the budget identifies, three safe queries follow
     assert isinstance(strat, SafeSequential) and strat.name == "auto" and (strat.n_mb, strat.n_queries) == (50, 3)
-    assert strat.safety.limit_factor == 2.0 and strat.safety.alpha == 0.05 and strat.acquisition == "lcb"
-    assert (strat.check, strat.check_level) == ("trajectory", 0.05)
+    assert strat.safety.limit_factor == 2.0 and strat.safety.alpha == 0.05 and strat.options.acquisition == "lcb"
+    assert (strat.options.check, strat.options.check_level) == ("trajectory", 0.05)
     costs = parse_config(config_dict({("strategy", "model_check"): "costs", ("strategy", "check_level"): 0.01}))
-    assert (costs.strategy_object(0).check, costs.strategy_object(0).check_level) == ("cost", 0.01)
+    assert (costs.strategy_object(0).options.check, costs.strategy_object(0).options.check_level) == ("cost", 0.01)
     mixed = parse_config(config_dict(MIXED2)).strategy_object(0)
     assert isinstance(mixed, FixedSplit) and mixed.name == "mixed-2" and mixed.n_mb == 100
 
@@ -57,6 +57,9 @@ def test_the_template_is_the_prototype(tmp_path):
     ({("model", "input_limits"): [0.3]}, r"\[model\]: input_limits = \[0.3\] must be \[low, high\] \(two numbers\), \"find\" or \"none\""),
     ({("model", "input_limits"): "guess"}, r'\[model\] input_limits: must be \[low, high\] \(two numbers\), "find" or "none" \(got .guess.\)'),
     ({**MIXED2, ("model", "input_limits"): "find"}, r'input_limits = "find" applies to strategy \'auto\' only'),
+    ({("strategy", "placement"): "uniform"}, r"\[strategy\] placement is not a known key"),
+    ({("model", "grid_points"): 11}, r"\[model\] grid_points applies to the thesis's fixed splits only"),
+    ({**MIXED2, ("strategy", "n_queries"): 5}, r"n_queries = 5 queries of L = 50 exceed the budget n_tot = 200"),
 ])
 def test_a_bad_config_is_one_line_naming_the_key(changes, message):
     with pytest.raises(MixtuneError, match=message) as exc:
@@ -73,9 +76,9 @@ def test_declared_input_limits_reach_the_model():
     assert parse_config(config_dict({})).problem().mb_noise == "exact"
     find = parse_config(config_dict({("model", "input_limits"): "find"}))
     assert find.problem().actuator is None and find.problem().mb_noise == "exact"
-    assert find.strategy_object(0).find_limits and parse_config(config_dict({})).strategy_object(0).find_limits
+    assert find.strategy_object(0).options.find_limits and parse_config(config_dict({})).strategy_object(0).options.find_limits
     linear = parse_config(config_dict({("model", "input_limits"): "none"}))
-    assert linear.problem().actuator is None and not linear.strategy_object(0).find_limits
+    assert linear.problem().actuator is None and not linear.strategy_object(0).options.find_limits
 
 
 def test_files_that_are_not_configs(tmp_path):
@@ -96,3 +99,22 @@ def test_a_transfer_function_plant_and_a_bo_strategy():
     plant = cfg.make_plant(random_state=0)
     np.testing.assert_array_equal(plant.num, [0.0, 0.5])
     assert cfg.strategy_object(0).name == "bo-plant"
+
+
+def test_the_split_is_the_built_strategy_s_and_a_stored_config_of_an_earlier_mixtune_opens():
+    from mixtune.study.config import upgrade_stored
+
+    for changes, split in (({}, (50, 3)), (MIXED2, (100, 2)), ({("strategy", "name"): "model-based", ("strategy", "acquisition"): None}, (200, 0)),
+                           ({("strategy", "name"): "bo", ("strategy", "acquisition"): None}, (0, 4))):
+        built = parse_config(config_dict(changes)).strategy_object(0)
+        assert (built.n_planned_identification, built.n_planned_queries) == split
+    # an earlier mixtune stored every strategy key with its default, whatever the strategy
+    stored = parse_config(config_dict(MIXED2)).model_dump(mode="json")
+    stored["strategy"].update(placement="uniform", n_identify=None, acquisition="lcb", surrogates=None,
+                              model_check="outputs", check_level=0.05)
+    with pytest.raises(MixtuneError):
+        parse_config(stored)
+    assert parse_config(upgrade_stored(stored)).strategy_object(0).name == "mixed-2"
+    stored["strategy"]["check_level"] = 0.01  # not a default: not dropped, still refused
+    with pytest.raises(MixtuneError, match="check_level applies to strategy 'auto' only"):
+        parse_config(upgrade_stored(stored))

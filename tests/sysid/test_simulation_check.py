@@ -5,7 +5,7 @@ import pytest
 
 from mixtune.errors import MixtuneError
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, LTIPlant
-from mixtune.policies import SeedIntegrator
+from mixtune.policies import ThesisIntegrator
 from mixtune.sysid import ARX, ModelSamples, gain_check, simulation_check
 
 NOISE = 0.01
@@ -77,18 +77,18 @@ def test_the_gain_check_measures_a_gain_change_in_closed_loop():
     theta = np.array([[0.13]])
     for gain in (0.8, 1.3):
         drifted = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain, NOISE, rng)
-        runs = [drifted.run(SeedIntegrator(), theta, 50) for _ in range(4)]
+        runs = [drifted.run(ThesisIntegrator(), theta, 50) for _ in range(4)]
         g, z, p = gain_check(samples, [(r.u, r.y) for r in runs], est.output_noise_variance_)
         se = g / z  # the estimate's standard error
         assert abs(g - (gain - 1)) < 3 * se < 0.1 and p < 1e-4
-    right = [plant.run(SeedIntegrator(), theta, 50) for _ in range(4)]
+    right = [plant.run(ThesisIntegrator(), theta, 50) for _ in range(4)]
     g, z, p = gain_check(samples, [(r.u, r.y) for r in right], est.output_noise_variance_)
     assert abs(z) < 3 and abs(g) < 0.1
 
 
 def test_a_closed_loop_run_of_the_right_plant_passes_and_a_drifted_gain_does_not():
     rng, plant, est, samples = _well_identified(1)
-    policy = SeedIntegrator()
+    policy = ThesisIntegrator()
     runs = [plant.run(policy, np.array([[0.13]]), 50) for _ in range(3)]
     d2, n, p = simulation_check(samples, [(r.u, r.y) for r in runs], est.output_noise_variance_)
     assert n == 150 and p > 0.01 and d2 / n == pytest.approx(1.0, abs=0.35)
