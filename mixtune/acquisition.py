@@ -100,14 +100,22 @@ class SafeSet:
         return float(t.min()), float(t.max())
 
 
-def cost_limit(safety: Safety, box, mb_theta, mb_mean) -> float:
-    """The cost limit: ``safety.limit``, else ``limit_factor`` x the model's cost at the safe theta."""
+def cost_limit(safety: Safety, box, mb_theta, mb_mean, cost_at=None) -> float:
+    """The cost limit: ``safety.limit``, else ``limit_factor`` x the model's cost at the safe theta.
+
+    The model's cost there is the curve's value when the safe theta is one of its points, else
+    ``cost_at(theta)`` (the same sampled models evaluated there, a
+    :class:`~mixtune.estimate.ModelBasedCost`); without ``cost_at``, the nearest point's value.
+    """
     if safety.limit is not None:
         return float(safety.limit)
     if mb_theta is None:
         raise MixtuneError("without a model the cost limit cannot be derived; give [safety] limit")
     t0 = safety.theta0(np.atleast_2d(box))
-    i = int(np.argmin(np.linalg.norm(np.asarray(mb_theta).reshape(len(mb_mean), -1) - t0, axis=1)))
+    pts = np.asarray(mb_theta).reshape(len(mb_mean), -1)
+    i = int(np.argmin(np.linalg.norm(pts - t0, axis=1)))
+    if cost_at is not None and not np.array_equal(pts[i], t0):
+        return float(safety.limit_factor * cost_at(t0[None, :]).mean[0])
     return float(safety.limit_factor * mb_mean[i])
 
 
@@ -182,7 +190,7 @@ def refine(surrogate, starts, kind: str = "lcb", best_log: float = 0.0, beta: fl
     first) and the acquisition values. A candidate set alone pins every query and
     ``theta*`` to its points, which in ``d > 1`` are far apart.
     """
-    from .fusion import local_optima
+    from .optim import local_optima
 
     data = surrogate.data
     box = data.box

@@ -116,9 +116,9 @@ class History:
 class Recommendation:
     """The deployed ``theta*``, its predicted cost and a 95 % band, with the fit behind them.
 
-    ``surrogate`` is the fitted predictor of the plant's cost (a
-    :class:`~mixtune.fusion.FusionGP` or a :class:`~mixtune.surrogates.Surrogate`: both
-    give ``predict(theta, warped)``); ``evidence`` the points it was fitted to. The other
+    ``surrogate`` is the fitted predictor of the plant's cost, a
+    :class:`~mixtune.surrogates.CostModel` (a :class:`~mixtune.fusion.FusionGP` or a
+    :class:`~mixtune.surrogates.Surrogate`); ``evidence`` the points it was fitted to. The other
     fields are what the safe sequential strategy adds, ``None`` or empty otherwise.
     """
 

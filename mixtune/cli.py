@@ -525,7 +525,15 @@ def study_tell(
 
     u, y = read_io_csv(data)
     with _open_study(store) as study:
-        _echo_json(_best_json(study.tell(id, u, y)))
+        rec = study.tell(id, u, y)
+        note = study.input_difference(id)
+        if note is not None:
+            err_console.print(f"note: {escape(note)}", highlight=False)
+        row = study.store.get(id)
+        if row is not None and row.rejected:
+            err_console.print(f"[bold yellow]warning:[/] experiment {id} is kept but left out of the fit: "
+                              f"{escape(row.rejected)}", highlight=False)
+        _echo_json(_best_json(rec))
 
 
 @study_app.command("cancel")

@@ -38,13 +38,15 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 
 from .errors import MixtuneError
-from .fusion import LOG_DESIGN, FusionGP, GPDesign, fit_seeded as _fit
+from .fusion import LOG_DESIGN, FusionGP, GPDesign
+from .optim import fit_seeded as _fit
 
-__all__ = ["SourceData", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
+__all__ = ["SourceData", "CostModel", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
 
 #: Names of the surrogates :func:`fit_surrogate` knows.
 SURROGATES = ("data", "posterior", "discrepancy", "cokriging", "two-task")
@@ -135,6 +137,18 @@ class SourceData:
     def unit(self, theta) -> np.ndarray:
         theta = np.asarray(theta, dtype=float).reshape(-1, self.box.shape[0])
         return (theta - self.box[:, 0]) / (self.box[:, 1] - self.box[:, 0])
+
+
+class CostModel(Protocol):
+    """What a fitted predictor of the plant's cost gives (:class:`Surrogate` and
+    :class:`~mixtune.fusion.FusionGP` alike): ``predict(theta, warped)`` -- with ``warped`` the
+    mean and variance in the fitted scale (``log J`` for a log-warped fit), else in cost units --
+    its ``design`` (the warp) and ``fit_warning_``."""
+
+    design: GPDesign
+    fit_warning_: str | None
+
+    def predict(self, theta, warped: bool = False) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class Surrogate:
@@ -525,21 +539,22 @@ def _fit_posterior(data: SourceData) -> Surrogate:
     return s
 
 
+#: The fitters by name; ``guard`` is the safety guard of the safe strategy, not a candidate of the selection.
+_FITTERS = {
+    "data": _fit_data,
+    "posterior": _fit_posterior,
+    "discrepancy": lambda data: _fit_model_prior(data, learn_rho=False),
+    "cokriging": lambda data: _fit_model_prior(data, learn_rho=True),
+    "two-task": _fit_two_task,
+    "guard": lambda data: _fit_model_prior(data, learn_rho=False, centred=True),
+}
+
+
 def fit_surrogate(name: str, data: SourceData) -> Surrogate:
     """Fit one surrogate by name (see :data:`SURROGATES`)."""
-    if name == "data":
-        return _fit_data(data)
-    if name == "posterior":
-        return _fit_posterior(data)
-    if name == "discrepancy":
-        return _fit_model_prior(data, learn_rho=False)
-    if name == "cokriging":
-        return _fit_model_prior(data, learn_rho=True)
-    if name == "guard":  # the safety guard of SafeSequential, not a candidate of the selection
-        return _fit_model_prior(data, learn_rho=False, centred=True)
-    if name == "two-task":
-        return _fit_two_task(data)
-    raise MixtuneError(f"unknown surrogate {name!r}; choose from {', '.join(SURROGATES)}")
+    if name not in _FITTERS:
+        raise MixtuneError(f"unknown surrogate {name!r}; choose from {', '.join(SURROGATES)}")
+    return _FITTERS[name](data)
 
 
 def prequential_score(name: str, data: SourceData, fits: dict | None = None) -> float:

@@ -311,7 +311,7 @@ class SafeSequential(Strategy):
             safe_guard = fits[(names[-1], src.n_queries)]
         cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
         limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
-                           None if mb is None else mb.mean)
+                           None if mb is None else mb.mean, None if ev is None else ev.cost_at)
         safe = safe_set(cand, safe_guard, self.safety, limit, mb)
         state = SafeState(data, surrogate, scores, safe, guard, src)
         self._memo.states = {h.ids: state}

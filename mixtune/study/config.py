@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import MixtuneError
 
@@ -23,16 +23,35 @@ POLICY_NAMES = {"thesis-integrator": "thesis-integrator", "integrator": "integra
                 "pi": "pi", "pid": "pid"}
 
 
+#: Largest magnitude of a signal-valued key (reference, input amplitude): its square must not overflow.
+MAX_SIGNAL = 1e150
+#: Largest budget a study may hold: the samples of a study are kept in memory and in the store.
+MAX_SAMPLES = 10_000_000
+#: Largest number of sampled models: their returns at every candidate are held in memory.
+MAX_MODELS = 100_000
+
+
+def _signal(value: float) -> float:
+    if abs(value) > MAX_SIGNAL:
+        raise MixtuneError(f"must lie within +-{MAX_SIGNAL:g}: its square (a cost) would overflow")
+    return value
+
+
+#: A number in the rig's signal units: finite, and small enough that its square is too.
+Signal = Annotated[float, AfterValidator(_signal)]
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: true is not 1 and "3" is not 3; no NaN or inf anywhere
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class Task(_Section):
     """Return (5.35): window ``T``, query length ``L``, step reference."""
 
-    T: int = Field(gt=0)
-    L: int = Field(gt=0)
-    reference: float = 1.0
+    T: int = Field(gt=0, le=MAX_SAMPLES)
+    L: int = Field(gt=0, le=MAX_SAMPLES)
+    reference: Signal = 1.0
 
     @model_validator(mode="after")
     def _window_fits(self):
@@ -42,7 +61,7 @@ class Task(_Section):
 
 
 class Budget(_Section):
-    n_tot: int = Field(gt=0)
+    n_tot: int = Field(gt=0, le=MAX_SAMPLES)
 
 
 class PolicySection(_Section):
@@ -144,9 +163,9 @@ class ModelSection(_Section):
     nc: int | None = Field(default=None, ge=0)
     nd: int | None = Field(default=None, ge=0)
     nf: int | None = Field(default=None, ge=0)
-    n_mc: int = Field(default=1000, ge=2)
+    n_mc: int = Field(default=1000, ge=2, le=MAX_MODELS)
     grid_points: int = Field(default=6, ge=2)
-    input_std: float = Field(default=1.0, gt=0)
+    input_std: Signal = Field(default=1.0, gt=0)
     #: default: "exact", or "none" with input_limits (the clipped loop has no closed-form noise
     #: term; "sample": one noisy run per sampled model)
     mb_noise: Literal["exact", "none", "sample"] | None = None

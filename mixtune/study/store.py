@@ -29,7 +29,8 @@ from ..errors import BudgetExhaustedError, StoreError
 __all__ = ["Store", "StoredExperiment", "SCHEMA_VERSION", "APPLICATION_ID"]
 
 #: Version of the layout below; a store with a larger one was written by a newer mixtune.
-SCHEMA_VERSION = 1
+#: 2 added the ``rejections`` table; a version-1 store gets it the first time a record is rejected.
+SCHEMA_VERSION = 2
 #: ``PRAGMA application_id`` of every mixtune store ("MXTN").
 APPLICATION_ID = 0x4D58544E
 
@@ -51,7 +52,13 @@ CREATE TABLE experiments (
     cancelled_at REAL,
     CHECK ((state = 'told') = (u IS NOT NULL AND y IS NOT NULL AND told_at IS NOT NULL))
 );
+CREATE TABLE IF NOT EXISTS rejections (
+    id INTEGER PRIMARY KEY REFERENCES experiments (id),
+    reason TEXT NOT NULL,
+    rejected_at REAL NOT NULL
+);
 """
+_REJECTIONS = _SCHEMA[_SCHEMA.index("CREATE TABLE IF NOT EXISTS rejections"):]
 _HEADER = b"SQLite format 3\x00"
 
 
@@ -80,12 +87,18 @@ class StoredExperiment:
     asked_at: float
     told_at: float | None
     cancelled_at: float | None
+    #: why a told record is left out of the fit (:meth:`Store.reject`), or ``None``
+    rejected: str | None = None
 
     @classmethod
-    def from_row(cls, row) -> "StoredExperiment":
+    def from_row(cls, row, rejected: str | None = None) -> "StoredExperiment":
         (id_, step, kind, state, n, theta, u_asked, ref, u, y, asked, told, cancelled) = row
-        return cls(id_, step, kind, state, n, _arr(theta), _arr(u_asked), _arr(ref), _arr(u), _arr(y),
-                   asked, told, cancelled)
+        try:
+            arrays = [_arr(x) for x in (theta, u_asked, ref, u, y)]
+        except (ValueError, TypeError):  # a hand-edited cell: not JSON numbers
+            raise StoreError(f"experiment {id_} in the store holds a cell that is not a list of numbers; the store "
+                             "was edited by hand: restore it from a backup") from None
+        return cls(id_, step, kind, state, n, *arrays, asked, told, cancelled, rejected)
 
 
 _COLUMNS = "id, step, kind, state, n_samples, theta, u_asked, reference, u, y, asked_at, told_at, cancelled_at"
@@ -130,6 +143,13 @@ class Store:
         if "locked" in msg or "busy" in msg:
             return StoreError(f"the store {self.path} is busy: another process has been writing it for more than "
                               f"{self.timeout:g} s; try again when it has finished")
+        if "readonly" in msg or "read-only" in msg or "unable to open" in msg:
+            return StoreError(f"cannot write the store {self.path} ({msg}): the file or its folder is read-only; "
+                              "copy the store to a writable folder, or ask for write permission")
+        if "closed database" in msg:
+            return StoreError(f"the store {self.path} was closed; open the study again")
+        if "disk" in msg and ("full" in msg or "I/O" in msg):
+            return StoreError(f"cannot write the store {self.path} ({msg}); free some disk space and try again")
         return StoreError(f"the store {self.path} is corrupt or truncated ({msg}); restore it from a backup, "
                           "or start a new study from the data of `mixtune study export`")
 
@@ -215,16 +235,29 @@ class Store:
     def meta(self) -> dict:
         out = {}
         for k, v in self._query("SELECT key, value FROM meta"):
-            out[k] = v if k in ("format", "created_at") else json.loads(v)
+            try:
+                out[k] = v if k in ("format", "created_at") else json.loads(v)
+            except (ValueError, TypeError):
+                raise StoreError(f"the study metadata {k!r} in {self.path} is not readable (not JSON); the store was "
+                                 "edited by hand: restore it from a backup") from None
         return out
+
+    def rejections(self) -> dict[int, str]:
+        """``{id: reason}`` of the told records left out of the fit."""
+        if not self._query("SELECT name FROM sqlite_master WHERE type = 'table' AND name = 'rejections'"):
+            return {}  # a version-1 store that never rejected a record
+        return {int(i): r for i, r in self._query("SELECT id, reason FROM rejections")}
 
     def experiments(self, state: str | None = None) -> list[StoredExperiment]:
         sql = f"SELECT {_COLUMNS} FROM experiments" + (" WHERE state = ?" if state else "") + " ORDER BY id"
-        return [StoredExperiment.from_row(r) for r in self._query(sql, (state,) if state else ())]
+        rejected = self.rejections()
+        return [StoredExperiment.from_row(r, rejected.get(r[0])) for r in self._query(sql, (state,) if state else ())]
 
     def get(self, id_: int) -> StoredExperiment | None:
+        if not -2**63 <= int(id_) < 2**63:  # beyond SQLite's integers: no such experiment
+            return None
         rows = self._query(f"SELECT {_COLUMNS} FROM experiments WHERE id = ?", (int(id_),))
-        return StoredExperiment.from_row(rows[0]) if rows else None
+        return StoredExperiment.from_row(rows[0], self.rejections().get(int(id_))) if rows else None
 
     def n_asked(self) -> int:
         return int(self._query("SELECT COUNT(*) FROM experiments")[0][0])
@@ -288,6 +321,17 @@ class Store:
             self._pending_row(c, id_, "told")
             c.execute("UPDATE experiments SET state = 'told', u = ?, y = ?, told_at = ? WHERE id = ?",
                       (_txt(u), _txt(y), time.time(), int(id_)))
+
+    def reject(self, id_: int, reason: str) -> None:
+        """Keep told record ``id_`` (and its charge to the budget) but leave it out of the fit, with ``reason``."""
+        with self._transaction() as c:
+            row = c.execute("SELECT state FROM experiments WHERE id = ?", (int(id_),)).fetchone()
+            if row is None or row[0] != "told":
+                raise StoreError(f"experiment {id_} is not a told record; only a told record can be rejected")
+            c.execute(_REJECTIONS)
+            c.execute("INSERT OR REPLACE INTO rejections (id, reason, rejected_at) VALUES (?, ?, ?)",
+                      (int(id_), str(reason), time.time()))
+            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     def cancel(self, id_: int) -> None:
         """Cancel pending experiment ``id_``: its reserved budget is released."""

@@ -44,6 +44,16 @@ def _seed_from_json(value):
     return int(value)
 
 
+#: Largest magnitude of a told sample: its square (every cost is one) must not overflow.
+MAX_SAMPLE = 1e150
+#: Errors a strategy raises when a told record is one it cannot use (an exact fit, costs that are not
+#: positive and finite, a singular matrix, an overflow): that record is kept but left out of the fit.
+_DATA_ERRORS = (ValueError, ArithmeticError, np.linalg.LinAlgError)
+#: The applied input of an identification experiment must correlate with the asked one at least this
+#: well: below it, the file is another experiment's.
+MIN_INPUT_CORRELATION = 0.5
+
+
 def _finite(x, name: str, rows: bool = False) -> np.ndarray:
     """``x`` as a finite 1-D array; with ``rows``, a 2-D ``samples x n`` array (a measured state) is kept."""
     a = np.asarray(x, dtype=float)
@@ -52,6 +62,11 @@ def _finite(x, name: str, rows: bool = False) -> np.ndarray:
     if bad.size:
         raise MixtuneError(f"column {name} has {bad.size} row(s) with NaN/inf (first in row {bad[0] + 1}); "
                            "fix the record before telling it")
+    big = np.flatnonzero((np.abs(a) > MAX_SAMPLE).reshape(a.shape[0], -1).any(axis=1))
+    if big.size:
+        raise MixtuneError(f"column {name} has {big.size} value(s) beyond {MAX_SAMPLE:g} (first in row {big[0] + 1}: "
+                           f"{a.reshape(a.shape[0], -1)[big[0]].max():.3g}), whose squares overflow; no sensor reads "
+                           "that: fix the record before telling it")
     return a
 
 
@@ -129,9 +144,29 @@ class Study:
         return Experiment(row.kind, row.n_samples, u=row.u_asked, theta=row.theta, reference=row.reference, id=row.id)
 
     def history(self) -> tuple[Record, ...]:
-        """The told experiments, in the order they were asked."""
+        """The told experiments the strategy uses (not rejected), in the order they were asked."""
         return tuple(Record(r.id, r.kind, r.n_samples, r.u, r.y, r.theta, r.reference)
-                     for r in self.store.experiments("told"))
+                     for r in self.store.experiments("told") if r.rejected is None)
+
+    def _guarded(self, fn):
+        """``fn(history)``; when it fails on the data (:data:`_DATA_ERRORS`) and succeeds without the
+        latest told record, that record is kept but rejected (left out of the fit, with the reason)."""
+        history = self.history()
+        try:
+            return fn(history)
+        except _DATA_ERRORS as exc:
+            if not history:
+                raise
+            try:
+                out = fn(history[:-1])
+            except _DATA_ERRORS:
+                raise exc from None  # not that record's doing
+            reason = f"the strategy cannot use this record: {exc}"
+            try:
+                self.store.reject(history[-1].id, reason)
+            except StoreError:
+                pass  # a read-only store: the answer stands, the rejection is made by the next writer
+            return out
 
     def ask(self) -> Experiment:
         """The next experiment: the pending one if there is one, else a new proposal with its budget reserved.
@@ -145,8 +180,8 @@ class Study:
             pending = self.store.experiments("pending")
             if pending:
                 return self._experiment(pending[0])
-            history, step, budget = self.history(), self.store.n_asked(), self.store.budget()
-            exp = self.strategy.propose(history, step, budget["left"])
+            step, budget = self.store.n_asked(), self.store.budget()
+            exp = self._guarded(lambda history: self.strategy.propose(history, step, budget["left"]))
             if exp is None:
                 raise BudgetExhaustedError(
                     f"the study is complete: its strategy ({self.strategy.name}) has run everything it planned "
@@ -169,27 +204,51 @@ class Study:
             raise StoreError(f"there is no experiment {id} in {self.store.path}; see `mixtune study status` for the ids")
         if row.state != "pending":
             raise StoreError(f"experiment {id} is already {row.state}; only a pending experiment can be told")
-        u, y = _finite(u, "u"), _finite(y, "y", rows=row.kind == "query")
+        state_output = row.kind == "query" and getattr(self.strategy.problem.policy, "state_feedback", False)
+        shape = np.shape(y)
+        if len(shape) > 2 or (len(shape) == 2 and shape[1] > 1 and not state_output):
+            raise MixtuneError(f"the output of experiment {id} has shape {shape} ({shape[-1]} columns) but this study "
+                               "reads one measured output per sample; tell one column y")
+        u, y = _finite(u, "u"), _finite(y, "y", rows=state_output)
         if u.size != row.n_samples or y.shape[0] != row.n_samples:
             raise MixtuneError(f"experiment {id} asked for {row.n_samples} samples but the record has {u.size} inputs "
                                f"and {y.shape[0]} outputs; tell the whole record of that experiment")
         if row.kind == "identify":
+            if np.ptp(y) == 0:
+                raise MixtuneError(f"the output of experiment {id} is constant ({y[0]:.6g}) while its input varies: "
+                                   "nothing can be identified from it; check that the sensor is connected")
             off = np.flatnonzero(~np.isclose(u, row.u_asked, rtol=1e-6, atol=1e-9))
-            if off.size:
-                raise MixtuneError(
-                    f"the input of experiment {id} differs from the one asked in {off.size} sample(s) (first in row "
-                    f"{off[0] + 1}: {u[off[0]]:.9g} instead of {row.u_asked[off[0]]:.9g}); apply exactly the input "
-                    "that `study ask` gave")
+            if off.size and np.ptp(row.u_asked) > 0:
+                r = np.corrcoef(u, row.u_asked)[0, 1] if np.ptp(u) > 0 else 0.0
+                if not r >= MIN_INPUT_CORRELATION:
+                    raise MixtuneError(
+                        f"the input told for experiment {id} is not the one asked (correlation {r:.2f} with it, "
+                        f"below {MIN_INPUT_CORRELATION}); tell the record of that experiment")
         self.store.record(row.id, u, y)
         return self.best() if recommend else None
+
+    def input_difference(self, id: int) -> str | None:
+        """One line on how the input applied in experiment ``id`` differs from the one asked (an actuator
+        that clips or limits its rate), or ``None`` when it does not; the fit uses the applied input."""
+        row = self.store.get(int(id))
+        if row is None or row.u is None or row.u_asked is None:
+            return None
+        off = np.flatnonzero(~np.isclose(row.u, row.u_asked, rtol=1e-6, atol=1e-9))
+        if not off.size:
+            return None
+        gap = np.abs(row.u - row.u_asked)
+        return (f"the input applied in experiment {id} differs from the one asked in {off.size} of {row.n_samples} "
+                f"samples (at most {gap.max():.3g}, first in row {off[0] + 1}); the fit uses the applied input")
 
     def cancel(self, id: int) -> None:
         """Cancel pending experiment ``id`` and release its budget."""
         self.store.cancel(int(id))
 
     def best(self) -> Recommendation | None:
-        """``theta*`` with its predicted cost and 95 % band from everything told (``None`` before any data)."""
-        return self.strategy.recommend(self.history())
+        """``theta*`` with its predicted cost and 95 % band from everything told (``None`` before any data).
+
+        A told record the strategy cannot use is kept, rejected with the reason (:meth:`status` lists it)."""
+        return self._guarded(self.strategy.recommend)
 
     def status(self, *, with_best: bool = True, now: float | None = None) -> dict:
         """Budget, every experiment with its state, the stale pending ones and ``theta*``."""
@@ -198,7 +257,10 @@ class Study:
         rows = self.store.experiments()
         exps = []
         for r in rows:
-            e = {"id": r.id, "kind": r.kind, "state": r.state, "n_samples": r.n_samples, "asked_at": r.asked_at}
+            e = {"id": r.id, "kind": r.kind, "state": "rejected" if r.rejected else r.state, "n_samples": r.n_samples,
+                 "asked_at": r.asked_at}
+            if r.rejected:
+                e["reason"] = r.rejected
             if r.theta is not None:
                 e["theta"] = r.theta.tolist()
             if r.told_at is not None:
@@ -241,7 +303,7 @@ class Study:
         w = csv.writer(exp_csv)
         d = max([r.theta.size for r in rows if r.theta is not None] or [0])
         w.writerow(["id", "kind", "state", "n_samples", *[f"theta{i}" for i in range(d)], "J_mf", "asked_at",
-                    "told_at", "cancelled_at"])
+                    "told_at", "cancelled_at", "rejected"])
         s = csv.writer(smp_csv)
         ny = max([r.y.shape[1] for r in rows if r.y is not None and r.y.ndim == 2] or [0])
         s.writerow(["id", "t", "u", *([f"y{i}" for i in range(ny)] if ny else ["y"]), "r"])
@@ -249,10 +311,11 @@ class Study:
         for r in rows:
             j = ""
             if r.state == "told" and r.kind == "query":
-                j = repr(float(spec.returns(spec.stage_costs(r.y, r.u, r.reference))))
+                with np.errstate(over="ignore", invalid="ignore"):
+                    j = repr(float(spec.returns(spec.stage_costs(r.y, r.u, r.reference))))
             th = [] if r.theta is None else [repr(float(v)) for v in r.theta]
             w.writerow([r.id, r.kind, r.state, r.n_samples, *th, *[""] * (d - len(th)), j, r.asked_at,
-                        r.told_at or "", r.cancelled_at or ""])
+                        r.told_at or "", r.cancelled_at or "", r.rejected or ""])
             if r.state == "told":
                 ref = r.reference if r.reference is not None else np.full(r.n_samples, np.nan)
                 for t in range(r.n_samples):

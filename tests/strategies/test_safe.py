@@ -260,3 +260,19 @@ def test_theta_star_is_refined_between_the_candidates():
         assert [r.kind for r in study.history()] == ["identify", "query", "identify"]
     assert abs(rec.theta_star[0] - 0.1307) < 0.005
     assert min(abs(rec.theta_star[0] - g) for g in np.linspace(0, 0.5, 11)) > 1e-3
+
+
+def test_the_cost_limit_is_the_model_s_cost_at_the_safe_theta_itself():
+    """PI in 2-D: no Sobol candidate is the safe theta (0, 0); the limit is limit_factor x the sampled
+    models' cost there, the open loop's 10.1 (every model gives it: u = 0), not at the nearest candidate."""
+    from mixtune.policies import PI
+
+    problem = TuningProblem(policy=PI(), bounds=((-0.2, 0.2), (0.0, 0.2)), grid=[[0.0, 0.0]], n_mc=50)
+    strategy = SafeSequential(problem, safety=Safety(safe_theta=(0.0, 0.0), limit_factor=2.0), seed=0)
+    plant = make_plant("prototype", random_state=0)
+    e = strategy.propose((), 0, 200)
+    history = (Record(1, "identify", e.n_samples, e.u, plant.identify(e.u)),)
+    state = strategy.state(history)
+    assert not np.any(np.all(state.safe.theta == 0.0, axis=1))
+    j0 = make_plant("prototype").expected_return(PI(), np.zeros((1, 2)), problem.spec)[0]  # 10.10
+    assert abs(state.safe.limit / (2 * j0) - 1) < 0.05

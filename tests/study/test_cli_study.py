@@ -121,8 +121,8 @@ def test_bad_input_at_the_cli_is_one_line_and_leaves_the_store_unchanged(tmp_pat
     short.write_text("u,y\n" + "\n".join(f"{u!r},0" for u in exp["u"][:-1]))
     _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", short), "asked for 50 samples")
     other = tmp_path / "other.csv"
-    other.write_text("u,y\n" + "\n".join(f"{u + 1!r},0" for u in exp["u"]))
-    _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", other), "differs from the one asked")
+    other.write_text("u,y\n" + "\n".join(f"{u!r},{i}" for i, u in enumerate(exp["u"][::-1])))
+    _user_error(mt("study", "tell", db, "--id", exp["id"], "--data", other), "is not the one asked")
     _user_error(mt("study", "tell", db, "--id", 7, "--data", short), "no experiment 7")
     assert json.loads(mt("study", "status", db).stdout)["budget"]["reserved"] == 50
     notes = tmp_path / "notes.db"

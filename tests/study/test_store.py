@@ -7,6 +7,9 @@ from mixtune.errors import BudgetExhaustedError, MixtuneError, StoreError
 from mixtune.plants import make_plant
 from mixtune.study import SCHEMA_VERSION, Store, Study
 
+#: a non-constant output of 100 samples
+RAMP = np.linspace(0.0, 1.0, 100)
+
 
 def _rows(path):
     with Store(path) as s:
@@ -38,7 +41,7 @@ def test_budget_is_reserved_at_ask_charged_at_tell_released_by_cancel(tmp_path, 
         assert study.store.budget()["left"] == 200
         e2 = study.ask()
         assert e2.id == e.id + 1 and not np.array_equal(e2.u, e.u)  # a fresh draw after a cancel
-        study.tell(e2.id, e2.u, np.zeros(100), recommend=False)
+        study.tell(e2.id, e2.u, RAMP, recommend=False)
         assert study.store.budget() == {"n_tot": 200, "used": 100, "reserved": 0, "left": 100}
     # kept across restarts
     with Study.open(tmp_path / "s.db") as study:
@@ -52,23 +55,26 @@ def test_bad_tells_leave_the_store_unchanged(tmp_path, mixed2_config):
     before = _rows(path)
     bad = [
         (dict(u=e.u, y=np.r_[np.zeros(99), np.nan]), "NaN/inf"),
-        (dict(u=e.u[:-1], y=np.zeros(99)), "asked for 100 samples"),
-        (dict(u=e.u + 1e-3, y=np.zeros(100)), "differs from the one asked"),
+        (dict(u=e.u[:-1], y=RAMP[:-1]), "asked for 100 samples"),
+        (dict(u=e.u[::-1], y=RAMP), "is not the one asked"),  # another experiment's input
+        (dict(u=e.u, y=np.zeros(100)), "is constant"),
+        (dict(u=e.u, y=np.r_[np.zeros(99), 1e200]), "whose squares overflow"),
+        (dict(u=e.u, y=np.column_stack([RAMP, RAMP])), "2 columns"),
     ]
     with Study.open(path) as study:
         for kw, msg in bad:
             with pytest.raises(MixtuneError, match=msg):
                 study.tell(e.id, **kw)
         with pytest.raises(StoreError, match="no experiment 99"):
-            study.tell(99, e.u, np.zeros(100))
+            study.tell(99, e.u, RAMP)
         with pytest.raises(StoreError, match="no experiment 99"):
             study.cancel(99)
     assert _rows(path) == before
     with Study.open(path) as study:
-        study.tell(e.id, e.u, np.ones(100), recommend=False)
+        study.tell(e.id, e.u, RAMP, recommend=False)
         told = _rows(path)
         with pytest.raises(StoreError, match="already told"):
-            study.tell(e.id, e.u, np.zeros(100))
+            study.tell(e.id, e.u, RAMP)
         with pytest.raises(StoreError, match="already told"):
             study.cancel(e.id)
     assert _rows(path) == told
@@ -109,7 +115,7 @@ def test_a_second_writer_waits_then_is_refused(tmp_path, mixed2_config):
         with Study.open(path, timeout=0.3) as study:
             assert study.store.budget()["reserved"] == 100  # readers are not blocked (WAL)
             with pytest.raises(StoreError, match="busy"):
-                study.tell(e.id, e.u, np.zeros(100))
+                study.tell(e.id, e.u, RAMP)
     finally:
         holder.execute("ROLLBACK")
         holder.close()
