@@ -464,13 +464,14 @@ def _open_study(store: Path):
 
 
 def _best_json(rec) -> dict:
-    """A recommendation as JSON; a hyperparameter fit that did not converge is also said on stderr."""
+    """A recommendation (or its JSON) as JSON; a hyperparameter fit that did not converge is also said on stderr."""
     if rec is None:
         return {"theta_star": None, "predicted_cost": None, "band": None}
-    if rec.fit_warning is not None:
+    d = rec if isinstance(rec, dict) else rec.to_dict()
+    if d.get("fit_warning") is not None:
         err_console.print(f"[bold yellow]warning:[/] the surrogate's hyperparameter fit did not converge "
-                          f"({escape(rec.fit_warning)}); its prior-based hyperparameters are used", highlight=False)
-    return rec.to_dict()
+                          f"({escape(d['fit_warning'])}); its prior-based hyperparameters are used", highlight=False)
+    return d
 
 
 @study_app.command("template")
@@ -562,7 +563,7 @@ def study_status(store: Path = typer.Argument(..., help="The study file.")):
 def study_best(store: Path = typer.Argument(..., help="The study file.")):
     """theta* with its predicted cost and 95 % band as JSON."""
     with _open_study(store) as study:
-        _echo_json(_best_json(study.best()))
+        _echo_json(_best_json(study.best_dict()))
 
 
 @study_app.command("simulate")

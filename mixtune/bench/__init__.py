@@ -78,11 +78,13 @@ def _registry() -> dict[str, Callable[[bool], list[Figure]]]:
     from . import engine, fusion, pilco, study, sweep, sysid
 
     return {"sysid-speed": sysid.speed, "sysid-accuracy": sysid.accuracy, "mc-engine": engine.run,
-            "fusion-acquisition": fusion.run, "answer-time": study.run, "sweep": sweep.run, "pilco": pilco.run}
+            "fusion-acquisition": fusion.run, "answer-time": study.run, "answer-time-cli": study.cli, "sweep": sweep.run,
+            "pilco": pilco.run}
 
 
 #: Benchmark names, in the order ``mixtune bench`` runs them.
-BENCHMARKS = ("sysid-speed", "sysid-accuracy", "mc-engine", "fusion-acquisition", "answer-time", "sweep", "pilco")
+BENCHMARKS = ("sysid-speed", "sysid-accuracy", "mc-engine", "fusion-acquisition", "answer-time", "answer-time-cli",
+              "sweep", "pilco")
 
 
 def run_benchmarks(names=None, full: bool = False, progress: Callable[[str], None] | None = None) -> dict:

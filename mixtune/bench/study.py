@@ -1,14 +1,22 @@
-"""The study's answer time: from ``tell`` to the next ``ask``, on the prototype (``auto``, N_MC = 1000).
+"""The study's answer time, on the prototype (``auto``, N_MC = 1000).
 
-After the identification experiment the tell refits the model, samples 1000 models, computes the
-cost curve and fits the surrogates; after a query it refits them and the acquisition. The peer is
-the same work done directly by a fresh strategy on the same history (no store; for a query, with
-the model already fitted, as the study has it from the earlier tell), so the ratio is the store's
-overhead.
+In process (:func:`run`): from ``tell`` to the next ``ask``. After the identification experiment the
+tell refits the model, samples 1000 models, computes the cost curve and fits the surrogates; after a
+query it refits them and the acquisition. The peer is the same work done directly by a fresh
+strategy on the same history (no store; for a query, with the model already fitted), so the ratio
+is the store's overhead.
+
+Through the CLI (:func:`cli`), as the engineer drives it: every command a new process, on the
+template's 1-D study and on a 2-D PI study; the peer of ``status`` and ``best`` is the same
+command computing its answer again (the store's kept answers removed first).
 """
 
 from __future__ import annotations
 
+import json
+import sqlite3
+import subprocess
+import sys
 import tempfile
 import time
 import tomllib
@@ -21,7 +29,7 @@ from ..errors import BudgetExhaustedError
 from ..plants import make_plant
 from . import Figure
 
-__all__ = ["run", "one_study"]
+__all__ = ["run", "one_study", "cli", "cli_study"]
 
 
 def one_study(path, seed):
@@ -76,3 +84,77 @@ def run(full: bool = False) -> list[Figure]:
                           "the same fits without the store", float(np.median(pr)), float(np.median(pr) / np.median(t)),
                           target, notes={"max": float(np.max(t))}))
     return out
+
+
+def _mt(*args) -> tuple[subprocess.CompletedProcess, float]:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "mixtune", *map(str, args)], capture_output=True, text=True)
+    return r, time.perf_counter() - t0
+
+
+def _config_text(d: int) -> str:
+    from ..study import TEMPLATE
+
+    if d == 1:
+        return TEMPLATE
+    return (TEMPLATE.replace('name = "thesis-integrator"', 'name = "pi"').replace("low = [0.0]", "low = [-0.2, 0.0]")
+            .replace("high = [0.5]", "high = [0.2, 0.2]"))
+
+
+def cli_study(folder: Path, d: int, seed: int = 0) -> dict:
+    """Drive one default study through the CLI (``create``, then ``ask``/``tell`` until it is complete,
+    then ``status`` and ``best``), every command a new process; wall times per command."""
+    from ..policies import PI, ThesisIntegrator
+
+    cfg, db = folder / f"study{d}.toml", folder / f"study{d}.db"
+    cfg.write_text(_config_text(d))
+    r, _ = _mt("study", "create", db, "--config", cfg, "--seed", seed)
+    if r.returncode:
+        raise RuntimeError(r.stderr)
+    plant, policy = make_plant("prototype", random_state=seed), PI() if d == 2 else ThesisIntegrator()
+    out = {"tell+ask identify": [], "tell+ask query": []}
+    while True:
+        r, t_ask = _mt("study", "ask", db)
+        if r.returncode == 3:
+            break
+        exp = json.loads(r.stdout)
+        if exp["kind"] == "identify":
+            u = np.asarray(exp["u"])
+            y = plant.identify(u)
+        else:
+            tr = plant.run(policy, np.asarray(exp["theta"]), exp["n_samples"], np.asarray(exp["reference"]))
+            u, y = tr.u, tr.y
+        data = folder / f"r{d}_{exp['id']}.csv"
+        np.savetxt(data, np.column_stack([u, y]), delimiter=",", header="u,y", comments="", fmt="%.17g")
+        r, t_tell = _mt("study", "tell", db, "--id", exp["id"], "--data", data)
+        if r.returncode:
+            raise RuntimeError(r.stderr)
+        r, t_next = _mt("study", "ask", db)  # the next ask, as the engineer runs it after a tell
+        out[f"tell+ask {exp['kind']}"].append(t_tell + t_next)
+    for command in ("status", "best"):
+        _, out[command] = _mt("study", command, db)
+    with sqlite3.connect(db) as conn:  # the peer: the same commands computing their answers again
+        conn.execute("DELETE FROM answers")
+    for command in ("status", "best"):
+        with sqlite3.connect(db) as conn:
+            conn.execute("DELETE FROM answers")
+        _, out[command + " (computed)"] = _mt("study", command, db)
+    return out
+
+
+def cli(full: bool = False) -> list[Figure]:
+    figures = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for d in (1, 2):
+            t = cli_study(Path(tmp), d)
+            for command in ("status", "best"):
+                figures.append(Figure("answer-time-cli", f"CLI {command} on a finished {d}-D study", t[command], "s",
+                                      f"the same {command} computing its answer", t[command + " (computed)"],
+                                      t[command + " (computed)"] / t[command], 1.0))
+            for kind, target in (("query", 5.0), ("identify", 10.0)):
+                what = "a query" if kind == "query" else "the identification"
+                ts = t[f"tell+ask {kind}"]
+                figures.append(Figure("answer-time-cli", f"CLI tell of {what} then ask, {d}-D (max of {len(ts)})",
+                                      float(np.max(ts)), "s", target=target,
+                                      notes={"each": [round(x, 3) for x in ts]}))
+    return figures

@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from ..errors import MixtuneError
 
@@ -261,7 +262,7 @@ class StudyConfig(_Section):
         return value
 
     @model_validator(mode="after")
-    def _consistent(self):
+    def _consistent(self, info: ValidationInfo):
         from ..policies import get_policy
 
         d = get_policy(POLICY_NAMES[self.policy.name]).n_params
@@ -288,6 +289,8 @@ class StudyConfig(_Section):
         if st is not None and (len(st) != d or any(not lo <= v <= hi for v, lo, hi in zip(st, self.theta.low, self.theta.high))):
             raise MixtuneError(f"[safety] safe_theta = {st} must be a point of the box [theta] (one value per "
                                f"parameter, between low and high)")
+        if info.context and info.context.get("stored"):
+            return self  # validated in full when the study was created; built when it is used
         built = self.strategy_object(0)  # the split is the built strategy's
         n_mb, k = built.n_planned_identification, built.n_planned_queries
         if s.name in ("model-based", "mixed") or (s.name == "auto" and n_mb > 0):
@@ -325,7 +328,9 @@ class StudyConfig(_Section):
         else:
             from scipy.stats import qmc
 
-            grid = low + qmc.Sobol(low.size, seed=0).random(m.grid_points) * (high - low)
+            # the first grid_points of a base-2 Sobol sequence (``random(n)`` warns for n not a power of 2)
+            base2 = int(np.ceil(np.log2(m.grid_points)))
+            grid = low + qmc.Sobol(low.size, seed=0).random_base2(base2)[: m.grid_points] * (high - low)
         return TuningProblem(
             n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
             policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),

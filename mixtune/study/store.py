@@ -29,7 +29,8 @@ from ..errors import BudgetExhaustedError, StoreError
 __all__ = ["Store", "StoredExperiment", "SCHEMA_VERSION", "APPLICATION_ID"]
 
 #: Version of the layout below; a store with a larger one was written by a newer mixtune.
-#: 2 added the ``rejections`` table; a version-1 store gets it the first time a record is rejected.
+#: 2 added the ``rejections`` and ``answers`` tables; a version-1 store gets them the first time
+#: one is written.
 SCHEMA_VERSION = 2
 #: ``PRAGMA application_id`` of every mixtune store ("MXTN").
 APPLICATION_ID = 0x4D58544E
@@ -57,8 +58,14 @@ CREATE TABLE IF NOT EXISTS rejections (
     reason TEXT NOT NULL,
     rejected_at REAL NOT NULL
 );
+CREATE TABLE IF NOT EXISTS answers (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL,
+    made_at REAL NOT NULL
+);
 """
-_REJECTIONS = _SCHEMA[_SCHEMA.index("CREATE TABLE IF NOT EXISTS rejections"):]
+_REJECTIONS = _SCHEMA[_SCHEMA.index("CREATE TABLE IF NOT EXISTS rejections"):_SCHEMA.index("CREATE TABLE IF NOT EXISTS answers")]
+_ANSWERS = _SCHEMA[_SCHEMA.index("CREATE TABLE IF NOT EXISTS answers"):]
 _HEADER = b"SQLite format 3\x00"
 
 
@@ -242,9 +249,46 @@ class Store:
                                  "edited by hand: restore it from a backup") from None
         return out
 
+    def _has_table(self, name: str) -> bool:
+        return bool(self._query("SELECT name FROM sqlite_master WHERE type = 'table' AND name = ?", (name,)))
+
+    def answer(self, key: str):
+        """The answer kept under ``key`` (:meth:`keep_answer`), or ``None``."""
+        if not self._has_table("answers"):
+            return None
+        rows = self._query("SELECT value FROM answers WHERE key = ?", (key,))
+        if not rows:
+            return None
+        try:
+            return json.loads(rows[0][0])
+        except ValueError:
+            return None  # a damaged answer is computed again
+
+    def keep_answer(self, key: str, value) -> bool:
+        """Keep ``value`` (JSON) under ``key``: what the strategy derived from the records, so that the
+        next process need not derive it again. Returns whether it was kept (not on a read-only store).
+
+        A key starts with the 64-character digest of the records it was derived from; the answers of
+        other records (a history that has grown since) are dropped."""
+        text = json.dumps(value)
+        try:
+            self._conn.execute("PRAGMA busy_timeout = 200")  # a busy store: not worth waiting for
+            with self._transaction() as c:
+                c.execute(_ANSWERS)
+                c.execute("DELETE FROM answers WHERE substr(key, 1, 64) != ?", (key[:64],))
+                c.execute("INSERT OR REPLACE INTO answers (key, value, made_at) VALUES (?, ?, ?)",
+                          (key, text, time.time()))
+                c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        except (StoreError, sqlite3.DatabaseError):
+            return False
+        finally:
+            with contextlib.suppress(sqlite3.DatabaseError):
+                self._conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 1000)}")
+        return True
+
     def rejections(self) -> dict[int, str]:
         """``{id: reason}`` of the told records left out of the fit."""
-        if not self._query("SELECT name FROM sqlite_master WHERE type = 'table' AND name = 'rejections'"):
+        if not self._has_table("rejections"):
             return {}  # a version-1 store that never rejected a record
         return {int(i): r for i, r in self._query("SELECT id, reason FROM rejections")}
 

@@ -11,6 +11,7 @@ any moment resumes from its file.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import random
@@ -20,14 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from .. import __version__
-from ..errors import BudgetExhaustedError, MixtuneError, StoreError
-from ..plants import BudgetedPlant, Plant
-from ..asktell import Experiment, Recommendation, Record
-from ..strategies import Strategy
-from .config import StudyConfig, upgrade_stored
 from .._files import write_atomic
+from ..asktell import Experiment, Recommendation, Record
+from ..errors import BudgetExhaustedError, MixtuneError, StoreError
+from .config import StudyConfig, upgrade_stored
 from .store import Store, StoredExperiment
+
+if TYPE_CHECKING:  # the strategies and plants import the numerical stack: not needed to read a study
+    from ..plants import Plant
+    from ..strategies import Strategy
 
 __all__ = ["Study", "answer"]
 
@@ -52,6 +57,16 @@ _DATA_ERRORS = (ValueError, ArithmeticError, np.linalg.LinAlgError)
 #: The applied input of an identification experiment must correlate with the asked one at least this
 #: well: below it, the file is another experiment's.
 MIN_INPUT_CORRELATION = 0.5
+
+
+#: :meth:`Study.best_dict` before any data
+_BEFORE_DATA = {"theta_star": None, "predicted_cost": None, "band": None}
+
+
+def _experiment_from(d: dict) -> Experiment:
+    """An :class:`Experiment` from :meth:`Experiment.to_dict` (kept answers)."""
+    arr = lambda k: None if d.get(k) is None else np.asarray(d[k], dtype=float)  # noqa: E731
+    return Experiment(d["kind"], int(d["n_samples"]), u=arr("u"), theta=arr("theta"), reference=arr("reference"))
 
 
 def _finite(x, name: str, rows: bool = False) -> np.ndarray:
@@ -90,10 +105,21 @@ class Study:
     {'n_tot': 200, 'used': 200, 'reserved': 0, 'left': 0}
     """
 
-    def __init__(self, store: Store, strategy: Strategy, config: StudyConfig | None = None):
+    def __init__(self, store: Store, strategy: Strategy | None = None, config: StudyConfig | None = None, seed=None):
         self.store = store
-        self.strategy = strategy
+        self._strategy = strategy
         self.config = config
+        self.seed = seed
+        if strategy is None and config is None:
+            raise MixtuneError("a study needs a strategy or a config to build one")
+
+    @property
+    def strategy(self) -> Strategy:
+        """The sequential strategy, built from the config on first use (reading a study's kept
+        answers needs none)."""
+        if self._strategy is None:
+            self._strategy = self.config.strategy_object(self.seed)
+        return self._strategy
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -108,7 +134,7 @@ class Study:
         strategy = config.strategy_object(seed)  # fails on a bad config before any file is touched
         meta = {"config": config.model_dump(mode="json"), "seed": _seed_to_json(seed), "n_tot": config.budget.n_tot,
                 "mixtune_version": __version__, "stale_after_s": config.study.stale_after_hours * 3600.0}
-        return cls(Store.create(path, meta), strategy, config)
+        return cls(Store.create(path, meta), strategy, config, seed)
 
     @classmethod
     def open(cls, path, *, timeout: float = 30.0) -> "Study":
@@ -116,13 +142,14 @@ class Study:
         store = Store(path, timeout=timeout)
         meta = store.meta()
         try:
-            config = StudyConfig.model_validate(upgrade_stored(meta["config"]))
+            # validated in full when the study was created: the strategy is built when it is needed
+            config = StudyConfig.model_validate(upgrade_stored(meta["config"]), context={"stored": True})
             seed = _seed_from_json(meta["seed"])
         except (KeyError, TypeError, ValueError) as exc:
             store.close()
             raise StoreError(f"the config stored in {path} is not readable ({type(exc).__name__}); "
                              "the store is damaged or from another program") from None
-        return cls(store, config.strategy_object(seed), config)
+        return cls(store, None, config, seed)
 
     @classmethod
     def simulated(cls, strategy: Strategy) -> "Study":
@@ -181,7 +208,7 @@ class Study:
             if pending:
                 return self._experiment(pending[0])
             step, budget = self.store.n_asked(), self.store.budget()
-            exp = self._guarded(lambda history: self.strategy.propose(history, step, budget["left"]))
+            exp = self._next(step, budget["left"])
             if exp is None:
                 raise BudgetExhaustedError(
                     f"the study is complete: its strategy ({self.strategy.name}) has run everything it planned "
@@ -192,6 +219,35 @@ class Study:
                 return replace(exp, id=new_id)
             # another process asked or told in between: look again
         raise StoreError(f"the store {self.store.path} keeps changing under this process; is another one asking in a loop?")
+
+    # ------------------------------------------------------------------ kept answers
+    def _answer_key(self, what: str, **extra) -> str:
+        """The key of an answer derived from the records the strategy uses: the same records, seed,
+        config and mixtune version give the same answer in any process. It starts with the digest of
+        the records used (:meth:`Store.keep_answer` drops the answers of other records)."""
+        used = [r.id for r in self.store.experiments("told") if r.rejected is None]
+        digest = hashlib.sha256(json.dumps({"used": used, "version": __version__}).encode()).hexdigest()
+        return digest + ":" + json.dumps({"what": what, **extra}, sort_keys=True)
+
+    def _next(self, step: int, budget_left: int) -> Experiment | None:
+        """The strategy's next proposal (kept in the store, so that an ``ask`` after a ``tell`` is instant)."""
+        key = self._answer_key("next", step=int(step), budget_left=int(budget_left))
+        kept = self.store.answer(key)
+        if kept is not None:
+            return None if kept.get("none") else _experiment_from(kept)
+        exp = self._guarded(lambda history: self.strategy.propose(history, step, budget_left))
+        key = self._answer_key("next", step=int(step), budget_left=int(budget_left))  # a rejection changes it
+        self.store.keep_answer(key, {"none": True} if exp is None else exp.to_dict())
+        return exp
+
+    def best_dict(self) -> dict:
+        """:meth:`best` as JSON (``theta_star`` etc. ``None`` before any data), read from the store when a
+        process has computed it for these records; nothing numerical is imported then."""
+        kept = self.store.answer(self._answer_key("best"))
+        if kept is not None:
+            return kept
+        rec = self.best()
+        return _BEFORE_DATA if rec is None else rec.to_dict()
 
     def tell(self, id: int, u, y, *, recommend: bool = True) -> Recommendation | None:
         """Record what the plant did for pending experiment ``id``; returns the updated ``theta*``.
@@ -225,7 +281,17 @@ class Study:
                         f"the input told for experiment {id} is not the one asked (correlation {r:.2f} with it, "
                         f"below {MIN_INPUT_CORRELATION}); tell the record of that experiment")
         self.store.record(row.id, u, y)
-        return self.best() if recommend else None
+        if not recommend:
+            return None
+        rec = self.best()
+        # the next proposal too, while the fits are in memory: the next ask reads it
+        budget = self.store.budget()
+        if not self.store.experiments("pending"):
+            try:
+                self._next(self.store.n_asked(), budget["left"])
+            except MixtuneError:
+                pass  # the ask will say it
+        return rec
 
     def input_difference(self, id: int) -> str | None:
         """One line on how the input applied in experiment ``id`` differs from the one asked (an actuator
@@ -247,8 +313,11 @@ class Study:
     def best(self) -> Recommendation | None:
         """``theta*`` with its predicted cost and 95 % band from everything told (``None`` before any data).
 
-        A told record the strategy cannot use is kept, rejected with the reason (:meth:`status` lists it)."""
-        return self._guarded(self.strategy.recommend)
+        A told record the strategy cannot use is kept, rejected with the reason (:meth:`status` lists it).
+        The answer's JSON is kept in the store for :meth:`best_dict`."""
+        rec = self._guarded(self.strategy.recommend)
+        self.store.keep_answer(self._answer_key("best"), _BEFORE_DATA if rec is None else rec.to_dict())
+        return rec
 
     def status(self, *, with_best: bool = True, now: float | None = None) -> dict:
         """Budget, every experiment with its state, the stale pending ones and ``theta*``."""
@@ -267,14 +336,15 @@ class Study:
                 e["told_at"] = r.told_at
             exps.append(e)
         stale = [r.id for r in rows if r.state == "pending" and limit is not None and now - r.asked_at > limit]
-        best = self.best() if with_best else None
-        return {"budget": self.store.budget(), "experiments": exps, "stale": stale,
-                "theta_star": None if best is None else best.theta_star.tolist()}
+        best = self.best_dict() if with_best else _BEFORE_DATA
+        return {"budget": self.store.budget(), "experiments": exps, "stale": stale, "theta_star": best["theta_star"]}
 
     # ------------------------------------------------------------------ driving a plant
     def optimize(self, plant: Plant, *, progress: bool = True) -> Recommendation | None:
         """Answer every ask with ``plant`` until the strategy is done or the budget is spent."""
         budget = self.store.budget()
+        from ..plants import BudgetedPlant
+
         oracle = BudgetedPlant(plant, budget["left"] + budget["reserved"])
         policy = self.strategy.problem.policy
         bar = _Bar(budget["n_tot"], budget["used"], progress)

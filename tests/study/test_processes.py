@@ -22,6 +22,7 @@ from mixtune.errors import StoreError
 from mixtune.study import Study
 path, tag, n = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
 study = Study.open(path, timeout=60)
+study.strategy  # built on first use: build it before the kills start
 print("ready", flush=True)
 told = []
 for _ in range(n):
