@@ -74,6 +74,8 @@ class ModelEvidence:
     noise_seed: int | None
     simulator_seed: int | None
     curve: ModelBasedCost | None = None
+    #: for d > 1, the Sobol points each round of :meth:`_local_design` added (given: not searched again)
+    local_points: tuple | None = None
     _misfit: float | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
     memo: dict = field(default_factory=dict, repr=False)
@@ -81,22 +83,24 @@ class ModelEvidence:
     # ------------------------------------------------------------------ builders
     @classmethod
     def identify(cls, problem: TuningProblem, records, grid, models_rng, noise_rng,
-                 find_limits: bool = False) -> "ModelEvidence":
+                 find_limits: bool = False, local_points=None) -> "ModelEvidence":
         """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
         if ``find_limits`` (see :meth:`_with_actuator`), draw ``n_mc`` models with ``models_rng``
-        and evaluate the model-based cost on ``grid``."""
+        and evaluate the model-based cost on ``grid`` (for d > 1 with ``local_points``, the points
+        an earlier :meth:`_local_design` of the same records found, instead of searching again)."""
         records = tuple(records)
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
         actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
         samples = est.sample(problem.n_mc, random_state=models_rng)
         noise_seed = int(noise_rng.integers(2**63))
-        ev = cls(problem, records, est, actuator, search, samples, noise_seed, None)
+        ev = cls(problem, records, est, actuator, search, samples, noise_seed, None, local_points=local_points)
         return ev._evaluated(grid)
 
     @classmethod
-    def from_simulator(cls, problem: TuningProblem, grid, seed_rng) -> "ModelEvidence":
+    def from_simulator(cls, problem: TuningProblem, grid, seed_rng, local_points=None) -> "ModelEvidence":
         """The simulator's variants as the model-based source."""
-        ev = cls(problem, (), None, problem.actuator, None, None, None, int(seed_rng.integers(2**63 - 1)))
+        ev = cls(problem, (), None, problem.actuator, None, None, None, int(seed_rng.integers(2**63 - 1)),
+                 local_points=local_points)
         return ev._evaluated(grid)
 
     @staticmethod
@@ -133,14 +137,21 @@ class ModelEvidence:
         box = self.problem.box
         d = box.shape[0]
         width = box[:, 1] - box[:, 0]
+        known = self.local_points
+        rounds = []
         for r, share in enumerate(LOCAL_ROUNDS):
-            gp = FusionGP(box, LOG_DESIGN, n_grid=1024)
-            gp.fit(mb.theta, np.maximum(mb.mean, 1e-300), mb.var)
-            centre = np.asarray(gp.theta_star_, dtype=float)
-            lo = np.clip(centre - share * width, box[:, 0], box[:, 1])
-            hi = np.clip(centre + share * width, box[:, 0], box[:, 1])
-            pts = lo + qmc.Sobol(d, seed=100 + r).random_base2(d + 3) * (hi - lo)
+            if known is not None:
+                pts = np.asarray(known[r], dtype=float)
+            else:
+                gp = FusionGP(box, LOG_DESIGN, n_grid=1024)
+                gp.fit(mb.theta, np.maximum(mb.mean, 1e-300), mb.var)
+                centre = np.asarray(gp.theta_star_, dtype=float)
+                lo = np.clip(centre - share * width, box[:, 0], box[:, 1])
+                hi = np.clip(centre + share * width, box[:, 0], box[:, 1])
+                pts = lo + qmc.Sobol(d, seed=100 + r).random_base2(d + 3) * (hi - lo)
+            rounds.append(pts)
             mb = _join(mb, self.cost_at(pts))
+        self.local_points = tuple(rounds)
         return mb
 
     # ------------------------------------------------------------------ reading

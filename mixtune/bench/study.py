@@ -132,9 +132,13 @@ def cli_study(folder: Path, d: int, seed: int = 0) -> dict:
         r, t_next = _mt("study", "ask", db)  # the next ask, as the engineer runs it after a tell
         out[f"tell+ask {exp['kind']}"].append(t_tell + t_next)
     for command in ("status", "best"):
-        _, out[command] = _mt("study", command, db)
-    with sqlite3.connect(db) as conn:  # the peer: the same commands computing their answers again
-        conn.execute("DELETE FROM answers")
+        r, out[command] = _mt("study", command, db)
+    cli_best = json.loads(r.stdout)["theta_star"]
+    from ..study import Study, load_config
+
+    with Study.create(folder / f"one{d}.db", load_config(cfg), seed=seed) as one:  # one process, same seeds
+        out["same theta* in one process"] = one.optimize(make_plant("prototype", random_state=seed),
+                                                          progress=False).theta_star.tolist() == cli_best
     for command in ("status", "best"):
         with sqlite3.connect(db) as conn:
             conn.execute("DELETE FROM answers")
@@ -150,7 +154,8 @@ def cli(full: bool = False) -> list[Figure]:
             for command in ("status", "best"):
                 figures.append(Figure("answer-time-cli", f"CLI {command} on a finished {d}-D study", t[command], "s",
                                       f"the same {command} computing its answer", t[command + " (computed)"],
-                                      t[command + " (computed)"] / t[command], 1.0))
+                                      t[command + " (computed)"] / t[command], 1.0,
+                                      notes={"same theta* in one process": t["same theta* in one process"]}))
             for kind, target in (("query", 5.0), ("identify", 10.0)):
                 what = "a query" if kind == "query" else "the identification"
                 ts = t[f"tell+ask {kind}"]

@@ -108,6 +108,8 @@ class Strategy:
         self.seed = seed
         self._models: dict[tuple[int, ...], ModelEvidence] = {}
         self._fusion: dict[tuple, FusionGP] = {}
+        #: local design points of the d > 1 model curve by identification ids, from :meth:`remember`
+        self._local_points: dict[tuple[int, ...], tuple] = {}
 
     @property
     def mb_grid(self) -> np.ndarray:
@@ -162,13 +164,29 @@ class Strategy:
             return None
         key = tuple(r.id for r in ident)
         if key not in self._models:
+            known = self._local_points.get(key)
             if p.simulator is not None:
-                ev = ModelEvidence.from_simulator(p, self.mb_grid, self._rng(Stream.MODELS, 0))
+                ev = ModelEvidence.from_simulator(p, self.mb_grid, self._rng(Stream.MODELS, 0), local_points=known)
             else:
                 ev = ModelEvidence.identify(p, ident, self.mb_grid, self._rng(Stream.MODELS, len(ident)),
-                                            self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits)
+                                            self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits,
+                                            local_points=known)
             self._models[key] = ev
         return self._models[key]
+
+    def memo(self) -> dict:
+        """What the strategy derived that another process may reuse (JSON): for d > 1, the local design
+        points of each identification's model curve, whose search costs GP fits. The same records
+        and seed give the same points, so a strategy that :meth:`remember` s them gives the same answers."""
+        points = {**self._local_points, **{k: ev.local_points for k, ev in self._models.items() if ev.local_points}}
+        return {"local_points": {",".join(map(str, k)): [np.asarray(p).tolist() for p in v]
+                                 for k, v in points.items()}}
+
+    def remember(self, memo: dict) -> None:
+        """Take what :meth:`memo` gave, from another process."""
+        for k, v in (memo or {}).get("local_points", {}).items():
+            key = tuple(int(i) for i in k.split(",") if i != "")
+            self._local_points[key] = tuple(np.asarray(p, dtype=float) for p in v)
 
     def actuator(self, history):
         """The actuator the model of this history is simulated behind (declared, found, or ``None``)."""

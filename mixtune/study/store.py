@@ -269,13 +269,16 @@ class Store:
         next process need not derive it again. Returns whether it was kept (not on a read-only store).
 
         A key starts with the 64-character digest of the records it was derived from; the answers of
-        other records (a history that has grown since) are dropped."""
+        other records (a history that has grown since) are dropped, except a strategy's memo
+        (``memo:...``), which holds what it derived from each identification."""
         text = json.dumps(value)
         try:
             self._conn.execute("PRAGMA busy_timeout = 200")  # a busy store: not worth waiting for
             with self._transaction() as c:
                 c.execute(_ANSWERS)
-                c.execute("DELETE FROM answers WHERE substr(key, 1, 64) != ?", (key[:64],))
+                if not key.startswith("memo:"):
+                    c.execute("DELETE FROM answers WHERE substr(key, 1, 64) != ? AND key NOT LIKE 'memo:%'",
+                              (key[:64],))
                 c.execute("INSERT OR REPLACE INTO answers (key, value, made_at) VALUES (?, ?, ?)",
                           (key, text, time.time()))
                 c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")

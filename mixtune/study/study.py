@@ -119,7 +119,17 @@ class Study:
         answers needs none)."""
         if self._strategy is None:
             self._strategy = self.config.strategy_object(self.seed)
+            self._strategy.remember(self.store.answer(self._memo_key()))
         return self._strategy
+
+    def _memo_key(self) -> str:
+        return "memo:" + json.dumps({"seed": _seed_to_json(self.seed), "version": __version__})
+
+    def _keep_memo(self) -> None:
+        if self._strategy is not None and self.config is not None and self.seed is not None:
+            memo = self._strategy.memo()
+            if memo != self.store.answer(self._memo_key()):
+                self.store.keep_answer(self._memo_key(), memo)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -238,6 +248,7 @@ class Study:
         exp = self._guarded(lambda history: self.strategy.propose(history, step, budget_left))
         key = self._answer_key("next", step=int(step), budget_left=int(budget_left))  # a rejection changes it
         self.store.keep_answer(key, {"none": True} if exp is None else exp.to_dict())
+        self._keep_memo()
         return exp
 
     def best_dict(self) -> dict:
@@ -317,6 +328,7 @@ class Study:
         The answer's JSON is kept in the store for :meth:`best_dict`."""
         rec = self._guarded(self.strategy.recommend)
         self.store.keep_answer(self._answer_key("best"), _BEFORE_DATA if rec is None else rec.to_dict())
+        self._keep_memo()
         return rec
 
     def status(self, *, with_best: bool = True, now: float | None = None) -> dict:

@@ -72,6 +72,12 @@ def test_a_whole_study_through_the_cli(tmp_path):
     assert best["band"][0] <= best["predicted_cost"] <= best["band"][1]
     true_cost = make_plant("prototype").expected_return(ThesisIntegrator(), best["theta_star"], ReturnSpec())[0]
     assert true_cost < 8.10  # J_opt = 8.014: within 1 % of the best controller
+    # a process per command, answers kept in the store, gives what one process gives, to the last digit
+    from mixtune.study import Study, load_config
+
+    with Study.create(tmp_path / "one.db", load_config(cfg), seed=4) as one:
+        same = one.optimize(make_plant("prototype", random_state=123), progress=False)
+    assert best["theta_star"] == same.theta_star.tolist() and best["predicted_cost"] == same.predicted_cost
     # the operator's data leave the store whole
     assert mt("study", "export", db, "--out", tmp_path / "ex").returncode == 0
     samples = np.genfromtxt(tmp_path / "ex" / "samples.csv", delimiter=",", names=True)
