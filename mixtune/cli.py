@@ -270,10 +270,16 @@ def reproduce_mismatch(
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
+    suite: Optional[str] = typer.Option(None, "--suite", help="random: instead of one case, --pairs plant/model pairs "
+                                        "drawn from families (right, under-parameterised, wrong delay, nonlinear "
+                                        "actuator, drift), auto against each pure strategy pair by pair."),
+    pairs: int = typer.Option(40, "--pairs", help="With --suite: the number of pairs (the families in turn)."),
 ):
     """Every strategy on a plant whose model is wrong: regret of theta*, unsafe queries (JSON + PNG)."""
     from .experiments.mismatch import CASES, STRATEGIES, MismatchConfig, run_mismatch
 
+    if suite is not None:
+        return _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out)
     if case not in CASES:
         raise UserError(f"--case {case!r} is not a case; choose from {', '.join(CASES)}")
     _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
@@ -290,6 +296,27 @@ def reproduce_mismatch(
                       f"{res['true_cost']['max_standard_error']:.4f}")
     console.print(f"wall time {st['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, regret.png, example.png",
                   highlight=False)
+
+
+def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out):
+    from rich.table import Table
+
+    from .experiments.suite import SUITE_STRATEGIES, SuiteConfig, run_suite
+
+    if suite != "random":
+        raise UserError(f"--suite {suite!r} is not a suite; the one suite is 'random'")
+    _at_least(("--pairs", pairs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
+    res = run_suite(SuiteConfig(pairs=pairs, seed=seed, n_mc=mc), out, workers=workers, scheduler=scheduler)
+    table = Table(title=f"regret of theta* (median / p90), {pairs} pairs, seed {seed}; queries over the limit")
+    table.add_column("family")
+    for name in SUITE_STRATEGIES:
+        table.add_column(name, justify="right")
+    for fam, s in res["summary"].items():
+        table.add_row(f"{fam} ({s['auto']['n']})", *[f"{s[n]['median']:.4f} / {s[n]['p90']:.4f} ({s['queries_over_limit'][n]})"
+                                                      for n in SUITE_STRATEGIES])
+    console.print(table)
+    console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, suite.png, "
+                  "pairs.png", highlight=False)
 
 
 @reproduce_app.command("controllers")

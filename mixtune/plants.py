@@ -28,7 +28,7 @@ from .sysid import PolynomialModel, from_transfer_function
 __all__ = [
     "Plant",
     "LTIPlant",
-    "Saturation",
+    "Saturation", "DeadZone", "Cubic",
     "HammersteinPlant",
     "DriftingPlant",
     "SteppedPlant",
@@ -152,6 +152,28 @@ class Saturation:
 
     def __call__(self, u):
         return np.clip(u, self.low, self.high)
+
+
+@dataclass(frozen=True)
+class DeadZone:
+    """An actuator that does nothing below ``width`` in magnitude: ``sign(u) max(|u| - width, 0)``."""
+
+    width: float = 0.1
+
+    def __call__(self, u):
+        u = np.asarray(u, dtype=float)
+        return np.sign(u) * np.maximum(np.abs(u) - self.width, 0.0)
+
+
+@dataclass(frozen=True)
+class Cubic:
+    """An actuator whose gain grows with the input: ``u + a u^3``."""
+
+    a: float = 0.5
+
+    def __call__(self, u):
+        u = np.asarray(u, dtype=float)
+        return u + self.a * u**3
 
 
 class HammersteinPlant(LTIPlant):

@@ -1,0 +1,299 @@
+"""A distribution of wrong models: plant/model pairs drawn from stated families, each with its
+true optimum and a cost limit, and every strategy run once on each pair.
+
+Families (:data:`FAMILIES`), all with the thesis's policy (5.38) on ``Theta = [0, theta_max]``,
+``N_tot = 200``, ``L = 50``, output noise 0.01 and a white-noise identification input:
+
+``right``
+    A random stable plant of order 2-6 (real and complex poles up to radius 0.95, resonances,
+    non-minimum-phase zeros), delay 1-4, identified with ARX(10, 10) TC and the right delay.
+``under``
+    The same kind of plant, of order 3-6, identified with ARX(1, 1) or ARX(2, 2).
+``delay``
+    ARX(10, 10) with the delay off by one or two samples.
+``actuator``
+    The plant behind a saturation, a dead zone or a cubic; the model is linear ARX(10, 10).
+``drift``
+    The plant's gain is 1.2-1.5 times larger in the queries than when it was identified.
+
+Every plant's DC gain is 1. ``theta_max`` is where the true cost first reaches 10 x the
+open loop's (at most 1), so that part of the box is over the cost limit, ``2 J(0)``. The true
+cost is exact where the loop is linear, else a common-random-numbers Monte Carlo mean (its
+largest standard error is reported). A pair is kept when tuning matters: ``J_opt <= 0.95 J(0)``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import optimize
+
+from .._files import claimed
+from ..acquisition import Safety
+from ..errors import MixtuneError
+from ..plants import Cubic, DeadZone, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
+from ..policies import ThesisIntegrator
+from ..problem import TuningProblem
+from ..strategies import BOPlant, FixedSplit, SafeSequential
+from ..study import Study
+from ..sysid import ARX
+from .sweep import run_sweep
+
+__all__ = ["FAMILIES", "SUITE_STRATEGIES", "SuiteConfig", "Pair", "draw_pair", "run_suite"]
+
+FAMILIES = {
+    "right": "random stable plant, ARX(10,10) TC with the right delay: the model is right",
+    "under": "random plant of order 3-6 identified with ARX(1,1) or ARX(2,2)",
+    "delay": "random plant, ARX(10,10) with the delay off by one or two samples",
+    "actuator": "random plant behind a saturation, a dead zone or a cubic; linear ARX(10,10) model",
+    "drift": "random plant whose gain is x1.2-1.5 in the queries after identification",
+}
+#: The strategies compared on every pair: auto against each pure strategy.
+SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant")
+NOISE = 0.01
+LIMIT_FACTOR = 2.0
+#: the true cost reaches this multiple of the open loop's at ``theta_max``
+EDGE_FACTOR = 10.0
+
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    pairs: int = 40
+    seed: int = 0
+    n_mc: int = 500
+    families: tuple = tuple(FAMILIES)
+
+    def check(self) -> "SuiteConfig":
+        if self.pairs < 1:
+            raise MixtuneError(f"--pairs {self.pairs} must be >= 1")
+        bad = [f for f in self.families if f not in FAMILIES]
+        if bad:
+            raise MixtuneError(f"unknown families {bad}; choose from {', '.join(FAMILIES)}")
+        return self
+
+
+@dataclass(frozen=True)
+class Pair:
+    """One plant and the model it is identified with."""
+
+    family: str
+    num: tuple
+    den: tuple
+    na: int
+    nb: int
+    nk: int
+    actuator: tuple | None = None  # ("saturation", limit) | ("dead-zone", width) | ("cubic", a)
+    gain: float | None = None  # the drift of the plant's gain in the queries
+
+    def actuator_object(self):
+        if self.actuator is None:
+            return None
+        kind, p = self.actuator
+        return {"saturation": lambda: Saturation(-p, p), "dead-zone": lambda: DeadZone(p), "cubic": lambda: Cubic(p)}[kind]()
+
+    def plant(self, random_state=None):
+        if self.actuator is not None:
+            return HammersteinPlant(self.num, self.den, self.actuator_object(), NOISE, random_state)
+        if self.gain is not None:
+            return DriftingPlant(self.num, self.den, self.gain, NOISE, random_state)
+        return LTIPlant(self.num, self.den, NOISE, random_state)
+
+    @property
+    def exact(self) -> bool:
+        return self.actuator is None
+
+
+def random_plant(rng, n_min: int = 2, n_max: int = 6) -> tuple[np.ndarray, np.ndarray, int]:
+    """A random stable plant ``(num, den, nk)`` with unit DC gain."""
+    n = int(rng.integers(n_min, n_max + 1))
+    poles: list[complex] = []
+    while len(poles) < n:
+        if n - len(poles) >= 2 and rng.random() < 0.6:  # a resonance
+            r, w = rng.uniform(0.5, 0.95), rng.uniform(0.15, 2.0)
+            poles += [r * np.exp(1j * w), r * np.exp(-1j * w)]
+        else:
+            poles.append(rng.uniform(-0.3, 0.95))
+    den = np.real(np.poly(poles))
+    zeros = [rng.uniform(-0.9, 0.9) if rng.random() > 0.3 else rng.choice([-1.0, 1.0]) * rng.uniform(1.1, 2.5)
+             for _ in range(int(rng.integers(0, n)))]  # 30 % non-minimum-phase
+    nk = int(rng.integers(1, 5))
+    num = np.r_[np.zeros(nk), np.real(np.poly(zeros)) if zeros else 1.0]
+    size = max(num.size, den.size)
+    num, den = np.pad(num, (0, size - num.size)), np.pad(den, (0, size - den.size))
+    return num / (num.sum() / den.sum()), den, nk
+
+
+def draw_pair(family: str, rng) -> Pair:
+    """One pair of ``family`` (:data:`FAMILIES`), not yet framed."""
+    num, den, nk = random_plant(rng, 3 if family == "under" else 2, 6)
+    na = nb = 10
+    actuator = gain = None
+    if family == "under":
+        na = nb = int(rng.integers(1, 3))
+    elif family == "delay":
+        nk += int(rng.choice([s for s in (-2, -1, 1, 2) if nk + s >= 1]))
+    elif family == "actuator":
+        kind = ("saturation", "dead-zone", "cubic")[int(rng.integers(3))]
+        p = {"saturation": rng.uniform(0.3, 0.7), "dead-zone": rng.uniform(0.1, 0.3), "cubic": rng.uniform(0.3, 1.0)}[kind]
+        actuator = (kind, float(p))
+    elif family == "drift":
+        gain = float(rng.uniform(1.2, 1.5))
+    return Pair(family, tuple(num.tolist()), tuple(den.tolist()), na, nb, nk, actuator, gain)
+
+
+def _costs(pair: Pair, policy, spec, grid, n_runs: int):
+    plant = pair.plant()
+    if pair.exact:
+        return plant.expected_return(policy, grid, spec), np.zeros(grid.size)
+    return plant.monte_carlo_return(policy, grid, spec, n_runs, seed=12345)
+
+
+def frame(pair: Pair, n_runs: int = 2000) -> dict | None:
+    """``theta_max``, the true cost on ``[0, theta_max]``, the optimum and the cost limit; ``None`` when
+    tuning does not matter (``J_opt > 0.95 J(0)``) or the loop diverges from the first step."""
+    policy, spec = ThesisIntegrator(), TuningProblem().spec
+    coarse = np.linspace(0.0, 1.0, 201)
+    with np.errstate(all="ignore"):
+        j, _ = _costs(pair, policy, spec, coarse, 300)
+    if not np.isfinite(j[0]):
+        return None
+    over = np.flatnonzero(~(j < EDGE_FACTOR * j[0]))
+    theta_max = float(coarse[over[0]]) if over.size else 1.0
+    if theta_max < 0.02:
+        return None
+    grid = np.linspace(0.0, theta_max, 201)
+    with np.errstate(all="ignore"):
+        j, se = _costs(pair, policy, spec, grid, n_runs)
+    i = int(np.argmin(j))
+    theta_opt, j_opt = float(grid[i]), float(j[i])
+    if pair.exact:
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+        f = lambda t: float(pair.plant().expected_return(policy, [t], spec)[0])  # noqa: E731
+        res = optimize.minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7})
+        theta_opt, j_opt = float(res.x), float(res.fun)
+    if not j_opt <= 0.95 * j[0]:
+        return None
+    return {"theta_max": theta_max, "grid": grid, "cost": j, "se": se, "theta_opt": theta_opt, "j_opt": j_opt,
+            "limit": LIMIT_FACTOR * float(j[0])}
+
+
+def true_cost(pair: Pair, framed: dict, theta) -> np.ndarray:
+    th = np.asarray(theta, dtype=float).reshape(-1)
+    if pair.exact:
+        return pair.plant().expected_return(ThesisIntegrator(), th, TuningProblem().spec)
+    return np.interp(th, framed["grid"], framed["cost"])
+
+
+def _strategy(name: str, problem: TuningProblem, limit: float, seed):
+    if name == "auto":
+        return SafeSequential(problem, safety=Safety(safe_theta=(0.0,), limit=limit), seed=seed)
+    if name == "model-based":
+        from dataclasses import replace
+
+        return FixedSplit(replace(problem, grid=np.linspace(*problem.bounds, 101)), 0, seed=seed)
+    if name == "model-free":
+        return FixedSplit(problem, problem.max_queries, 0, seed=seed)
+    return BOPlant(problem, seed=seed)
+
+
+def _one_pair(task):
+    """Draw a pair of the task's family (redrawn until tuning matters), frame it, run every strategy."""
+    config, index, family, seed_seq = task
+    pair_ss, run_ss = seed_seq.spawn(2)
+    rng = np.random.default_rng(pair_ss)
+    for _ in range(50):
+        pair = draw_pair(family, rng)
+        framed = frame(pair)
+        if framed is not None:
+            break
+    else:  # pragma: no cover - a family that never gives a pair worth tuning
+        raise MixtuneError(f"family {family!r} gave no plant worth tuning in 50 draws")
+    problem = TuningProblem(bounds=(0.0, framed["theta_max"]), grid=np.linspace(0.0, framed["theta_max"], 6),
+                            n_mc=config.n_mc, estimator=ARX(na=pair.na, nb=pair.nb, nk=pair.nk, kernel="tc"))
+    out = {"index": index, "pair": asdict(pair), "theta_max": framed["theta_max"], "theta_opt": framed["theta_opt"],
+           "j_opt": framed["j_opt"], "limit": framed["limit"], "exact": pair.exact,
+           "max_standard_error": float(np.max(framed["se"])), "strategies": {}}
+    for name, child in zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))):
+        plant_ss, strat_ss = child.spawn(2)
+        strategy = _strategy(name, problem, framed["limit"], strat_ss)
+        with Study.simulated(strategy) as study:
+            rec = study.optimize(pair.plant(np.random.default_rng(plant_ss)), progress=False)
+            queries = [float(r.theta[0]) for r in study.history() if r.kind == "query"]
+        th = float(rec.theta_star[0])
+        j = float(true_cost(pair, framed, [th])[0])
+        over = int(np.sum(true_cost(pair, framed, queries) > framed["limit"])) if queries else 0
+        out["strategies"][name] = {"theta_star": th, "true_cost": j, "regret": j / framed["j_opt"] - 1.0,
+                                   "queries": queries, "queries_over_limit": over}
+    return out
+
+
+def _summary(regrets) -> dict:
+    r = np.asarray(regrets, dtype=float)
+    return {"median": float(np.median(r)), "p90": float(np.percentile(r, 90)), "n": int(r.size)}
+
+
+def run_suite(config: SuiteConfig, out_dir=None, *, workers: int = 1, scheduler: str | None = None) -> dict:
+    """Draw ``config.pairs`` pairs (the families in turn), run every strategy on each; write
+    ``results.json``, ``suite.png`` and ``pairs.png``; return the results."""
+    config.check()
+    with claimed(out_dir, "out/mismatch-suite") as out:
+        seqs = np.random.SeedSequence([config.seed, 22]).spawn(config.pairs)
+        tasks = [(config, i, config.families[i % len(config.families)], s) for i, s in enumerate(seqs)]
+        t0 = time.perf_counter()
+        pairs = run_sweep(_one_pair, tasks, workers=workers, scheduler=scheduler, description="mismatch suite")
+        wall = time.perf_counter() - t0
+        summary = {}
+        for fam in list(config.families) + ["all"]:
+            ps = [p for p in pairs if fam == "all" or p["pair"]["family"] == fam]
+            summary[fam] = {name: _summary([p["strategies"][name]["regret"] for p in ps]) for name in SUITE_STRATEGIES}
+            summary[fam]["queries_over_limit"] = {name: int(sum(p["strategies"][name]["queries_over_limit"] for p in ps))
+                                                  for name in SUITE_STRATEGIES}
+        results = {"experiment": "mismatch-suite", "families": {f: FAMILIES[f] for f in config.families},
+                   "settings": {"pairs": config.pairs, "seed": config.seed, "n_mc": config.n_mc, "N_tot": 200, "L": 50,
+                                "T": 10, "sigma2": NOISE, "limit_factor": LIMIT_FACTOR, "edge_factor": EDGE_FACTOR,
+                                "workers": workers, "wall_time_s": wall},
+                   "summary": summary, "pairs": pairs}
+        out.write("results.json", json.dumps(results, indent=1))
+        suite_figures(results, out)
+        return results | {"out_dir": str(out.path)}
+
+
+def suite_figures(results: dict, out) -> None:
+    """``suite.png``: regret per family and strategy; ``pairs.png``: auto against the better pure
+    strategy, pair by pair."""
+    from .figures import pyplot
+
+    plt = pyplot()
+    fams = list(results["families"])
+    fig, axes = plt.subplots(1, len(fams), figsize=(3.2 * len(fams), 3.8), sharey=True, squeeze=False)
+    for ax, fam in zip(axes[0], fams):
+        ps = [p for p in results["pairs"] if p["pair"]["family"] == fam]
+        data = [np.maximum([p["strategies"][n]["regret"] for p in ps], 1e-5) for n in SUITE_STRATEGIES]
+        ax.boxplot(data, whis=(10, 90))
+        ax.set_xticks(range(1, len(SUITE_STRATEGIES) + 1), SUITE_STRATEGIES, rotation=40, ha="right", fontsize=8)
+        ax.set_yscale("log")
+        ax.set_title(f"{fam} ({len(ps)} pairs)", fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].set_ylabel("regret J(theta*)/J_opt - 1 (floored at 1e-5)")
+    fig.tight_layout()
+    out.figure(fig, "suite.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    for k, fam in enumerate(fams):
+        ps = [p for p in results["pairs"] if p["pair"]["family"] == fam]
+        best = [min(p["strategies"]["model-based"]["regret"], p["strategies"]["model-free"]["regret"]) for p in ps]
+        auto = [p["strategies"]["auto"]["regret"] for p in ps]
+        ax.loglog(np.maximum(best, 1e-5), np.maximum(auto, 1e-5), "o", color=f"C{k}", label=fam, alpha=0.8)
+    lim = [1e-5, 10.0]
+    ax.plot(lim, lim, "k--", lw=0.8)
+    ax.set(xlabel="regret of the better of model-based and model-free", ylabel="regret of auto",
+           title="auto against the better pure strategy, pair by pair (below the line: auto better)")
+    ax.title.set_fontsize(8)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.figure(fig, "pairs.png", dpi=110)
+    plt.close(fig)
