@@ -106,6 +106,8 @@ class Strategy:
         self.problem = problem
         self.design = design
         self.seed = seed
+        #: identification samples before the first query, and queries at most (the subclasses' split)
+        self.n_mb, self.n_queries = 0, problem.max_queries
         self._models: dict[tuple[int, ...], ModelEvidence] = {}
         self._fusion: dict[tuple, FusionGP] = {}
         #: local design points of the d > 1 model curve by identification ids, from :meth:`remember`
@@ -118,13 +120,13 @@ class Strategy:
 
     @property
     def n_planned_identification(self) -> int:
-        """Identification samples the strategy plans before its first query."""
-        return 0
+        """Identification samples the strategy plans before its first query (``n_mb``)."""
+        return self.n_mb
 
     @property
     def n_planned_queries(self) -> int:
-        """Queries the strategy plans at most."""
-        return self.problem.max_queries
+        """Queries the strategy plans at most (``n_queries``)."""
+        return self.n_queries
 
     def _rng(self, *key: int) -> np.random.Generator:
         ss = self.seed if isinstance(self.seed, np.random.SeedSequence) else np.random.SeedSequence(self.seed)

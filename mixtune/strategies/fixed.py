@@ -43,14 +43,6 @@ class FixedSplit(Strategy):
             return "model-free"
         return f"mixed-{self.n_queries}"
 
-    @property
-    def n_planned_identification(self) -> int:
-        return self.n_mb
-
-    @property
-    def n_planned_queries(self) -> int:
-        return self.n_queries
-
     def propose(self, history, step, budget_left):
         h = History(history)
         if self.n_mb > 0 and not h.identification:

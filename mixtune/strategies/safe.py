@@ -250,14 +250,6 @@ class SafeSequential(Strategy):
         return self._name
 
     @property
-    def n_planned_identification(self) -> int:
-        return self.n_mb
-
-    @property
-    def n_planned_queries(self) -> int:
-        return self.n_queries
-
-    @property
     def mb_grid(self) -> np.ndarray:
         box, n = self.problem.box, self.options.n_candidates
         if box.shape[0] == 1:
