@@ -112,6 +112,13 @@ def bench_section() -> list[str]:
     if not f.is_file():
         return []
     d = json.loads(f.read_text())
+    # benchmarks run apart (``mixtune bench --only NAME``) add the figures the full run lacks
+    have = {r["benchmark"] for r in d["figures"]}
+    for extra in sorted(RESULTS.glob("bench-*.json")):
+        if extra.name != f.name:
+            e = json.loads(extra.read_text())
+            d["figures"] += [r for r in e["figures"] if r["benchmark"] not in have]
+            d["wall_s"].update({k: v for k, v in e["wall_s"].items() if k not in have})
     m = d["machine"]
     out = ["## Benchmarks: `mixtune bench --full`", "",
            f"{m['cpu']}, {m['cores']} cores, Python {m['python']}, NumPy {m['numpy']}, SciPy {m['scipy']}. "

@@ -205,10 +205,11 @@ class ModelSection(_Section):
     def noise(self) -> str:
         return self.mb_noise or ("none" if self.declared else "exact")
 
-    def actuator(self):
+    def actuator(self, u_offset: float = 0.0):
+        """The declared limits as a :class:`~mixtune.plants.Saturation` of the deviation from ``u_offset``."""
         from ..plants import Saturation
 
-        return Saturation(*self.input_limits) if self.declared else None
+        return Saturation(*(x - u_offset for x in self.input_limits)) if self.declared else None
 
 
 class PrototypePlant(_Section):
@@ -241,6 +242,18 @@ class StudySection(_Section):
     stale_after_hours: float = Field(default=24.0, gt=0)
 
 
+class SignalsSection(_Section):
+    """The rig's operating point and units: asks, tells, the reference and the input limits are in
+    the rig's raw units; mixtune works in deviations from ``(u_offset, y_offset)`` inside."""
+
+    u_offset: Signal = 0.0
+    y_offset: Signal = 0.0
+    #: seconds per sample, for reports
+    sample_time: float | None = Field(default=None, gt=0)
+    u_unit: str = Field(default="", max_length=20)
+    y_unit: str = Field(default="", max_length=20)
+
+
 class StudyConfig(_Section):
     """A whole study: the task, the budget, the policy and its box, the strategy, the model, the plant."""
 
@@ -253,6 +266,7 @@ class StudyConfig(_Section):
     model: ModelSection = ModelSection()
     plant: Annotated[Union[PrototypePlant, TFPlant, GymPlantSection], Field(discriminator="kind")] | None = None
     study: StudySection = StudySection()
+    signals: SignalsSection = SignalsSection()
 
     @field_validator("strategy", mode="before")
     @classmethod
@@ -334,8 +348,9 @@ class StudyConfig(_Section):
         return TuningProblem(
             n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
             policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),
-            grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.noise, reference=self.task.reference,
-            input_std=m.input_std, actuator=m.actuator())
+            grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.noise,
+            reference=self.task.reference - self.signals.y_offset, input_std=m.input_std,
+            actuator=m.actuator(self.signals.u_offset))
 
     def strategy_object(self, seed=0):
         """The sequential strategy of this config."""
@@ -512,6 +527,13 @@ input_std = 1.0        # standard deviation of the white-noise identification in
 
 [plant]                # only for `mixtune study simulate` and `mixtune run`
 kind = "prototype"     # plant (5.37); or "tf" with num, den (z^-k) and noise_variance; or "gym" with id
+
+[signals]              # the rig's operating point: asks, tells, [task] reference and [model]
+u_offset = 0.0         # input_limits are in raw units (volts, metres); mixtune works in deviations
+y_offset = 0.0         # from (u_offset, y_offset) inside
+# sample_time = 1.0    # seconds per sample, for reports
+# u_unit = "V"
+# y_unit = "m"
 
 [study]
 stale_after_hours = 24.0   # a pending experiment older than this is listed as stale

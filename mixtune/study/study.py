@@ -177,9 +177,24 @@ class Study:
     def _experiment(row: StoredExperiment) -> Experiment:
         return Experiment(row.kind, row.n_samples, u=row.u_asked, theta=row.theta, reference=row.reference, id=row.id)
 
+    @property
+    def offsets(self) -> tuple[float, float]:
+        """``(u_offset, y_offset)``: the rig's operating point (``[signals]``); the store holds raw signals."""
+        s = None if self.config is None else self.config.signals
+        return (0.0, 0.0) if s is None else (float(s.u_offset), float(s.y_offset))
+
+    def _raw(self, exp: Experiment) -> Experiment:
+        """A proposal of the strategy (deviations) in the rig's raw units."""
+        u0, y0 = self.offsets
+        return replace(exp, u=None if exp.u is None else exp.u + u0,
+                       reference=None if exp.reference is None else exp.reference + y0)
+
     def history(self) -> tuple[Record, ...]:
-        """The told experiments the strategy uses (not rejected), in the order they were asked."""
-        return tuple(Record(r.id, r.kind, r.n_samples, r.u, r.y, r.theta, r.reference)
+        """The told experiments the strategy uses (not rejected), in the order they were asked, as
+        deviations from the operating point."""
+        u0, y0 = self.offsets
+        return tuple(Record(r.id, r.kind, r.n_samples, r.u - u0, r.y - y0, r.theta,
+                            None if r.reference is None else r.reference - y0)
                      for r in self.store.experiments("told") if r.rejected is None)
 
     def _guarded(self, fn):
@@ -243,6 +258,7 @@ class Study:
         if kept is not None:
             return None if kept.get("none") else _experiment_from(kept)
         exp = self._guarded(lambda history: self.strategy.propose(history, step, budget_left))
+        exp = None if exp is None else self._raw(exp)
         key = self._answer_key("next", step=int(step), budget_left=int(budget_left))  # a rejection changes it
         self.store.keep_answer(key, {"none": True} if exp is None else exp.to_dict())
         self._keep_memo()
@@ -363,7 +379,11 @@ class Study:
                     exp = self.ask()
                 except BudgetExhaustedError:
                     break
-                self.tell(exp.id, *answer(exp, oracle, policy), recommend=False)
+                u0, y0 = self.offsets  # the simulated plant lives in deviations
+                dev = replace(exp, u=None if exp.u is None else exp.u - u0,
+                              reference=None if exp.reference is None else exp.reference - y0)
+                u, y = answer(dev, oracle, policy)
+                self.tell(exp.id, u + u0, y + y0, recommend=False)
                 bar.advance(exp.n_samples)
         return self.best()
 
