@@ -53,8 +53,8 @@ class TuningProblem:
         The model structure identified from the plant.
     mb_noise : {'exact', 'none', 'sample'}
         See :data:`MB_NOISE`.
-    reference : float
-        Step reference ``r_t``.
+    reference : float or array of ``L``
+        The reference ``r_t``: a constant (a step from rest), or a profile of ``L`` samples.
     input_std : float
         Standard deviation of the white-noise identification input.
     simulator : optional
@@ -75,7 +75,7 @@ class TuningProblem:
     n_mc: int = 1000
     estimator: PolynomialEstimator = field(default_factory=default_estimator)
     mb_noise: str = "exact"
-    reference: float = 1.0
+    reference: float | np.ndarray = 1.0
     input_std: float = 1.0
     simulator: object | None = None
     actuator: object | None = None

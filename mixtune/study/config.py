@@ -48,17 +48,26 @@ class _Section(BaseModel):
 
 
 class Task(_Section):
-    """Return (5.35): window ``T``, query length ``L``, step reference."""
+    """Return (5.35): window ``T``, query length ``L``, the reference: a number (a step from t = 0)
+    or a list of ``L`` numbers (a profile)."""
 
     T: int = Field(gt=0, le=MAX_SAMPLES)
     L: int = Field(gt=0, le=MAX_SAMPLES)
-    reference: Signal = 1.0
+    reference: Signal | list[Signal] = 1.0
 
     @model_validator(mode="after")
     def _window_fits(self):
         if self.L < self.T:
             raise MixtuneError(f"L = {self.L} must be >= T = {self.T}: a query must hold at least one window")
+        if isinstance(self.reference, list) and len(self.reference) != self.L:
+            raise MixtuneError(f"reference has {len(self.reference)} values but a query holds L = {self.L} samples; "
+                               "give one number (a step) or L numbers (a profile)")
         return self
+
+    def deviation(self, y_offset: float = 0.0):
+        """The reference as a deviation from ``y_offset``: a number or an array of ``L``."""
+        r = np.asarray(self.reference, dtype=float) - y_offset
+        return float(r) if r.ndim == 0 else r
 
 
 class Budget(_Section):
@@ -349,7 +358,7 @@ class StudyConfig(_Section):
             n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
             policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),
             grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.noise,
-            reference=self.task.reference - self.signals.y_offset, input_std=m.input_std,
+            reference=self.task.deviation(self.signals.y_offset), input_std=m.input_std,
             actuator=m.actuator(self.signals.u_offset))
 
     def strategy_object(self, seed=0):
@@ -479,7 +488,7 @@ TEMPLATE = '''\
 [task]                 # the return (5.35) of one closed-loop query
 T = 10                 # window length: each window of T samples is one trajectory
 L = 50                 # samples of one query (the policy runs L steps from rest)
-reference = 1.0        # step reference r_t
+reference = 1.0        # step reference r_t, or a list of L numbers (a profile)
 
 [budget]
 n_tot = 200            # plant samples in all: identification N_mb + queries k * L <= n_tot

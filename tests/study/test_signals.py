@@ -50,3 +50,21 @@ def test_a_rig_at_an_operating_point_gets_the_same_study_in_its_own_units(tmp_pa
     with Study.open(tmp_path / "b.db") as study:  # the store holds what the rig measured
         first = study.store.experiments()[0]
         assert abs(np.mean(first.u) - 2.0) < 0.5 and study.history()[0].u.mean() < 0.5
+
+
+def test_a_reference_profile_is_the_query_s_reference(tmp_path):
+    import pytest
+
+    from mixtune.errors import MixtuneError
+
+    ramp = [min(1.0, t / 10) for t in range(50)]  # a ramp to the set point in 10 samples
+    cfg = parse_config(config_dict({("model", "n_mc"): 50, ("task", "reference"): ramp, ("signals", "y_offset"): 0.5}))
+    np.testing.assert_allclose(cfg.problem().reference_signal(), np.asarray(ramp) - 0.5)
+    with Study.create(tmp_path / "s.db", cfg, seed=0) as study:
+        e = study.ask()
+        study.tell(e.id, e.u, make_plant("prototype", random_state=0).identify(e.u) + 0.5)
+        q = study.ask()
+        assert q.kind == "query"
+        np.testing.assert_allclose(q.reference, ramp)  # raw units, as the rig follows it
+    with pytest.raises(MixtuneError, match="reference has 49 values but a query holds L = 50"):
+        parse_config(config_dict({("task", "reference"): ramp[:-1]}))
