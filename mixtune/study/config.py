@@ -435,7 +435,8 @@ def upgrade_stored(config: dict) -> dict:
 
 
 def _where(loc) -> str:
-    parts = [str(x) for x in loc if not isinstance(x, int) and x not in _TAGS]
+    # pydantic names a union's members in the location ("function-after[...]", "list[...]"): not keys
+    parts = [str(x) for x in loc if not isinstance(x, int) and x not in _TAGS and "[" not in str(x)]
     if not parts:
         return "the config"
     if len(parts) == 1:
@@ -462,7 +463,7 @@ def parse_config(data: dict, source: str = "the config") -> StudyConfig:
             got = err.get("input")
             shown = "" if isinstance(got, dict) or got is None else f" (got {got!r})"
             msg = f"{text}{shown}" if where == "the config" else f"{where}: {text}{shown}"
-        more = len(exc.errors()) - 1
+        more = len({_where(e["loc"]) for e in exc.errors()}) - 1  # a union's members fail at the same key
         raise MixtuneError(f"{source}: {msg}" + (f" (and {more} more problem(s))" if more else "")) from None
 
 

@@ -82,6 +82,31 @@ def _finite(x, name: str, rows: bool = False) -> np.ndarray:
     return a
 
 
+def _checked_record(row: StoredExperiment, u, y, state_output: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, y)`` of a record told for ``row``, or a one-line error when no plant could have produced it."""
+    id = row.id
+    shape = np.shape(y)
+    if len(shape) > 2 or (len(shape) == 2 and shape[1] > 1 and not state_output):
+        raise MixtuneError(f"the output of experiment {id} has shape {shape} ({shape[-1]} columns) but this study "
+                           "reads one measured output per sample; tell one column y")
+    u, y = _finite(u, "u"), _finite(y, "y", rows=state_output)
+    if u.size != row.n_samples or y.shape[0] != row.n_samples:
+        raise MixtuneError(f"experiment {id} asked for {row.n_samples} samples but the record has {u.size} inputs "
+                           f"and {y.shape[0]} outputs; tell the whole record of that experiment")
+    if row.kind == "identify":
+        if np.ptp(y) == 0:
+            raise MixtuneError(f"the output of experiment {id} is constant ({y[0]:.6g}) while its input varies: "
+                               "nothing can be identified from it; check that the sensor is connected")
+        off = np.flatnonzero(~np.isclose(u, row.u_asked, rtol=1e-6, atol=1e-9))
+        if off.size and np.ptp(row.u_asked) > 0:
+            r = np.corrcoef(u, row.u_asked)[0, 1] if np.ptp(u) > 0 else 0.0
+            if not r >= MIN_INPUT_CORRELATION:
+                raise MixtuneError(
+                    f"the input told for experiment {id} is not the one asked (correlation {r:.2f} with it, "
+                    f"below {MIN_INPUT_CORRELATION}); tell the record of that experiment")
+    return u, y
+
+
 class Study:
     """A tuning study over a store.
 
@@ -285,25 +310,7 @@ class Study:
         if row.state != "pending":
             raise StoreError(f"experiment {id} is already {row.state}; only a pending experiment can be told")
         state_output = row.kind == "query" and getattr(self.strategy.problem.policy, "state_feedback", False)
-        shape = np.shape(y)
-        if len(shape) > 2 or (len(shape) == 2 and shape[1] > 1 and not state_output):
-            raise MixtuneError(f"the output of experiment {id} has shape {shape} ({shape[-1]} columns) but this study "
-                               "reads one measured output per sample; tell one column y")
-        u, y = _finite(u, "u"), _finite(y, "y", rows=state_output)
-        if u.size != row.n_samples or y.shape[0] != row.n_samples:
-            raise MixtuneError(f"experiment {id} asked for {row.n_samples} samples but the record has {u.size} inputs "
-                               f"and {y.shape[0]} outputs; tell the whole record of that experiment")
-        if row.kind == "identify":
-            if np.ptp(y) == 0:
-                raise MixtuneError(f"the output of experiment {id} is constant ({y[0]:.6g}) while its input varies: "
-                                   "nothing can be identified from it; check that the sensor is connected")
-            off = np.flatnonzero(~np.isclose(u, row.u_asked, rtol=1e-6, atol=1e-9))
-            if off.size and np.ptp(row.u_asked) > 0:
-                r = np.corrcoef(u, row.u_asked)[0, 1] if np.ptp(u) > 0 else 0.0
-                if not r >= MIN_INPUT_CORRELATION:
-                    raise MixtuneError(
-                        f"the input told for experiment {id} is not the one asked (correlation {r:.2f} with it, "
-                        f"below {MIN_INPUT_CORRELATION}); tell the record of that experiment")
+        u, y = _checked_record(row, u, y, state_output)
         self.store.record(row.id, u, y)
         if not recommend:
             return None
