@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
+import signal
 import sys
+import threading
 from typing import Callable, Sequence
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -78,6 +81,26 @@ def _progress(description: str):
     )
 
 
+@contextlib.contextmanager
+def _remembered_ctrl_c():
+    """Ctrl-C raises :class:`KeyboardInterrupt` as usual and is also remembered: one that a finalizer
+    swallowed (Python prints "Exception ignored" and goes on) stops the sweep after the task at hand."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    seen = []
+
+    def handler(signum, frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield lambda: bool(seen)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def run_sweep(fn: Callable, tasks: Sequence, *, workers: int = 1, scheduler: str | None = None, description: str = "runs"):
     """Evaluate ``fn(task)`` for every task; results in task order.
 
@@ -87,11 +110,13 @@ def run_sweep(fn: Callable, tasks: Sequence, *, workers: int = 1, scheduler: str
     """
     results = [None] * len(tasks)
     if scheduler is None and workers <= 1:
-        with _progress(description) as prog:
+        with _progress(description) as prog, _remembered_ctrl_c() as interrupted:
             tid = prog.add_task(description, total=len(tasks))
             for i, task in enumerate(tasks):
                 results[i] = limited_threads(fn, task)
                 prog.advance(tid)
+                if interrupted():
+                    raise KeyboardInterrupt
         return results
     from dask.distributed import Client, LocalCluster, as_completed
 
