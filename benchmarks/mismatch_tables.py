@@ -4,7 +4,7 @@
 
 prints, per case, the table of every strategy (median, IQR and p90 of the regret, queries
 over the cost limit, one-sided Mann-Whitney p for ``auto`` lower) and then the table of the
-issue's targets, so that the README's numbers are the files' numbers.
+targets, so that the README's numbers are the files' numbers.
 """
 
 from __future__ import annotations
