@@ -295,6 +295,12 @@ class Store:
             return {}  # a version-1 store that never rejected a record
         return {int(i): r for i, r in self._query("SELECT id, reason FROM rejections")}
 
+    def used_ids(self) -> list[int]:
+        """Ids of the told records that are not rejected, in order (without reading their samples)."""
+        rejected = self.rejections()
+        return [int(i) for (i,) in self._query("SELECT id FROM experiments WHERE state = 'told' ORDER BY id")
+                if int(i) not in rejected]
+
     def experiments(self, state: str | None = None) -> list[StoredExperiment]:
         sql = f"SELECT {_COLUMNS} FROM experiments" + (" WHERE state = ?" if state else "") + " ORDER BY id"
         rejected = self.rejections()

@@ -17,9 +17,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from .. import __version__
 from ..asktell import Experiment, Recommendation, Record
@@ -144,6 +144,10 @@ class Study:
             self._strategy.remember(self.store.answer(self._memo_key()))
         return self._strategy
 
+    def _strategy_name(self) -> str:
+        """The strategy's name, without building it for a study that only reads its kept answers."""
+        return self._strategy.name if self._strategy is not None else self.config.strategy.name
+
     def _memo_key(self) -> str:
         return "memo:" + json.dumps({"seed": _seed_to_json(self.seed), "version": __version__})
 
@@ -258,7 +262,7 @@ class Study:
             exp = self._next(step, budget["left"])
             if exp is None:
                 raise BudgetExhaustedError(
-                    f"the study is complete: its strategy ({self.strategy.name}) has run everything it planned "
+                    f"the study is complete: its strategy ({self._strategy_name()}) has run everything it planned "
                     f"({budget['used']} of {budget['n_tot']} samples used); see `mixtune study best`")
             new_id = self.store.add_pending(exp.kind, exp.n_samples, step=step, theta=exp.theta, u_asked=exp.u,
                                             reference=exp.reference)
@@ -272,7 +276,7 @@ class Study:
         """The key of an answer derived from the records the strategy uses: the same records, seed,
         config and mixtune version give the same answer in any process. It starts with the digest of
         the records used (:meth:`Store.keep_answer` drops the answers of other records)."""
-        used = [r.id for r in self.store.experiments("told") if r.rejected is None]
+        used = self.store.used_ids()
         digest = hashlib.sha256(json.dumps({"used": used, "version": __version__}).encode()).hexdigest()
         return digest + ":" + json.dumps({"what": what, **extra}, sort_keys=True)
 
