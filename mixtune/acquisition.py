@@ -87,6 +87,7 @@ class SafeSet:
     unstable_fraction: np.ndarray  # asymptotically unstable sampled loops (reported beside it)
     ucb: np.ndarray  # upper confidence bound of the predicted plant cost
     guard: object = None  # the surrogate whose confidence bound decided
+    outside_fraction: np.ndarray | None = None  # sampled models leaving the output limits (None: no limits)
 
     @property
     def size(self) -> float:
@@ -133,22 +134,26 @@ def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSe
     n = cand.shape[0]
     if mb is not None and (mb.theta.shape != cand.shape or not np.allclose(mb.theta, cand)):
         raise MixtuneError("the model-based cost must be evaluated at the candidate thetas of the safe set")
-    mask, exceed, ucb = check_points(cand, guard, safety, limit, None if mb is None else mb.returns)
+    mask, exceed, ucb = check_points(cand, guard, safety, limit, mb)
     unstable = np.full(n, np.nan) if mb is None else np.asarray(mb.unstable_fraction, dtype=float)
     t0 = safety.theta0(guard.data.box)
     mask[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))] = True  # the declared safe theta
     return SafeSet(theta=cand, mask=mask, limit=float(limit), exceed_fraction=exceed, unstable_fraction=unstable,
-                   ucb=ucb, guard=guard)
+                   ucb=ucb, guard=guard, outside_fraction=None if mb is None else mb.outside_fraction)
 
 
 def check_points(theta, guard, safety: Safety, limit: float, returns=None):
-    """The two safety checks at arbitrary thetas: ``(safe, exceed_fraction, ucb)``.
+    """The safety checks at arbitrary thetas: ``(safe, exceed_fraction, ucb)``.
 
-    ``returns``: the sampled models' ``L``-step returns at ``theta`` (``M x n``),
-    or ``None`` without a model (the exceed fraction is then NaN and not checked).
-    A sampled model counts as over the limit when its return, corrected by the
-    discrepancy the queries have shown (``guard.discrepancy``), exceeds it.
+    ``returns``: the sampled models' ``L``-step returns at ``theta`` (``M x n``), or their
+    :class:`~mixtune.estimate.ModelBasedCost` there, or ``None`` without a model (the exceed
+    fraction is then NaN and not checked). A sampled model counts as over the limit when its
+    return, corrected by the discrepancy the queries have shown (``guard.discrepancy``), exceeds
+    it. With output limits (a cost whose ``outside_fraction`` is set), at most ``alpha`` of the
+    sampled models may leave them too.
     """
+    outside = getattr(returns, "outside_fraction", None)
+    returns = getattr(returns, "returns", returns)
     theta = np.asarray(theta, dtype=float).reshape(-1, guard.data.box.shape[0])
     n = theta.shape[0]
     m, v = guard.predict_log(theta)
@@ -164,6 +169,8 @@ def check_points(theta, guard, safety: Safety, limit: float, returns=None):
     mask = ucb < limit
     if returns is not None and safety.alpha < 1:
         mask &= exceed <= safety.alpha
+    if outside is not None:
+        mask &= np.asarray(outside) <= safety.alpha
     return mask, exceed, ucb
 
 
@@ -253,8 +260,8 @@ def refine_safely(surrogate, guard, safe: SafeSet, safety: Safety, returns_at=No
     ``n_starts`` safe candidates that passes both safety checks (:func:`check_points`, judged by
     ``guard``), or ``None`` when none does.
 
-    ``returns_at(theta)``: the same sampled models' returns at new thetas (``M x n``); ``None``
-    without a model. The refined point is checked exactly like a candidate: the safe set is
+    ``returns_at(theta)``: the same sampled models' returns at new thetas (``M x n``, or their
+    :class:`~mixtune.estimate.ModelBasedCost`); ``None`` without a model. The refined point is checked exactly like a candidate: the safe set is
     a rule, and the candidates only seed the search.
     """
     idx = np.flatnonzero(safe.mask)

@@ -557,6 +557,9 @@ def study_tell(
         note = study.input_difference(id)
         if note is not None:
             err_console.print(f"note: {escape(note)}", highlight=False)
+        outside = study.output_note(id)
+        if outside is not None:
+            err_console.print(f"[bold yellow]warning:[/] {escape(outside)}", highlight=False)
         row = study.store.get(id)
         if row is not None and row.rejected:
             err_console.print(f"[bold yellow]warning:[/] experiment {id} is kept but left out of the fit: "

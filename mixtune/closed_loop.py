@@ -191,13 +191,15 @@ def _characteristic(num, den, bc, ac):
     return char
 
 
-def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance: float, reference=1.0):
-    """Exact ``E[(y_t - r_t)^2]`` over white output noise for a linear policy.
+def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance: float, reference=1.0,
+                         u_weight: float = 0.0):
+    """Exact ``E[(y_t - r_t)^2 + u_weight u_t^2]`` over white output noise for a linear policy.
 
     The loop is linear in the reference and the noise, so ``y_t`` is the
     noise-free response plus ``sum_k h_{t-k} e_k`` with ``h`` the closed-loop
     response of ``y`` to a unit noise impulse: the expected cost is the squared
-    deterministic error plus ``sigma2 * sum_{j<=t} h_j^2``.
+    deterministic error plus ``sigma2 * sum_{j<=t} h_j^2``. The input is linear in
+    them too, with its own impulse response ``g``: ``E[u_t^2] = u_t^2 + sigma2 * sum_{j<=t} g_j^2``.
     """
     if not policy.linear:
         raise MixtuneError(
@@ -207,9 +209,12 @@ def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance
     det = simulate(num, den, policy, theta, L, reference)
     imp = np.zeros(L)
     imp[0] = 1.0
-    h = simulate(num, den, policy, theta, L, 0.0, noise=imp).y
+    resp = simulate(num, den, policy, theta, L, 0.0, noise=imp)
     with np.errstate(over="ignore", invalid="ignore"):
-        return (det.y - det.r) ** 2 + float(noise_variance) * np.cumsum(h**2, axis=-1)
+        c = (det.y - det.r) ** 2 + float(noise_variance) * np.cumsum(resp.y**2, axis=-1)
+        if u_weight:
+            c = c + u_weight * (det.u**2 + float(noise_variance) * np.cumsum(resp.u**2, axis=-1))
+        return c
 
 
 def closed_loop_stable(num, den, policy: Policy, theta) -> np.ndarray:

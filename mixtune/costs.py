@@ -21,7 +21,8 @@ def quadratic_cost(y, u, r):
 class ReturnSpec:
     """How a query of ``L`` steps is turned into a return.
 
-    Every window of ``T`` steps inside the ``L`` steps counts as one trajectory
+    The stage cost is ``cost(y, u, r) + u_weight u^2`` (``u``: the input as a deviation from the
+    operating point); the default ``cost`` is ``(y - r)^2`` (5.11). Every window of ``T`` steps inside the ``L`` steps counts as one trajectory
     from another initial condition; the return is the mean over the ``L - T + 1``
     windows of the discounted window sum, Eqs. (5.33)-(5.35).
 
@@ -36,8 +37,12 @@ class ReturnSpec:
     L: int = 50
     discount: float = 1.0
     cost: Callable = quadratic_cost
+    #: weight of the input's square in the stage cost (0: the thesis's cost)
+    u_weight: float = 0.0
 
     def __post_init__(self):
+        if not (np.isfinite(self.u_weight) and self.u_weight >= 0):
+            raise MixtuneError(f"u_weight={self.u_weight} must be a non-negative number (the input's weight)")
         if int(self.T) != self.T or self.T < 1:
             raise MixtuneError(f"T={self.T} must be a positive integer (the window length)")
         if int(self.L) != self.L or self.L < self.T:
@@ -60,8 +65,22 @@ class ReturnSpec:
             w[i : i + self.T] += dw
         return w / self.n_windows
 
+    @property
+    def output_only(self) -> bool:
+        """Whether the stage cost is the thesis's ``(y - r)^2``, which does not need the input."""
+        return self.cost is quadratic_cost and self.u_weight == 0
+
+    @property
+    def quadratic(self) -> bool:
+        """Whether the stage cost is ``(y - r)^2 + u_weight u^2`` (closed-form noise terms exist)."""
+        return self.cost is quadratic_cost
+
     def stage_costs(self, y, u, r) -> np.ndarray:
-        return self.cost(y, u, r)
+        c = self.cost(y, u, r)
+        if self.u_weight:
+            with np.errstate(over="ignore", invalid="ignore"):
+                c = c + self.u_weight * np.square(u)
+        return c
 
     def window_sums(self, costs) -> np.ndarray:
         """Discounted sums of every window (last axis: ``L`` -> ``L - T + 1``)."""

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .closed_loop import closed_loop_stable, expected_stage_costs, simulate
-from .costs import ReturnSpec, quadratic_cost
+from .costs import ReturnSpec
 from .policies import Policy
 from .sysid import ModelSamples
 from .sysid._polynomial import stable_coefficient_major
@@ -35,6 +35,9 @@ class ModelBasedCost:
     open_loop_unstable_fraction : float
     noise : str
         ``'none'`` (the thesis's noise-free return) or ``'exact'`` (expected noise contribution added).
+    outside_fraction : ndarray, ``K``, or None
+        With output limits, the fraction of sampled models whose output leaves them at some step
+        of the query (the noise-free output; with ``noise='sample'`` the model's noisy run).
     """
 
     theta: np.ndarray
@@ -44,10 +47,11 @@ class ModelBasedCost:
     unstable_fraction: np.ndarray
     open_loop_unstable_fraction: float
     noise: str = "none"
+    outside_fraction: np.ndarray | None = None
 
     @classmethod
     def from_returns(cls, theta, returns, unstable_fraction, open_loop_unstable_fraction: float,
-                     noise: str) -> "ModelBasedCost":
+                     noise: str, outside_fraction=None) -> "ModelBasedCost":
         """Mean and sample variance (5.34) of an ``M x K`` array of returns. Overflow of strongly
         unstable sampled loops is kept, at the largest finite value divided by 1e6."""
         big = np.finfo(float).max / 1e6
@@ -56,7 +60,8 @@ class ModelBasedCost:
             mean = returns.mean(axis=0)
             var = returns.var(axis=0, ddof=1) if returns.shape[0] > 1 else np.zeros(returns.shape[1])
         return cls(theta=theta, mean=mean, var=var, returns=returns, unstable_fraction=unstable_fraction,
-                   open_loop_unstable_fraction=open_loop_unstable_fraction, noise=noise)
+                   open_loop_unstable_fraction=open_loop_unstable_fraction, noise=noise,
+                   outside_fraction=outside_fraction)
 
 
 def model_based_cost(
@@ -69,6 +74,7 @@ def model_based_cost(
     noise_variance: float | None = None,
     actuator=None,
     random_state=None,
+    output_limits=None,
 ) -> ModelBasedCost:
     """Closed-loop return of every sampled model under every theta, Eqs. (5.34)-(5.35).
 
@@ -81,7 +87,9 @@ def model_based_cost(
     compared with common random numbers): any policy, cost or actuator, and the spread of
     the returns holds the run-to-run scatter a query sees. ``actuator`` (e.g.
     :class:`mixtune.plants.Saturation`): a static input nonlinearity every sampled model
-    receives its input through (``noise='none'`` or ``'sample'``).
+    receives its input through (``noise='none'`` or ``'sample'``). ``output_limits``
+    ``(low, high)``: also count, per theta, the sampled models whose output leaves them
+    (:attr:`ModelBasedCost.outside_fraction`).
     """
     theta = policy.check_theta(theta)
     num, den = samples.input_polynomials()
@@ -89,7 +97,7 @@ def model_based_cost(
         raise MixtuneError(f"noise={noise!r} is not valid; use 'none', 'exact' or 'sample'")
     if actuator is not None and noise == "exact":
         raise MixtuneError("the exact noise term needs a linear loop; with an actuator use noise='none'")
-    if noise == "exact" and spec.cost.__name__ != "quadratic_cost":
+    if noise == "exact" and not spec.quadratic:
         raise MixtuneError("noise='exact' needs the quadratic cost; use noise='none' with a custom cost")
     nv = samples.noise_variance if noise_variance is None else float(noise_variance)
     if noise == "sample" and not (np.isfinite(nv) and nv >= 0):
@@ -99,14 +107,25 @@ def model_based_cost(
         if noise == "sample" else None
     # blocks of models whose trajectories hold at most _BLOCK_ELEMENTS numbers each
     block = max(1, _BLOCK_ELEMENTS // max(theta.shape[0] * spec.L, 1))
-    returns, stable = [], []
+    returns, stable, outside = [], [], []
     for lo in range(0, num.shape[0], block):
-        r, s = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise, nv,
-                              actuator, None if draw is None else draw[lo : lo + block])
+        r, s, o = _returns_block(num[lo : lo + block], den[lo : lo + block], policy, theta, spec, reference, noise,
+                                 nv, actuator, None if draw is None else draw[lo : lo + block], output_limits)
         returns.append(r)
         stable.append(s)
+        outside.append(o)
     unstable = 1.0 - np.concatenate(stable).mean(axis=0) if policy.linear else np.full(theta.shape[0], np.nan)
-    return ModelBasedCost.from_returns(theta, np.concatenate(returns), unstable, samples.unstable_fraction, noise)
+    out = None if output_limits is None else np.concatenate(outside).mean(axis=0)
+    return ModelBasedCost.from_returns(theta, np.concatenate(returns), unstable, samples.unstable_fraction, noise,
+                                       outside_fraction=out)
+
+
+def _outside(y, output_limits) -> np.ndarray:
+    """Whether each trajectory (last axis: time) leaves ``(low, high)`` at some step (NaN counts)."""
+    lo, hi = output_limits
+    with np.errstate(invalid="ignore"):
+        inside = (y >= lo) & (y <= hi)
+    return ~inside.all(axis=-1)
 
 
 #: Largest trajectory array (models x thetas x L numbers, 16 MB) the cost engine builds at once (larger
@@ -114,14 +133,18 @@ def model_based_cost(
 _BLOCK_ELEMENTS = 2**21
 
 
-def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None, draw=None):
-    """Returns (``models x K``) and closed-loop stability of one block of models (the stability
-    of the linear loop, without the actuator); ``draw``: the block's noise for ``noise='sample'``."""
-    stable = None
+def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator=None, draw=None,
+                   output_limits=None):
+    """Returns (``models x K``), closed-loop stability (the linear loop's, without the actuator)
+    and, with ``output_limits``, whether each output leaves them, of one block of models;
+    ``draw``: the block's noise for ``noise='sample'``."""
+    stable = outside = None
     if noise in ("none", "sample"):
-        quadratic = spec.cost is quadratic_cost  # it ignores u: the loop may skip it
+        quadratic = spec.output_only  # it ignores u: the loop may skip it
         traj = simulate(num, den, policy, theta, spec.L, reference, noise=draw,
                         inputs=not quadratic or draw is not None, actuator=actuator)
+        if output_limits is not None:  # before the fast path squares the output in place
+            outside = _outside(traj.y, output_limits)
         with np.errstate(over="ignore", invalid="ignore"):
             if quadratic:  # sum_t w_t (y_t - r_t)^2 in one pass over the time-major signal
                 e = np.moveaxis(traj.y, -1, 0)  # this block's own buffer: squared in place
@@ -133,12 +156,14 @@ def _returns_block(num, den, policy, theta, spec, reference, noise, nv, actuator
         if traj.characteristic is not None:  # the loop's polynomial, already built
             stable = stable_coefficient_major(traj.characteristic)
     else:
-        costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference)
+        costs = expected_stage_costs(num, den, policy, theta, spec.L, nv, reference, spec.u_weight)
         with np.errstate(over="ignore", invalid="ignore"):
             returns = spec.returns(costs)
+        if output_limits is not None:
+            outside = _outside(simulate(num, den, policy, theta, spec.L, reference, inputs=False).y, output_limits)
     if stable is None and policy.linear:
         stable = closed_loop_stable(num, den, policy, theta)
-    return returns, stable
+    return returns, stable, outside
 
 
 @dataclass

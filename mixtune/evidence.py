@@ -37,7 +37,9 @@ def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
     return ModelBasedCost(theta=np.concatenate([a.theta, b.theta]), mean=np.concatenate([a.mean, b.mean]),
                           var=np.concatenate([a.var, b.var]), returns=np.concatenate([a.returns, b.returns], axis=1),
                           unstable_fraction=np.concatenate([a.unstable_fraction, b.unstable_fraction]),
-                          open_loop_unstable_fraction=a.open_loop_unstable_fraction, noise=a.noise)
+                          open_loop_unstable_fraction=a.open_loop_unstable_fraction, noise=a.noise,
+                          outside_fraction=None if a.outside_fraction is None
+                          else np.concatenate([a.outside_fraction, b.outside_fraction]))
 
 
 @dataclass(eq=False)
@@ -180,7 +182,7 @@ class ModelEvidence:
         noise = p.mb_noise if self.found_limits is None else "sample"
         return model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
                                 noise_variance=self.estimator.output_noise_variance_, actuator=self.actuator,
-                                random_state=self.noise_seed)
+                                random_state=self.noise_seed, output_limits=p.output_limits)
 
     @property
     def misfit(self) -> float:

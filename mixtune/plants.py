@@ -127,9 +127,11 @@ class LTIPlant:
 
     def expected_return(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
         """Exact expected window-averaged return of each theta (expectation over the noise)."""
-        if spec.cost.__name__ != "quadratic_cost":
-            raise MixtuneError("the exact expected cost is available for the quadratic cost (y - r)^2 only")
-        c = expected_stage_costs(self.num, self.den, policy, theta, spec.L, self.noise_variance, reference)
+        if not spec.quadratic:
+            raise MixtuneError("the exact expected cost is available for the quadratic cost (y - r)^2 + u_weight u^2 "
+                               "only")
+        c = expected_stage_costs(self.num, self.den, policy, theta, spec.L, self.noise_variance, reference,
+                                 spec.u_weight)
         return spec.returns(c)
 
     def __repr__(self) -> str:

@@ -15,6 +15,7 @@ import numpy as np
 from .closed_loop import reference_signal
 from .costs import ReturnSpec
 from .errors import MixtuneError
+from .excitation import Excitation
 from .policies import Policy, ThesisIntegrator
 from .sysid import ARX, PolynomialEstimator
 
@@ -56,7 +57,13 @@ class TuningProblem:
     reference : float or array of ``L``
         The reference ``r_t``: a constant (a step from rest), or a profile of ``L`` samples.
     input_std : float
-        Standard deviation of the white-noise identification input.
+        Standard deviation of the white-noise identification input (when ``excitation`` is not given).
+    excitation : Excitation, optional
+        The identification input (:class:`mixtune.excitation.Excitation`: Gaussian, PRBS or
+        multisine, inside bounds); default: white Gaussian noise of standard deviation ``input_std``.
+    output_limits : (low, high), optional
+        Bounds of the plant's output (deviations): a query is safe only if at most ``alpha`` of the
+        sampled models' noise-free outputs leave them (:func:`mixtune.acquisition.check_points`).
     simulator : optional
         A simulator the user already has (:mod:`mixtune.simulators`) as the model-based source,
         instead of identifying a model: no identification experiment is run, and its ``n_mc``
@@ -79,6 +86,8 @@ class TuningProblem:
     input_std: float = 1.0
     simulator: object | None = None
     actuator: object | None = None
+    excitation: Excitation | None = None
+    output_limits: tuple | None = None
 
     def __post_init__(self):
         if self.n_total < 0 or int(self.n_total) != self.n_total:
@@ -101,6 +110,16 @@ class TuningProblem:
                                    "mb_noise='none' (noise-free) or 'sample' (one noisy run per model)")
             if self.simulator is not None:
                 raise MixtuneError("an actuator belongs in the simulator; do not set both")
+        if self.excitation is not None and not isinstance(self.excitation, Excitation):
+            raise MixtuneError(f"excitation={self.excitation!r} must be an Excitation, e.g. Excitation('prbs', 1.0)")
+        if self.output_limits is not None:
+            lo, hi = (float(x) for x in self.output_limits)
+            if not lo < hi:
+                raise MixtuneError(f"output_limits={self.output_limits!r} must be (low, high) with low < high")
+            self.output_limits = (lo, hi)
+            if self.simulator is not None:
+                raise MixtuneError("output_limits are checked on identified models; a simulator's variants do not "
+                                   "report their outputs: leave output_limits out")
         g = np.asarray(self.grid, dtype=float).reshape(-1, box.shape[0])
         if g.size == 0 or np.any(g < box[:, 0]) or np.any(g > box[:, 1]):
             raise MixtuneError(f"the model-based grid must be non-empty and inside Theta = {box.tolist()}")
@@ -131,6 +150,11 @@ class TuningProblem:
     def max_queries(self) -> int:
         """The most queries of ``L`` samples the budget holds."""
         return self.n_total // self.spec.L
+
+    @property
+    def identification_input(self) -> Excitation:
+        """The identification input: ``excitation``, else white noise of standard deviation ``input_std``."""
+        return Excitation("gaussian", self.input_std) if self.excitation is None else self.excitation
 
     def reference_signal(self) -> np.ndarray:
         return reference_signal(self.reference, self.spec.L)

@@ -112,3 +112,22 @@ def test_characteristic_polynomial_path_equals_the_step_by_step_loop(rng, policy
     one = simulate(num[0], den[0], policy, theta, L)
     np.testing.assert_allclose(one.y, simulate(num[0], den[0], policy, theta, L, actuator=lambda u: u).y, rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(closed_loop_stable(num, den, policy, theta).shape, (m, 6))
+
+
+def test_an_input_weight_adds_its_exact_expected_cost(rng):
+    """E[(y - r)^2 + w u^2] in closed form against many noisy runs, and the noise-free input term
+    against the input the loop computes."""
+    theta, w, nv, n = np.array([[0.05], [0.1]]), 30.0, 0.01, 4000
+    spec = ReturnSpec(T=10, L=50, u_weight=w)
+    e = np.sqrt(nv) * rng.standard_normal((n, 2, spec.L))
+    tr = simulate(B, A, ThesisIntegrator(), theta, spec.L, 1.0, noise=e)
+    j_mc = spec.returns(spec.stage_costs(tr.y, tr.u, tr.r))
+    np.testing.assert_allclose(spec.stage_costs(tr.y, tr.u, tr.r), (tr.y - 1) ** 2 + w * tr.u**2)
+    exact = spec.returns(expected_stage_costs(B, A, ThesisIntegrator(), theta, spec.L, nv, u_weight=w))
+    se = j_mc.std(axis=0) / np.sqrt(n)
+    assert np.all(np.abs(j_mc.mean(axis=0) - exact) < 4 * se)
+    # the input term is not negligible here, so a closed form that dropped it would fail above
+    plain = SPEC.returns(expected_stage_costs(B, A, ThesisIntegrator(), theta, SPEC.L, nv))
+    assert np.all(exact - plain > 20 * se)
+    with pytest.raises(Exception, match="u_weight"):
+        ReturnSpec(u_weight=-1.0)

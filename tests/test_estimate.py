@@ -104,3 +104,31 @@ def test_the_quadratic_shortcut_equals_the_general_cost_path_and_a_cost_of_u_get
     with_u = model_based_cost(samples, PI(), theta, ReturnSpec(T=10, L=50, cost=lambda y, u, r: (y - r) ** 2 + u**2))
     assert np.all(with_u.returns[ok] > fast.returns[ok])
     np.testing.assert_array_equal(fast.unstable_fraction, same.unstable_fraction)
+
+
+def test_an_input_weight_enters_every_model_based_return():
+    """With ``u_weight`` the noise-free, the noisy and the exact model-based returns all count the
+    input: the exact one is the mean of many noisy ones, and each equals the loop's own cost."""
+    from mixtune.closed_loop import simulate
+    from mixtune.costs import ReturnSpec
+    from mixtune.estimate import model_based_cost
+    from mixtune.plants import make_plant
+    from mixtune.policies import ThesisIntegrator
+    from mixtune.sysid import ARX
+
+    plant = make_plant("prototype", random_state=1)
+    u = np.random.default_rng(2).standard_normal(200)
+    est = ARX(na=2, nb=2, nk=1, kernel=None).fit(u, plant.identify(u))
+    samples = est.sample(40, random_state=3)
+    theta = np.array([[0.05], [0.12]])
+    spec = ReturnSpec(T=10, L=50, u_weight=0.5)
+    none = model_based_cost(samples, ThesisIntegrator(), theta, spec, noise="none")
+    num, den = samples.input_polynomials()
+    tr = simulate(num, den, ThesisIntegrator(), theta, spec.L, 1.0)
+    np.testing.assert_allclose(none.returns, spec.returns((tr.y - 1) ** 2 + 0.5 * tr.u**2))
+    exact = model_based_cost(samples, ThesisIntegrator(), theta, spec, noise="exact", noise_variance=0.04)
+    runs = [model_based_cost(samples, ThesisIntegrator(), theta, spec, noise="sample", noise_variance=0.04,
+                             random_state=s).returns for s in range(300)]
+    mc, se = np.mean(runs, axis=0), np.std(runs, axis=0) / np.sqrt(len(runs))
+    assert np.all(np.abs(mc - exact.returns) < 4.5 * se + 1e-12)
+    assert np.all(exact.returns > none.returns)

@@ -138,7 +138,7 @@ class Strategy:
 
     # ------------------------------------------------------------ shared pieces
     def _identification(self, step: int, n: int) -> Experiment:
-        u = self.problem.input_std * self._rng(Stream.PROPOSE, step).standard_normal(int(n))
+        u = self.problem.identification_input.draw(int(n), self._rng(Stream.PROPOSE, step))
         return Experiment(Kind.IDENTIFY, int(n), u=u)
 
     def _query(self, theta) -> Experiment:

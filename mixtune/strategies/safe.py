@@ -415,7 +415,9 @@ class SafeSequential(Strategy):
         return self._query(theta)
 
     def _returns_at(self, history):
-        return None if self.model_evidence(history) is None else (lambda th: self.model_returns(history, th))
+        """The sampled models' cost at new thetas (for the safety checks of refined points), or ``None``."""
+        ev = self.model_evidence(history)
+        return None if ev is None else ev.cost_at
 
     def _theta_star(self, history, state: SafeState) -> np.ndarray:
         """:func:`mixtune.acquisition.theta_star` of the state, memo per history (the first query

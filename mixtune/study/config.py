@@ -49,11 +49,13 @@ class _Section(BaseModel):
 
 class Task(_Section):
     """Return (5.35): window ``T``, query length ``L``, the reference: a number (a step from t = 0)
-    or a list of ``L`` numbers (a profile)."""
+    or a list of ``L`` numbers (a profile); ``u_weight``: the input's weight in the stage cost."""
 
     T: int = Field(gt=0, le=MAX_SAMPLES)
     L: int = Field(gt=0, le=MAX_SAMPLES)
     reference: Signal | list[Signal] = 1.0
+    #: the stage cost is (y_t - r_t)^2 + u_weight (u_t - u_offset)^2
+    u_weight: float = Field(default=0.0, ge=0, le=MAX_SIGNAL)
 
     @model_validator(mode="after")
     def _window_fits(self):
@@ -148,19 +150,52 @@ StrategySection = Annotated[Union[AutoStrategy, MixedStrategy, PlainStrategy], F
 
 
 class SafetySection(_Section):
-    """Which queries the ``auto`` strategy may ask for (see :class:`mixtune.acquisition.Safety`)."""
+    """Which queries the ``auto`` strategy may ask for (see :class:`mixtune.acquisition.Safety`);
+    ``output_low``/``output_high``: the output's limits in raw units."""
 
     safe_theta: list[float] | None = None
     limit_factor: float = Field(default=2.0, gt=1)
     limit: float | None = Field(default=None, gt=0)
     alpha: float = Field(default=0.05, ge=0, le=1)
     beta: float = Field(default=2.0, ge=0)
+    output_low: Signal | None = None
+    output_high: Signal | None = None
+
+    @model_validator(mode="after")
+    def _output_ordered(self):
+        if self.output_low is not None and self.output_high is not None and not self.output_low < self.output_high:
+            raise MixtuneError(f"output_low = {self.output_low} must be below output_high = {self.output_high}")
+        return self
+
+    def output_limits(self, y_offset: float = 0.0):
+        """``(low, high)`` as deviations from ``y_offset`` (an absent side is infinite), or ``None``."""
+        if self.output_low is None and self.output_high is None:
+            return None
+        lo = -np.inf if self.output_low is None else self.output_low - y_offset
+        hi = np.inf if self.output_high is None else self.output_high - y_offset
+        return lo, hi
 
     def safety(self):
         from ..acquisition import Safety
 
         return Safety(safe_theta=None if self.safe_theta is None else tuple(self.safe_theta),
                       limit_factor=self.limit_factor, limit=self.limit, alpha=self.alpha, beta=self.beta)
+
+
+class IdentificationSection(_Section):
+    """The identification input (:class:`mixtune.excitation.Excitation`), ``low``/``high`` in raw units."""
+
+    input: Literal["gaussian", "prbs", "multisine"] = "gaussian"
+    #: the standard deviation (gaussian), the level (prbs), the peak (multisine)
+    amplitude: Signal = Field(default=1.0, gt=0)
+    low: Signal | None = None
+    high: Signal | None = None
+
+    @model_validator(mode="after")
+    def _bounds(self):
+        if self.low is not None and self.high is not None and not self.low < self.high:
+            raise MixtuneError(f"low = {self.low} must be below high = {self.high}")
+        return self
 
 
 class ModelSection(_Section):
@@ -175,7 +210,8 @@ class ModelSection(_Section):
     nf: int | None = Field(default=None, ge=0)
     n_mc: int = Field(default=1000, ge=2, le=MAX_MODELS)
     grid_points: int = Field(default=6, ge=2)
-    input_std: Signal = Field(default=1.0, gt=0)
+    #: an alias of [identification] amplitude with input = "gaussian"
+    input_std: Signal | None = Field(default=None, gt=0)
     #: default: "exact", or "none" with input_limits (the clipped loop has no closed-form noise
     #: term; "sample": one noisy run per sampled model)
     mb_noise: Literal["exact", "none", "sample"] | None = None
@@ -276,6 +312,7 @@ class StudyConfig(_Section):
     plant: Annotated[Union[PrototypePlant, TFPlant, GymPlantSection], Field(discriminator="kind")] | None = None
     study: StudySection = StudySection()
     signals: SignalsSection = SignalsSection()
+    identification: IdentificationSection = IdentificationSection()
 
     @field_validator("strategy", mode="before")
     @classmethod
@@ -283,6 +320,20 @@ class StudyConfig(_Section):
         if isinstance(value, dict) and "name" not in value:
             return {"name": "auto", **value}
         return value
+
+    @model_validator(mode="before")
+    @classmethod
+    def _input_std_alias(cls, data, info: ValidationInfo):
+        model, ident = (data.get(k) if isinstance(data, dict) else None for k in ("model", "identification"))
+        if not (isinstance(model, dict) and isinstance(ident, dict) and model.get("input_std") is not None):
+            return data
+        if ident.get("input", "gaussian") != "gaussian":
+            raise MixtuneError(f"[model] input_std is the gaussian input's amplitude; with [identification] "
+                               f"input = {ident['input']!r} give [identification] amplitude instead")
+        if "amplitude" in ident and ident["amplitude"] != model["input_std"]:
+            raise MixtuneError(f"[model] input_std = {model['input_std']} and [identification] amplitude = "
+                               f"{ident['amplitude']} say different things; keep one of them")
+        return data
 
     @model_validator(mode="after")
     def _consistent(self, info: ValidationInfo):
@@ -308,6 +359,7 @@ class StudyConfig(_Section):
         if self.model.input_limits == "find" and s.name != "auto":
             raise MixtuneError(f'[model] input_limits = "find" applies to strategy \'auto\' only, not {s.name!r}; '
                                "declare the limits as [low, high] or remove the key")
+        self._check_signals()
         st = self.safety.safe_theta
         if st is not None and (len(st) != d or any(not lo <= v <= hi for v, lo, hi in zip(st, self.theta.low, self.theta.high))):
             raise MixtuneError(f"[safety] safe_theta = {st} must be a point of the box [theta] (one value per "
@@ -325,6 +377,29 @@ class StudyConfig(_Section):
                     + f": it leaves {n_mb} identification samples and the model needs at least {need}; "
                     + "raise n_tot, use fewer queries or lower the model orders")
         return self
+
+    def _check_signals(self):
+        """The identification input's alias and bounds, the output limits, against the operating point."""
+        ident, u0, y0 = self.identification, self.signals.u_offset, self.signals.y_offset
+        for key, bound, inside in (("low", ident.low, lambda b: b < u0), ("high", ident.high, lambda b: b > u0)):
+            if bound is not None and not inside(bound):
+                raise MixtuneError(f"[identification] {key} = {bound} must leave room around the operating point "
+                                   f"[signals] u_offset = {u0} (low < u_offset < high)")
+        s = self.safety
+        for key, bound, inside in (("output_low", s.output_low, lambda b: b < y0),
+                                   ("output_high", s.output_high, lambda b: b > y0)):
+            if bound is not None and not inside(bound):
+                raise MixtuneError(f"[safety] {key} = {bound} must leave the operating point [signals] y_offset = "
+                                   f"{y0} inside (the plant at rest would already violate it)")
+
+    def excitation(self):
+        """The identification input, in deviations from ``u_offset``."""
+        from ..excitation import Excitation
+
+        ident, u0 = self.identification, self.signals.u_offset
+        amplitude = ident.amplitude if self.model.input_std is None else self.model.input_std
+        return Excitation(ident.input, amplitude, None if ident.low is None else ident.low - u0,
+                          None if ident.high is None else ident.high - u0)
 
     def min_identification_samples(self) -> int:
         m = self.model
@@ -355,11 +430,12 @@ class StudyConfig(_Section):
             base2 = int(np.ceil(np.log2(m.grid_points)))
             grid = low + qmc.Sobol(low.size, seed=0).random_base2(base2)[: m.grid_points] * (high - low)
         return TuningProblem(
-            n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L),
+            n_total=self.budget.n_tot, spec=ReturnSpec(T=self.task.T, L=self.task.L, u_weight=self.task.u_weight),
             policy=get_policy(POLICY_NAMES[self.policy.name]), bounds=np.column_stack([low, high]),
             grid=grid, n_mc=m.n_mc, estimator=estimator, mb_noise=m.noise,
-            reference=self.task.deviation(self.signals.y_offset), input_std=m.input_std,
-            actuator=m.actuator(self.signals.u_offset))
+            reference=self.task.deviation(self.signals.y_offset), excitation=self.excitation(),
+            actuator=m.actuator(self.signals.u_offset),
+            output_limits=self.safety.output_limits(self.signals.y_offset))
 
     def strategy_object(self, seed=0):
         """The sequential strategy of this config."""
@@ -490,6 +566,7 @@ TEMPLATE = '''\
 T = 10                 # window length: each window of T samples is one trajectory
 L = 50                 # samples of one query (the policy runs L steps from rest)
 reference = 1.0        # step reference r_t, or a list of L numbers (a profile)
+u_weight = 0.0         # stage cost (y_t - r_t)^2 + u_weight (u_t - u_offset)^2
 
 [budget]
 n_tot = 200            # plant samples in all: identification N_mb + queries k * L <= n_tot
@@ -520,6 +597,14 @@ limit_factor = 2.0     # cost limit = limit_factor x the model's cost at safe_th
 # limit = 20.0         # ... or an absolute cost limit
 alpha = 0.05           # at most this fraction of sampled models may exceed the limit at a query
 beta = 2.0             # and the predicted plant cost + beta sd (log scale) must stay below it
+# output_low = -1.0    # the output's limits (raw units): at most alpha of the sampled models may
+# output_high = 2.0    # leave them during a query; told queries report whether the plant did
+
+[identification]       # the input of the identification experiment
+input = "gaussian"     # white noise; "prbs" (a maximum-length binary sequence); "multisine"
+amplitude = 1.0        # its standard deviation, the PRBS level, the multisine peak
+# low = -4.0           # bounds (raw units) the asked input never leaves
+# high = 6.0
 
 [model]                # the model identified from the white-noise experiment
 structure = "arx"      # as `mixtune identify`: fir, arx, armax, oe, bj
@@ -529,7 +614,7 @@ nb = 10
 nk = 1
 n_mc = 1000            # sampled models for the model-based cost
 # grid_points = 6      # the fixed splits' model-based points in Theta (auto uses its own candidates)
-input_std = 1.0        # standard deviation of the white-noise identification input
+# input_std = 1.0      # the same as [identification] amplitude with input = "gaussian"
 # input_limits = [-0.3, 0.3]  # the actuator's limits, if the plant clips its input: the model is
                        # identified from the clipped input and simulated behind the same clip;
                        # "find" (auto's default): searched for when the linear model misses

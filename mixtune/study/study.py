@@ -341,6 +341,35 @@ class Study:
         return (f"the input applied in experiment {id} differs from the one asked in {off.size} of {row.n_samples} "
                 f"samples (at most {gap.max():.3g}, first in row {off[0] + 1}); the fit uses the applied input")
 
+    @property
+    def output_limits(self) -> tuple[float, float] | None:
+        """``[safety] output_low/high`` in raw units (an absent side is infinite), or ``None``."""
+        if self.config is None:
+            lim = self.strategy.problem.output_limits
+            return None if lim is None else tuple(float(x) for x in lim)
+        return self.config.safety.output_limits(0.0)
+
+    def output_outside(self, id: int) -> int | None:
+        """How many output samples of told experiment ``id`` left the output limits (``None``: no
+        limits or not told)."""
+        lim = self.output_limits
+        row = self.store.get(int(id))
+        if lim is None or row is None or row.y is None:
+            return None
+        y = np.asarray(row.y, dtype=float).reshape(row.n_samples, -1)[:, 0]
+        return int(np.count_nonzero((y < lim[0]) | (y > lim[1])))
+
+    def output_note(self, id: int) -> str | None:
+        """One line when the plant's output in experiment ``id`` left the output limits, else ``None``."""
+        n = self.output_outside(id)
+        if not n:
+            return None
+        row = self.store.get(int(id))
+        y = np.asarray(row.y, dtype=float).reshape(row.n_samples, -1)[:, 0]
+        lo, hi = self.output_limits
+        return (f"the output of experiment {id} left the limits [{lo:g}, {hi:g}] in {n} of {row.n_samples} samples "
+                f"(from {y.min():.4g} to {y.max():.4g})")
+
     def cancel(self, id: int) -> None:
         """Cancel pending experiment ``id`` and release its budget."""
         self.store.cancel(int(id))
@@ -360,6 +389,7 @@ class Study:
         now = time.time() if now is None else now
         limit = self.store.meta().get("stale_after_s")
         rows = self.store.experiments()
+        lims = self.output_limits
         exps = []
         for r in rows:
             e = {"id": r.id, "kind": r.kind, "state": "rejected" if r.rejected else r.state, "n_samples": r.n_samples,
@@ -370,6 +400,9 @@ class Study:
                 e["theta"] = r.theta.tolist()
             if r.told_at is not None:
                 e["told_at"] = r.told_at
+                outside = self.output_outside(r.id) if lims is not None else None
+                if outside is not None:
+                    e["output_outside"] = outside
             exps.append(e)
         stale = [r.id for r in rows if r.state == "pending" and limit is not None and now - r.asked_at > limit]
         best = self.best_dict() if with_best else _BEFORE_DATA
