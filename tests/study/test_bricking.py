@@ -68,7 +68,7 @@ def test_an_impossible_query_record_is_refused_and_the_study_goes_on(tmp_path, s
 @pytest.mark.parametrize("line, value, message", [
     ("reference = 1.0", "nan", r"\[task\] reference: Input should be a finite number"),
     ("reference = 1.0", "1e308", r"\[task\] reference: must lie within \+-1e\+150"),
-    ("input_std = 1.0", "inf", r"\[model\] input_std: Input should be a finite number"),
+    ("amplitude = 1.0", "inf", r"\[identification\] amplitude: Input should be a finite number"),
     ("n_mc = 1000", "100000000000", r"\[model\] n_mc: Input should be less than or equal to 100000"),
     ("n_tot = 200", "1000000000000", r"\[budget\] n_tot: Input should be less than or equal to 10000000"),
     ("n_tot = 200", "true", r"\[budget\] n_tot: Input should be a valid integer"),
