@@ -319,6 +319,47 @@ def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out):
                   "pairs.png", highlight=False)
 
 
+@reproduce_app.command("rig")
+@user_errors
+def reproduce_rig(
+    seeds: int = typer.Option(10, "--seeds", help="Studies per strategy (seeds 0 .. N-1)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the rig's noise and of the true cost's Monte Carlo."),
+    mc: int = typer.Option(1000, "--mc", help="Sampled models of each study ([model] n_mc)."),
+    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset of auto, "
+                                             "model-based, model-free, bo (default: all four)."),
+    workers: int = typer.Option(1, "--workers", help="Studies driven at once (each command is its own process)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/rig[-N]."),
+):
+    """A nonlinear two-tank rig with a pump limit and a level alarm, tuned through the CLI in raw
+    volts and metres (PI, n_tot 400): regret, queries over the limit, samples outside the level
+    limits, band coverage, seconds per command (JSON + PNG)."""
+    import numpy as np
+    from rich.table import Table
+
+    from .experiments.rig import RIG_STRATEGIES, RigConfig, run_rig
+
+    _at_least(("--seeds", seeds, 1), ("--mc", mc, 2), ("--workers", workers, 1))
+    names = RIG_STRATEGIES if strategies is None else tuple(x.strip() for x in strategies.split(",") if x.strip())
+    try:
+        config = RigConfig(seeds=seeds, seed=seed, n_mc=mc, strategies=names, workers=workers).check()
+    except MixtuneError as exc:
+        raise UserError(f"--strategies: {exc}") from None
+    res = run_rig(config, out)
+    table = Table(title=f"the two-tank rig, {seeds} seeds through the CLI; optimum "
+                        f"{np.round(res['optimum']['theta'], 3).tolist()}, J {res['optimum']['j']:.4f}")
+    for col in ("strategy", "regret median / p90", "queries over the limit", "samples outside", "band coverage"):
+        table.add_column(col, justify="left" if col == "strategy" else "right")
+    for name, s in res["summary"].items():
+        table.add_row(name, f"{s['median']:.2%} / {s['p90']:.2%}", str(s["queries_over_limit"]),
+                      str(s["samples_outside"]), f"{s['band_coverage']:.0%}")
+    console.print(table)
+    t = res["cli_seconds"]
+    console.print("seconds per command (median / max): " + ", ".join(f"{c} {v['median']:.1f} / {v['max']:.1f}"
+                                                                      for c, v in t.items()), highlight=False)
+    console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, rig.png",
+                  highlight=False)
+
+
 @reproduce_app.command("controllers")
 @user_errors
 def reproduce_controllers(
