@@ -737,6 +737,11 @@ def run_cmd(
     if s:
         console.print(f"true cost of theta* over {runs} studies: median {s['median']:.5g}, IQR {s['iqr']:.3g}, "
                       f"p90 {s['p90']:.5g}, max {s['max']:.5g}", highlight=False)
+    counts = [f"{res[k]} {what}" for k, what in (("queries_over_limit", "queries over the cost limit"),
+                                                  ("samples_outside", "output samples outside [safety] output limits"))
+              if k in res]
+    if counts:
+        console.print("; ".join(counts), highlight=False)
     console.print(f"wall time {res['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json and fig_run.png",
                   highlight=False)
 

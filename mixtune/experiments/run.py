@@ -24,12 +24,21 @@ def _one_study(task):
     strat_ss, plant_ss = seed_seq.spawn(2)
     strategy = config.strategy_object(strat_ss)
     plant = config.make_plant(np.random.default_rng(plant_ss))
+    p = strategy.problem
     with Study.simulated(strategy) as study:
         rec = study.optimize(plant, progress=False)
-    out = {"theta_star": rec.theta_star.tolist(), "predicted_cost": rec.predicted_cost, "band": list(rec.band)}
+        history = study.history()
+        outside = [study.output_outside(r.id) for r in history] if p.output_limits is not None else None
+    queries = np.array([r.theta for r in history if r.kind == "query"]).reshape(-1, p.dim)
+    out = {"theta_star": rec.theta_star.tolist(), "predicted_cost": rec.predicted_cost, "band": list(rec.band),
+           "queries": queries.tolist()}
+    if outside is not None:  # every sample of the plant's output outside [safety] output_low/high
+        out["samples_outside"] = int(sum(outside))
     if isinstance(plant, LTIPlant):
-        out["true_cost"] = float(plant.expected_return(strategy.problem.policy, rec.theta_star[None, :],
-                                                       strategy.problem.spec, strategy.problem.reference)[0])
+        out["true_cost"] = float(plant.expected_return(p.policy, rec.theta_star[None, :], p.spec, p.reference)[0])
+        if rec.cost_limit is not None and queries.size:
+            j = plant.expected_return(p.policy, queries, p.spec, p.reference)
+            out["queries_over_limit"] = int(np.sum(j > rec.cost_limit))
     return out
 
 
@@ -55,6 +64,9 @@ def _run_config(config, out, runs, seed, workers, scheduler):
         tc = np.array([r["true_cost"] for r in res])
         q25, q50, q75, q90 = np.percentile(tc, [25, 50, 75, 90])
         results["true_cost_summary"] = {"median": q50, "iqr": q75 - q25, "p90": q90, "max": float(tc.max())}
+    for key in ("queries_over_limit", "samples_outside"):
+        if any(key in r for r in res):
+            results[key] = int(sum(r.get(key, 0) for r in res))
     out.write("results.json", json.dumps(results, indent=1))
     _figure(results, out)
     return results | {"out_dir": str(out.path)}

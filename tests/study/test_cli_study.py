@@ -101,11 +101,19 @@ def test_simulate_report_and_run(tmp_path):
     assert all(0 <= out["model_checks"][k] <= 1 for k in ("cost_p", "simulation_p", "gain_p", "p"))
     assert mt("study", "report", db, "--out", tmp_path / "rep").returncode == 0
     assert (tmp_path / "rep" / "study.png").stat().st_size > 10_000
+    limited = cfg.read_text().replace("# output_low = -1.0 ", "output_low = -1.0 ").replace(
+        "# output_high = 2.0 ", "output_high = 0.5 ")
+    assert "\noutput_high = 0.5" in limited
+    cfg.write_text(limited)
     r = mt("run", cfg, "--runs", "2", "--out", tmp_path / "run")
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "run" / "results.json").read_text())
     assert len(res["studies"]) == 2 and all(s["true_cost"] >= 8.0139 for s in res["studies"])
     assert (tmp_path / "run" / "fig_run.png").exists()
+    # the sweep counts the queries over the cost limit and the output samples outside the limits
+    assert res["queries_over_limit"] == 0 and res["samples_outside"] == sum(s["samples_outside"] for s in res["studies"])
+    assert all(len(s["queries"]) >= 1 for s in res["studies"])
+    assert "0 queries over the cost limit" in r.stdout and "output samples outside" in r.stdout
 
 
 def test_bad_input_at_the_cli_is_one_line_and_leaves_the_store_unchanged(tmp_path):
