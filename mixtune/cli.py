@@ -665,8 +665,10 @@ def study_report(
     """PNG of the fusion GP with its points, the budget and theta*."""
     from .study.report import study_figure
 
-    out.mkdir(parents=True, exist_ok=True)
-    with _open_study(store) as study:
+    with _open_study(store) as study:  # a store that cannot be read leaves no folder behind
+        if out.exists() and not out.is_dir():
+            raise UserError(f"--out {out} is a file; give a folder for study.png")
+        out.mkdir(parents=True, exist_ok=True)
         path = study_figure(study, out / "study.png")
     console.print(f"wrote {path}", highlight=False)
 

@@ -191,8 +191,14 @@ class Store:
         os.chmod(tmp, 0o666 & ~umask())  # mkstemp's 0600 would keep a lab's group out
         try:
             conn = sqlite3.connect(tmp, isolation_level=None)
-            cls._init_schema(conn, meta)
-            conn.close()
+            try:
+                cls._init_schema(conn, meta)
+            except (sqlite3.Error, OSError) as exc:
+                raise StoreError(f"cannot write the new store {p} ({exc}): the disk is full, a file-size limit "
+                                 "(ulimit -f) is reached, or the folder is not writable; free space or choose "
+                                 "another folder") from None
+            finally:
+                conn.close()
             try:
                 os.link(tmp, p)  # atomic, and fails if another process created the store first
             except FileExistsError:

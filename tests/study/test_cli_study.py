@@ -144,3 +144,20 @@ def test_bad_input_at_the_cli_is_one_line_and_leaves_the_store_unchanged(tmp_pat
     _user_error(mt("study", "status", notes), "not a mixtune study store")
     _user_error(mt("study", "ask", tmp_path / "none.db"), "there is no study store")
     assert _rows(db) == before
+
+
+def test_create_under_a_file_size_limit_and_report_of_no_store_are_one_line_and_leave_nothing(tmp_path):
+    import resource
+
+    cfg = tmp_path / "study.toml"
+    cfg.write_text(mt("study", "template").stdout)
+
+    def small_files():  # the store's first pages do not fit in 1 KiB
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1024, 1024))
+
+    r = subprocess.run([sys.executable, "-m", "mixtune", "study", "create", str(tmp_path / "s.db"), "--config",
+                        str(cfg)], capture_output=True, text=True, preexec_fn=small_files)
+    _user_error(r, "cannot write the new store", "file-size limit")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study.toml"]  # no store, no temporary file
+    _user_error(mt("study", "report", tmp_path / "none.db", "--out", tmp_path / "rep" / "x"), "no study store")
+    assert not (tmp_path / "rep").exists()
