@@ -673,6 +673,32 @@ def study_report(
     console.print(f"wrote {path}", highlight=False)
 
 
+@study_app.command("dashboard")
+@user_errors
+def study_dashboard(
+    store: Path = typer.Argument(..., help="The study file (opened read-only: the page never changes it)."),
+    host: Optional[str] = typer.Option(None, "--host", help="Address to bind (default 127.0.0.1, this machine "
+                                       "only). The page has no authentication: bind elsewhere only on a trusted "
+                                       "network."),
+    port: int = typer.Option(8765, "--port", help="Port to serve on."),
+):
+    """A live page of the study in the browser: budget, experiments, predicted cost, checks, signals."""
+    from .study.dashboard import create_app
+
+    if not 0 < port < 65536:
+        raise UserError(f"--port {port} must be between 1 and 65535")
+    bind = "127.0.0.1" if host is None else host
+    if host is not None and host not in ("127.0.0.1", "localhost", "::1"):
+        err_console.print(f"[bold yellow]warning:[/] serving on {escape(host)}: anyone who can reach this address can "
+                          "read the study; the page has no authentication", highlight=False)
+    app = create_app(store)  # a store that cannot be opened is one line before anything is served
+    import uvicorn
+
+    console.print(f"mixtune dashboard of {escape(str(store))} on http://{escape(bind)}:{port}/ (Ctrl-C stops it)",
+                  highlight=False)
+    uvicorn.run(app, host=bind, port=port, log_level="warning")
+
+
 @study_app.command("export")
 @user_errors
 def study_export(

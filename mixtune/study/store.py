@@ -13,6 +13,7 @@ The budget is the ledger itself: ``used`` is the sum of told experiments,
 from __future__ import annotations
 
 import contextlib
+import urllib.parse
 import json
 import os
 import sqlite3
@@ -117,9 +118,12 @@ class Store:
     Use :meth:`create` for a new store and ``Store(path)`` to open one.
     """
 
-    def __init__(self, path, *, timeout: float = 30.0, _conn: sqlite3.Connection | None = None):
+    def __init__(self, path, *, timeout: float = 30.0, read_only: bool = False,
+                 _conn: sqlite3.Connection | None = None):
         self.path = str(path)
         self.timeout = float(timeout)
+        #: opened ``mode=ro``: nothing through this object can change the file (a page that shows it)
+        self.read_only = bool(read_only)
         if _conn is not None:
             self._conn = _conn
             return
@@ -137,6 +141,12 @@ class Store:
 
     def _connect(self, p) -> sqlite3.Connection:
         try:
+            if self.read_only:  # one connection shared by a server's threads, behind its lock
+                uri = "file:" + urllib.parse.quote(str(Path(p).resolve())) + "?mode=ro"
+                conn = sqlite3.connect(uri, uri=True, timeout=self.timeout, isolation_level=None,
+                                       check_same_thread=False)
+                conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 1000)}")
+                return conn
             conn = sqlite3.connect(str(p), timeout=self.timeout, isolation_level=None)
             conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 1000)}")
             conn.execute("PRAGMA journal_mode = WAL")
@@ -294,6 +304,13 @@ class Store:
             with contextlib.suppress(sqlite3.DatabaseError):
                 self._conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 1000)}")
         return True
+
+    def data_version(self) -> int:
+        """A number that changes whenever another connection commits a change to the store."""
+        try:
+            return int(self._conn.execute("PRAGMA data_version").fetchone()[0])
+        except sqlite3.DatabaseError as exc:
+            raise self._db_error(exc) from None
 
     def rejections(self) -> dict[int, str]:
         """``{id: reason}`` of the told records left out of the fit."""

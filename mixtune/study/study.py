@@ -173,9 +173,9 @@ class Study:
         return cls(Store.create(path, meta), strategy, config, seed)
 
     @classmethod
-    def open(cls, path, *, timeout: float = 30.0) -> "Study":
-        """Open an existing study file."""
-        store = Store(path, timeout=timeout)
+    def open(cls, path, *, timeout: float = 30.0, read_only: bool = False) -> "Study":
+        """Open an existing study file (``read_only``: ``mode=ro``, for a page that shows it)."""
+        store = Store(path, timeout=timeout, read_only=read_only)
         meta = store.meta()
         try:
             # validated in full when the study was created: the strategy is built when it is needed
