@@ -75,16 +75,16 @@ def machine() -> dict:
 
 
 def _registry() -> dict[str, Callable[[bool], list[Figure]]]:
-    from . import engine, fusion, pilco, study, sweep, sysid
+    from . import dashboard, engine, fusion, pilco, study, sweep, sysid
 
     return {"sysid-speed": sysid.speed, "sysid-accuracy": sysid.accuracy, "mc-engine": engine.run,
             "fusion-acquisition": fusion.run, "answer-time": study.run, "answer-time-cli": study.cli, "sweep": sweep.run,
-            "pilco": pilco.run}
+            "pilco": pilco.run, "dashboard": dashboard.run}
 
 
 #: Benchmark names, in the order ``mixtune bench`` runs them.
 BENCHMARKS = ("sysid-speed", "sysid-accuracy", "mc-engine", "fusion-acquisition", "answer-time", "answer-time-cli",
-              "sweep", "pilco")
+              "sweep", "pilco", "dashboard")
 
 
 def run_benchmarks(names=None, full: bool = False, progress: Callable[[str], None] | None = None) -> dict:

@@ -74,8 +74,10 @@ class Dashboard:
     def __init__(self, path):
         self.path = Path(path)
         self.study = Study.open(self.path, read_only=True)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._surface: tuple[tuple, dict] | None = None
+        self._cache: dict = {}
+        self._version: int | None = None
 
     def close(self):
         self.study.close()
@@ -84,17 +86,42 @@ class Dashboard:
         return tuple(self.study.store.used_ids())
 
     # ------------------------------------------------------------------ routes' payloads
+    def _cached(self, name: str, compute):
+        """``compute()`` once per state of the store: the answers are kept until another process
+        commits a change (SQLite's ``data_version``), so a second browser or an unchanged poll
+        costs a dictionary lookup."""
+        with self._lock:
+            v = self.study.store.data_version()
+            if v != self._version:
+                self._cache, self._version = {}, v
+            if name not in self._cache:
+                self._cache[name] = compute()
+            return self._cache[name]
+
     def version(self) -> dict:
         with self._lock:
             return {"version": self.study.store.data_version(), "told": len(self._used())}
 
+    def _rows(self) -> list:
+        """The store's experiments, read once per state of the store (behind the lock)."""
+        if "rows" not in self._cache:
+            self._cache["rows"] = self.study.store.experiments()
+        return self._cache["rows"]
+
     def status(self) -> dict:
-        with self._lock:
-            return self.study.status()
+        def compute():
+            out = self.study.status(with_best=False, rows=self._rows())
+            out["theta_star"] = self._best()["theta_star"]
+            return out
+        return self._cached("status", compute)
+
+    def _best(self) -> dict:
+        if "best" not in self._cache:
+            self._cache["best"] = self.study.best_dict()
+        return self._cache["best"]
 
     def best(self) -> dict:
-        with self._lock:
-            return self.study.best_dict()
+        return self._cached("best", self.study.best_dict)
 
     def meta(self) -> dict:
         """The study's name, strategy, policy, box and units (strings escaped by the page itself)."""
@@ -110,41 +137,45 @@ class Dashboard:
 
     def records(self) -> dict:
         """The told records in the rig's raw units."""
-        with self._lock:
-            rows = self.study.store.experiments("told")
-            out = []
-            for r in rows:
-                e = {"id": r.id, "kind": r.kind, "u": _floats(r.u), "y": _floats(np.asarray(r.y).reshape(r.n_samples, -1)[:, 0]),
-                     "theta": None if r.theta is None else _floats(r.theta),
-                     "reference": None if r.reference is None else _floats(r.reference),
-                     "rejected": r.rejected}
-                out.append(e)
-            return {"records": out, **self.meta()}
+        return self._cached("records", self._records)
+
+    def _records(self) -> dict:
+        rows = [r for r in self._rows() if r.state == "told"]
+        out = []
+        for r in rows:
+            e = {"id": r.id, "kind": r.kind, "u": _floats(r.u), "y": _floats(np.asarray(r.y).reshape(r.n_samples, -1)[:, 0]),
+                 "theta": None if r.theta is None else _floats(r.theta),
+                 "reference": None if r.reference is None else _floats(r.reference),
+                 "rejected": r.rejected}
+            out.append(e)
+        return {"records": out, **self.meta()}
 
     def next_experiment(self) -> dict:
         """What ``study ask`` would return now, without reserving it."""
-        with self._lock:
-            s = self.study
-            pending = s.store.experiments("pending")
-            if pending:
-                return {"pending": True, "experiment": s._experiment(pending[0]).to_dict()}
-            try:
-                exp = s._next(s.store.n_asked(), s.store.budget()["left"])
-            except BudgetExhaustedError as exc:
-                return {"done": True, "message": str(exc)}
-            if exp is None:
-                return {"done": True, "message": "the study is complete: its strategy has run everything it planned"}
-            return {"pending": False, "experiment": exp.to_dict()}
+        return self._cached("next", self._next_experiment)
+
+    def _next_experiment(self) -> dict:
+        s = self.study
+        pending = s.store.experiments("pending")
+        if pending:
+            return {"pending": True, "experiment": s._experiment(pending[0]).to_dict()}
+        try:
+            exp = s._next(s.store.n_asked(), s.store.budget()["left"])
+        except BudgetExhaustedError as exc:
+            return {"done": True, "message": str(exc)}
+        if exp is None:
+            return {"done": True, "message": "the study is complete: its strategy has run everything it planned"}
+        return {"pending": False, "experiment": exp.to_dict()}
 
     def surface(self) -> dict:
-        """The predicted cost over ``Theta`` with the points, the safe set and the checks."""
-        with self._lock:
+        """The predicted cost over ``Theta`` with the points, the safe set and the checks (computed
+        once per set of records the strategy uses)."""
+        def compute():
             key = self._used()
-            if self._surface is not None and self._surface[0] == key:
-                return self._surface[1]
-            out = self._compute_surface()
-            self._surface = (key, out)
-            return out
+            if self._surface is None or self._surface[0] != key:
+                self._surface = (key, self._compute_surface())
+            return self._surface[1]
+        return self._cached("surface", compute)
 
     def _compute_surface(self) -> dict:
         rec = self.study.best()

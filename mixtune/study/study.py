@@ -349,11 +349,11 @@ class Study:
             return None if lim is None else tuple(float(x) for x in lim)
         return self.config.safety.output_limits(0.0)
 
-    def output_outside(self, id: int) -> int | None:
+    def output_outside(self, id: int, row=None) -> int | None:
         """How many output samples of told experiment ``id`` left the output limits (``None``: no
         limits or not told)."""
         lim = self.output_limits
-        row = self.store.get(int(id))
+        row = self.store.get(int(id)) if row is None else row
         if lim is None or row is None or row.y is None:
             return None
         y = np.asarray(row.y, dtype=float).reshape(row.n_samples, -1)[:, 0]
@@ -384,11 +384,12 @@ class Study:
         self._keep_memo()
         return rec
 
-    def status(self, *, with_best: bool = True, now: float | None = None) -> dict:
-        """Budget, every experiment with its state, the stale pending ones and ``theta*``."""
+    def status(self, *, with_best: bool = True, now: float | None = None, rows=None) -> dict:
+        """Budget, every experiment with its state, the stale pending ones and ``theta*`` (``rows``: the
+        store's experiments, when the caller has just read them)."""
         now = time.time() if now is None else now
         limit = self.store.meta().get("stale_after_s")
-        rows = self.store.experiments()
+        rows = self.store.experiments() if rows is None else rows
         lims = self.output_limits
         exps = []
         for r in rows:
@@ -400,7 +401,7 @@ class Study:
                 e["theta"] = r.theta.tolist()
             if r.told_at is not None:
                 e["told_at"] = r.told_at
-                outside = self.output_outside(r.id) if lims is not None else None
+                outside = self.output_outside(r.id, r) if lims is not None else None
                 if outside is not None:
                     e["output_outside"] = outside
             exps.append(e)
