@@ -5,11 +5,13 @@ change (what the page does after a ``tell``) reads the store again and reuses th
 records. Figures: the page itself, one refresh after a change (every JSON route the page reads),
 the first load, and the growth of the server's Python memory over an hour of the page's polling
 (3,600 version polls, the store changed once a minute). The peer of a refresh is
-``mixtune study status`` of the same store, a new process.
+``mixtune study status`` of the same store, a new process that computes ``theta*`` (the records
+were told without a recommendation, so the store keeps none).
 """
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
 import tempfile
@@ -70,9 +72,12 @@ def run(full: bool = False) -> list[Figure]:
                     changed(i)
                     refreshes.append(_timed(lambda: [client.get(r) for r in ("/api/version",) + REFRESH]))
                 refresh = float(np.median(refreshes))
-                tracemalloc.start()
-                for i in range(120):  # warm: the first allocations of each route
-                    client.get("/api/version")
+                tracemalloc.start()  # it counts what is allocated from here on: warm the kept answers first
+                for i in range(2):
+                    changed(50 + i)
+                    for r in ("/api/version",) + REFRESH:
+                        client.get(r)
+                gc.collect()
                 before = tracemalloc.get_traced_memory()[0]
                 polls = 3600
                 for i in range(polls):
@@ -81,6 +86,7 @@ def run(full: bool = False) -> list[Figure]:
                     if client.get("/api/version").status_code == 200 and i % 60 == 0:
                         for r in REFRESH:
                             client.get(r)
+                gc.collect()
                 growth = (tracemalloc.get_traced_memory()[0] - before) / 2**20
                 tracemalloc.stop()
         t0 = time.perf_counter()

@@ -245,3 +245,26 @@ def test_the_page_in_a_real_browser_renders_and_follows_a_tell_from_another_proc
         page.screenshot(path=str(ARTEFACTS / "after-tell.png"), full_page=True)
         browser.close()
     assert waited < 5.0 and not errors, errors
+
+
+def test_binding_beyond_this_machine_warns_that_the_page_has_no_authentication(tmp_path):
+    path = tmp_path / "s.db"
+    make_study(path, "new").close()
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "mixtune", "study", "dashboard", str(path), "--host", "0.0.0.0",
+                             "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        import httpx2
+
+        for _ in range(300):
+            try:
+                if httpx2.get(f"http://127.0.0.1:{port}/api/version", timeout=1).status_code == 200:
+                    break
+            except httpx2.HTTPError:
+                time.sleep(0.1)
+        else:
+            pytest.fail("the dashboard did not start")
+    finally:
+        proc.terminate()
+        out, err = proc.communicate(timeout=30)
+    assert "no authentication" in err and "0.0.0.0" in err and f":{port}/" in out
