@@ -31,6 +31,7 @@ __all__ = [
     "Saturation", "DeadZone", "Cubic",
     "HammersteinPlant",
     "DriftingPlant",
+    "ColouredNoisePlant",
     "SteppedPlant",
     "CallablePlant",
     "ManualPlant",
@@ -241,6 +242,48 @@ class DriftingPlant(LTIPlant):
 
     def __repr__(self) -> str:
         return (f"DriftingPlant(num={(self.num / self.gain).tolist()}, den={self.den.tolist()}, gain={self.gain}, "
+                f"noise_variance={self.noise_variance})")
+
+
+class ColouredNoisePlant(LTIPlant):
+    """An LTI plant with coloured output noise: ``y = B/A u + e``, ``e_t = a e_(t-1) + sqrt(1 - a^2) w_t``.
+
+    ``w`` is white of variance ``noise_variance``, and every run starts with ``e_(-1) = 0``, so the
+    noise's variance rises to ``noise_variance`` within a few ``1 / (1 - a)`` samples; a model that
+    takes the noise for white (or for ARX's ``1/A``) is wrong about it. The loop is still linear:
+    :meth:`expected_return` is exact (the response to a unit ``w`` impulse is the response to the
+    filter's impulse response).
+    """
+
+    def __init__(self, num, den, pole: float = 0.9, noise_variance: float = 0.0, random_state=None):
+        super().__init__(num, den, noise_variance, random_state)
+        if not 0 <= pole < 1:
+            raise MixtuneError(f"pole={pole} must lie in [0, 1) (the noise filter's pole)")
+        self.pole = float(pole)
+
+    def _filter(self, w) -> np.ndarray:
+        from scipy.signal import lfilter
+
+        return lfilter([np.sqrt(1.0 - self.pole**2)], [1.0, -self.pole], w, axis=-1)
+
+    def _noise(self, shape) -> np.ndarray:
+        return self._filter(super()._noise(shape))
+
+    def expected_return(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
+        if not spec.quadratic:
+            raise MixtuneError("the exact expected cost is available for the quadratic cost only")
+        det = simulate(self.num, self.den, policy, theta, spec.L, reference)
+        imp = np.zeros(spec.L)
+        imp[0] = 1.0
+        resp = simulate(self.num, self.den, policy, theta, spec.L, 0.0, noise=self._filter(imp))
+        with np.errstate(over="ignore", invalid="ignore"):
+            c = (det.y - det.r) ** 2 + self.noise_variance * np.cumsum(resp.y**2, axis=-1)
+            if spec.u_weight:
+                c = c + spec.u_weight * (det.u**2 + self.noise_variance * np.cumsum(resp.u**2, axis=-1))
+        return spec.returns(c)
+
+    def __repr__(self) -> str:
+        return (f"ColouredNoisePlant(num={self.num.tolist()}, den={self.den.tolist()}, pole={self.pole}, "
                 f"noise_variance={self.noise_variance})")
 
 

@@ -81,3 +81,22 @@ def test_plant_noise_is_seeded():
     np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="unknown plant"):
         make_plant("motor")
+
+
+def test_coloured_noise_has_its_variance_and_correlation_and_an_exact_cost():
+    from mixtune.costs import ReturnSpec
+    from mixtune.plants import ColouredNoisePlant
+    from mixtune.policies import ThesisIntegrator
+
+    plant = ColouredNoisePlant([0, 0.5, 0.2], [1, -0.6, 0.1], pole=0.8, noise_variance=0.04, random_state=0)
+    e = plant.identify(np.zeros(200000))  # the noise alone
+    assert abs(e[100:].var() - 0.04) < 0.002
+    assert abs(np.corrcoef(e[101:], e[100:-1])[0, 1] - 0.8) < 0.01
+    spec, theta = ReturnSpec(T=10, L=50), np.array([[0.05], [0.2]])
+    exact = plant.expected_return(ThesisIntegrator(), theta, spec)
+    runs = np.array([spec.returns((plant.run(ThesisIntegrator(), t, 50).y - 1) ** 2) for t in (0.05, 0.2)
+                     for _ in range(3000)]).reshape(2, 3000)
+    se = runs.std(axis=1) / np.sqrt(3000)
+    assert np.all(np.abs(runs.mean(axis=1) - exact) < 4 * se)
+    white = LTIPlant([0, 0.5, 0.2], [1, -0.6, 0.1], noise_variance=0.04).expected_return(ThesisIntegrator(), theta, spec)
+    assert abs(exact[1] - white[1]) > 5 * se[1]  # the colour matters: the white closed form would fail

@@ -32,6 +32,8 @@ def test_every_family_draws_its_kind_of_wrong_model_reproducibly():
         act = draw_pair("actuator", rng)
         assert act.actuator[0] in ("saturation", "dead-zone", "cubic") and not act.exact
         assert 1.2 <= draw_pair("drift", rng).gain <= 1.5
+        col = draw_pair("coloured", rng)
+        assert 0.7 <= col.noise[0] <= 0.95 and col.exact and type(col.plant()).__name__ == "ColouredNoisePlant"
 
 
 def test_a_framed_pair_has_its_optimum_inside_and_the_limit_crossed_at_the_edge():

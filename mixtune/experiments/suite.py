@@ -2,7 +2,8 @@
 true optimum and a cost limit, and every strategy run once on each pair.
 
 Families (:data:`FAMILIES`), all with the thesis's policy (5.38) on ``Theta = [0, theta_max]``,
-``N_tot = 200``, ``L = 50``, output noise 0.01 and a white-noise identification input:
+``N_tot = 200``, ``L = 50``, output noise 0.01 (but ``coloured``) and a white-noise identification
+input:
 
 ``right``
     A random stable plant of order 2-6 (real and complex poles up to radius 0.95, resonances,
@@ -15,6 +16,9 @@ Families (:data:`FAMILIES`), all with the thesis's policy (5.38) on ``Theta = [0
     The plant behind a saturation, a dead zone or a cubic; the model is linear ARX(10, 10).
 ``drift``
     The plant's gain is 1.2-1.5 times larger in the queries than when it was identified.
+``coloured``
+    The output noise is coloured (an AR(1) filter with its pole in 0.7-0.95) and 2-5 times as
+    strong; the model is ARX(10, 10) TC with the right delay, which takes it for ARX's own.
 
 Every plant's DC gain is 1. ``theta_max`` is where the true cost first reaches 10 x the
 open loop's (at most 1), so that part of the box is over the cost limit, ``2 J(0)``. The true
@@ -34,7 +38,7 @@ from scipy import optimize
 from .._files import claimed
 from ..acquisition import Safety
 from ..errors import MixtuneError
-from ..plants import Cubic, DeadZone, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
+from ..plants import ColouredNoisePlant, Cubic, DeadZone, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
 from ..policies import ThesisIntegrator
 from ..problem import TuningProblem
 from ..strategies import BOPlant, FixedSplit, SafeSequential
@@ -50,6 +54,7 @@ FAMILIES = {
     "delay": "random plant, ARX(10,10) with the delay off by one or two samples",
     "actuator": "random plant behind a saturation, a dead zone or a cubic; linear ARX(10,10) model",
     "drift": "random plant whose gain is x1.2-1.5 in the queries after identification",
+    "coloured": "random plant with AR(1) output noise (pole 0.7-0.95, variance x2-5); ARX(10,10) TC",
 }
 #: The strategies compared on every pair: auto against each pure strategy.
 SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant")
@@ -87,6 +92,7 @@ class Pair:
     nk: int
     actuator: tuple | None = None  # ("saturation", limit) | ("dead-zone", width) | ("cubic", a)
     gain: float | None = None  # the drift of the plant's gain in the queries
+    noise: tuple | None = None  # (pole, variance) of coloured output noise
 
     def actuator_object(self):
         if self.actuator is None:
@@ -99,6 +105,8 @@ class Pair:
             return HammersteinPlant(self.num, self.den, self.actuator_object(), NOISE, random_state)
         if self.gain is not None:
             return DriftingPlant(self.num, self.den, self.gain, NOISE, random_state)
+        if self.noise is not None:
+            return ColouredNoisePlant(self.num, self.den, self.noise[0], self.noise[1], random_state)
         return LTIPlant(self.num, self.den, NOISE, random_state)
 
     @property
@@ -141,7 +149,8 @@ def draw_pair(family: str, rng) -> Pair:
         actuator = (kind, float(p))
     elif family == "drift":
         gain = float(rng.uniform(1.2, 1.5))
-    return Pair(family, tuple(num.tolist()), tuple(den.tolist()), na, nb, nk, actuator, gain)
+    noise = (float(rng.uniform(0.7, 0.95)), float(NOISE * rng.uniform(2.0, 5.0))) if family == "coloured" else None
+    return Pair(family, tuple(num.tolist()), tuple(den.tolist()), na, nb, nk, actuator, gain, noise)
 
 
 def _costs(pair: Pair, policy, spec, grid, n_runs: int):
