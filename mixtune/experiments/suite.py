@@ -62,6 +62,8 @@ NOISE = 0.01
 LIMIT_FACTOR = 2.0
 #: the true cost reaches this multiple of the open loop's at ``theta_max``
 EDGE_FACTOR = 10.0
+#: regrets beyond this are drawn at it (a loop that diverges behind a cubic has a regret of 1e200)
+SHOWN_MAX = 1e3
 
 
 @dataclass(frozen=True)
@@ -280,13 +282,13 @@ def suite_figures(results: dict, out) -> None:
     fig, axes = plt.subplots(1, len(fams), figsize=(3.2 * len(fams), 3.8), sharey=True, squeeze=False)
     for ax, fam in zip(axes[0], fams):
         ps = [p for p in results["pairs"] if p["pair"]["family"] == fam]
-        data = [np.maximum([p["strategies"][n]["regret"] for p in ps], 1e-5) for n in SUITE_STRATEGIES]
+        data = [np.clip([p["strategies"][n]["regret"] for p in ps], 1e-5, SHOWN_MAX) for n in SUITE_STRATEGIES]
         ax.boxplot(data, whis=(10, 90))
         ax.set_xticks(range(1, len(SUITE_STRATEGIES) + 1), SUITE_STRATEGIES, rotation=40, ha="right", fontsize=8)
         ax.set_yscale("log")
         ax.set_title(f"{fam} ({len(ps)} pairs)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-    axes[0][0].set_ylabel("regret J(theta*)/J_opt - 1 (floored at 1e-5)")
+    axes[0][0].set_ylabel(f"regret J(theta*)/J_opt - 1 (shown in [1e-5, {SHOWN_MAX:g}])")
     fig.tight_layout()
     out.figure(fig, "suite.png", dpi=110)
     plt.close(fig)
@@ -296,8 +298,9 @@ def suite_figures(results: dict, out) -> None:
         ps = [p for p in results["pairs"] if p["pair"]["family"] == fam]
         best = [min(p["strategies"]["model-based"]["regret"], p["strategies"]["model-free"]["regret"]) for p in ps]
         auto = [p["strategies"]["auto"]["regret"] for p in ps]
-        ax.loglog(np.maximum(best, 1e-5), np.maximum(auto, 1e-5), "o", color=f"C{k}", label=fam, alpha=0.8)
-    lim = [1e-5, 10.0]
+        ax.loglog(np.clip(best, 1e-5, SHOWN_MAX), np.clip(auto, 1e-5, SHOWN_MAX), "o", color=f"C{k}", label=fam,
+                  alpha=0.8)
+    lim = [1e-5, SHOWN_MAX]
     ax.plot(lim, lim, "k--", lw=0.8)
     ax.set(xlabel="regret of the better of model-based and model-free", ylabel="regret of auto",
            title="auto against the better pure strategy, pair by pair (below the line: auto better)")
