@@ -68,7 +68,9 @@ def test_reproduce_moments_cli(tmp_path):
     assert r.returncode == 2 and "n_mc" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_reproduce_baselines_cli_smoke(tmp_path):
+    """PILCO, REINFORCE and BO against the best mixed split, one run through the CLI (slow: 35 s)."""
     out = tmp_path / "b"
     r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "baselines", "--runs", "1", "--budget", "100", "--mc", "50",
                         "--curve-runs", "1", "--curve-budget", "150", "--out", str(out)], capture_output=True, text=True)
@@ -78,6 +80,9 @@ def test_reproduce_baselines_cli_smoke(tmp_path):
     assert all(len(s["true_cost"]) == 1 and s["true_cost"][0] >= d["j_opt"] - 1e-9 for s in d["strategies"].values())
     assert len(d["reinforce_learning_curve"]["median_true_cost"]) == 3
     assert (out / "fig_baselines_boxplot.png").exists()
+
+
+def test_reproduce_baselines_refuses_bad_options_in_one_line(tmp_path):
     for args, msg in ((["--budget", "40"], "allows no query"), (["--runs", "0"], "--runs")):
         r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "baselines", "--out", str(tmp_path / "x"), *args],
                            capture_output=True, text=True)

@@ -94,8 +94,10 @@ def test_coloured_noise_has_its_variance_and_correlation_and_an_exact_cost():
     assert abs(np.corrcoef(e[101:], e[100:-1])[0, 1] - 0.8) < 0.01
     spec, theta = ReturnSpec(T=10, L=50), np.array([[0.05], [0.2]])
     exact = plant.expected_return(ThesisIntegrator(), theta, spec)
-    runs = np.array([spec.returns((plant.run(ThesisIntegrator(), t, 50).y - 1) ** 2) for t in (0.05, 0.2)
-                     for _ in range(3000)]).reshape(2, 3000)
+    from mixtune.closed_loop import simulate
+
+    tr = simulate(plant.num, plant.den, ThesisIntegrator(), theta, 50, 1.0, noise=plant._noise((3000, 2, 50)))
+    runs = spec.returns((tr.y - 1) ** 2).T  # 2 thetas x 3000 runs, each its own coloured noise
     se = runs.std(axis=1) / np.sqrt(3000)
     assert np.all(np.abs(runs.mean(axis=1) - exact) < 4 * se)
     white = LTIPlant([0, 0.5, 0.2], [1, -0.6, 0.1], noise_variance=0.04).expected_return(ThesisIntegrator(), theta, spec)

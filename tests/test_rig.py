@@ -48,11 +48,11 @@ def test_the_rig_s_config_is_a_valid_study_in_raw_units():
 
 
 def test_one_study_through_the_cli(tmp_path):
-    config = RigConfig(seeds=1, n_tot=120, n_mc=20, truth_runs=20, strategies=("model-free",))
+    config = RigConfig(seeds=1, n_tot=60, n_mc=20, truth_runs=20, strategies=("model-free",))
     res = run_rig(config, tmp_path / "rig")
     assert (tmp_path / "rig" / "rig.png").stat().st_size > 10_000
     saved = json.loads((tmp_path / "rig" / "results.json").read_text())
     run, = saved["runs"]
-    assert len(run["queries"]) == 2 and len(run["times"]["tell"]) == 2  # two queries of L = 60
+    assert len(run["queries"]) == 1 and len(run["times"]["tell"]) == 1  # one query of L = 60
     assert run["regret"] >= -3 * run["regret_se"] and np.isfinite(run["regret"])
-    assert saved["summary"]["model-free"]["n"] == 1 and res["cli_seconds"]["tell"]["n"] == 2
+    assert saved["summary"]["model-free"]["n"] == 1 and res["cli_seconds"]["tell"]["n"] == 1

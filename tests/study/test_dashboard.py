@@ -203,7 +203,7 @@ def test_the_page_in_a_real_browser_renders_and_follows_a_tell_from_another_proc
     states = {}
     for state, d in (("pending", 1), ("queried", 1), ("spent", 1), ("rejected", 1), ("queried", 2)):
         p = tmp_path / f"{state}-{d}d.db"
-        make_study(p, state, d).close()
+        make_study(p, state, d, config=_config(d, {("model", "n_mc"): 20})).close()
         states[(state, d)] = p
     args = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
             "--disable-sync", "--no-first-run"]

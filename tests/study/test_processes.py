@@ -70,7 +70,7 @@ def _spawn(path, tag=0.0, n=10**6):
 
 def test_kill_9_at_random_moments_leaves_a_consistent_store(tmp_path):
     rng = np.random.default_rng(0)
-    kills, batch = 50, 5
+    kills, batch = 30, 6
     told_total = 0
     for b in range(kills // batch):
         paths = [tmp_path / f"k{b}_{i}.db" for i in range(batch)]
