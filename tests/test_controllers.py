@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from mixtune.experiments.controllers import TASKS, ControllersConfig, run_controllers, true_cost, true_optimum
 
@@ -38,6 +39,7 @@ def test_cli_refuses_an_unknown_task(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_one_cartpole_run_tunes_lqr_weights_with_the_design_simulator(tmp_path, monkeypatch):
     from dataclasses import replace
 

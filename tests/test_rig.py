@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from mixtune.experiments.rig import CoupledTanks, RigConfig, rig_config_text, run_rig, true_cost
 from mixtune.study import parse_config
@@ -47,7 +48,9 @@ def test_the_rig_s_config_is_a_valid_study_in_raw_units():
     np.testing.assert_allclose(p.reference_signal(), config.setpoint - rig.y_offset)
 
 
+@pytest.mark.slow
 def test_one_study_through_the_cli(tmp_path):
+    """The experiment's driver, a study through the CLI end to end (slow: a new process per command)."""
     config = RigConfig(seeds=1, n_tot=60, n_mc=20, truth_runs=20, strategies=("model-free",))
     res = run_rig(config, tmp_path / "rig")
     assert (tmp_path / "rig" / "rig.png").stat().st_size > 10_000
