@@ -192,14 +192,16 @@ def _characteristic(num, den, bc, ac):
 
 
 def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance: float, reference=1.0,
-                         u_weight: float = 0.0):
-    """Exact ``E[(y_t - r_t)^2 + u_weight u_t^2]`` over white output noise for a linear policy.
+                         u_weight: float = 0.0, noise_impulse=None):
+    """Exact ``E[(y_t - r_t)^2 + u_weight u_t^2]`` over output noise for a linear policy.
 
     The loop is linear in the reference and the noise, so ``y_t`` is the
     noise-free response plus ``sum_k h_{t-k} e_k`` with ``h`` the closed-loop
     response of ``y`` to a unit noise impulse: the expected cost is the squared
     deterministic error plus ``sigma2 * sum_{j<=t} h_j^2``. The input is linear in
     them too, with its own impulse response ``g``: ``E[u_t^2] = u_t^2 + sigma2 * sum_{j<=t} g_j^2``.
+    ``noise_impulse`` (``L`` samples): for coloured noise ``e = F w`` with ``w`` white of variance
+    ``noise_variance``, the response of ``F`` to a unit impulse (default: the impulse, white noise).
     """
     if not policy.linear:
         raise MixtuneError(
@@ -207,9 +209,10 @@ def expected_stage_costs(num, den, policy: Policy, theta, L: int, noise_variance
             "estimate it by Monte Carlo (many noisy runs) instead"
         )
     det = simulate(num, den, policy, theta, L, reference)
-    imp = np.zeros(L)
-    imp[0] = 1.0
-    resp = simulate(num, den, policy, theta, L, 0.0, noise=imp)
+    if noise_impulse is None:
+        noise_impulse = np.zeros(L)
+        noise_impulse[0] = 1.0
+    resp = simulate(num, den, policy, theta, L, 0.0, noise=noise_impulse)
     with np.errstate(over="ignore", invalid="ignore"):
         c = (det.y - det.r) ** 2 + float(noise_variance) * np.cumsum(resp.y**2, axis=-1)
         if u_weight:

@@ -132,8 +132,12 @@ class LTIPlant:
             raise MixtuneError("the exact expected cost is available for the quadratic cost (y - r)^2 + u_weight u^2 "
                                "only")
         c = expected_stage_costs(self.num, self.den, policy, theta, spec.L, self.noise_variance, reference,
-                                 spec.u_weight)
+                                 spec.u_weight, self._noise_impulse(spec.L))
         return spec.returns(c)
+
+    def _noise_impulse(self, L: int):
+        """The output noise's response to a unit white impulse (``None``: the noise is white)."""
+        return None
 
     def __repr__(self) -> str:
         return f"LTIPlant(num={self.num.tolist()}, den={self.den.tolist()}, noise_variance={self.noise_variance})"
@@ -269,18 +273,10 @@ class ColouredNoisePlant(LTIPlant):
     def _noise(self, shape) -> np.ndarray:
         return self._filter(super()._noise(shape))
 
-    def expected_return(self, policy: Policy, theta, spec: ReturnSpec, reference=1.0) -> np.ndarray:
-        if not spec.quadratic:
-            raise MixtuneError("the exact expected cost is available for the quadratic cost only")
-        det = simulate(self.num, self.den, policy, theta, spec.L, reference)
-        imp = np.zeros(spec.L)
+    def _noise_impulse(self, L: int):
+        imp = np.zeros(L)
         imp[0] = 1.0
-        resp = simulate(self.num, self.den, policy, theta, spec.L, 0.0, noise=self._filter(imp))
-        with np.errstate(over="ignore", invalid="ignore"):
-            c = (det.y - det.r) ** 2 + self.noise_variance * np.cumsum(resp.y**2, axis=-1)
-            if spec.u_weight:
-                c = c + spec.u_weight * (det.u**2 + self.noise_variance * np.cumsum(resp.u**2, axis=-1))
-        return spec.returns(c)
+        return self._filter(imp)
 
     def __repr__(self) -> str:
         return (f"ColouredNoisePlant(num={self.num.tolist()}, den={self.den.tolist()}, pole={self.pole}, "
