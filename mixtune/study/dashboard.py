@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BudgetExhaustedError, MixtuneError
-from .study import Study
+from .study import Study, measured_output
 
 __all__ = ["create_app", "Dashboard", "SURFACE_POINTS"]
 
@@ -103,22 +103,15 @@ class Dashboard:
             return {"version": self.study.store.data_version(), "told": len(self._used())}
 
     def _rows(self) -> list:
-        """The store's experiments, read once per state of the store (behind the lock)."""
-        if "rows" not in self._cache:
-            self._cache["rows"] = self.study.store.experiments()
-        return self._cache["rows"]
+        """The store's experiments, read once per state of the store."""
+        return self._cached("rows", self.study.store.experiments)
 
     def status(self) -> dict:
         def compute():
             out = self.study.status(with_best=False, rows=self._rows())
-            out["theta_star"] = self._best()["theta_star"]
+            out["theta_star"] = self.best()["theta_star"]
             return out
         return self._cached("status", compute)
-
-    def _best(self) -> dict:
-        if "best" not in self._cache:
-            self._cache["best"] = self.study.best_dict()
-        return self._cache["best"]
 
     def best(self) -> dict:
         return self._cached("best", self.study.best_dict)
@@ -143,7 +136,7 @@ class Dashboard:
         rows = [r for r in self._rows() if r.state == "told"]
         out = []
         for r in rows:
-            e = {"id": r.id, "kind": r.kind, "u": _floats(r.u), "y": _floats(np.asarray(r.y).reshape(r.n_samples, -1)[:, 0]),
+            e = {"id": r.id, "kind": r.kind, "u": _floats(r.u), "y": _floats(measured_output(r)),
                  "theta": None if r.theta is None else _floats(r.theta),
                  "reference": None if r.reference is None else _floats(r.reference),
                  "rejected": r.rejected}

@@ -60,6 +60,11 @@ MIN_INPUT_CORRELATION = 0.5
 _BEFORE_DATA = {"theta_star": None, "predicted_cost": None, "band": None}
 
 
+def measured_output(row: StoredExperiment) -> np.ndarray:
+    """The measured output of a told record (its first column, for a state-feedback query's states)."""
+    return np.asarray(row.y, dtype=float).reshape(row.n_samples, -1)[:, 0]
+
+
 def _experiment_from(d: dict) -> Experiment:
     """An :class:`Experiment` from :meth:`Experiment.to_dict` (kept answers)."""
     arr = lambda k: None if d.get(k) is None else np.asarray(d[k], dtype=float)  # noqa: E731
@@ -350,22 +355,22 @@ class Study:
         return self.config.safety.output_limits(0.0)
 
     def output_outside(self, id: int, row=None) -> int | None:
-        """How many output samples of told experiment ``id`` left the output limits (``None``: no
-        limits or not told)."""
+        """How many output samples of told experiment ``id`` (its stored ``row``, if the caller has
+        it) left the output limits (``None``: no limits or not told)."""
         lim = self.output_limits
         row = self.store.get(int(id)) if row is None else row
         if lim is None or row is None or row.y is None:
             return None
-        y = np.asarray(row.y, dtype=float).reshape(row.n_samples, -1)[:, 0]
+        y = measured_output(row)
         return int(np.count_nonzero((y < lim[0]) | (y > lim[1])))
 
     def output_note(self, id: int) -> str | None:
         """One line when the plant's output in experiment ``id`` left the output limits, else ``None``."""
-        n = self.output_outside(id)
+        row = self.store.get(int(id))
+        n = self.output_outside(id, row)
         if not n:
             return None
-        row = self.store.get(int(id))
-        y = np.asarray(row.y, dtype=float).reshape(row.n_samples, -1)[:, 0]
+        y = measured_output(row)
         lo, hi = self.output_limits
         return (f"the output of experiment {id} left the limits [{lo:g}, {hi:g}] in {n} of {row.n_samples} samples "
                 f"(from {y.min():.4g} to {y.max():.4g})")
