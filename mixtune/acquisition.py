@@ -261,8 +261,8 @@ def refine_safely(surrogate, guard, safe: SafeSet, safety: Safety, returns_at=No
     ``guard``), or ``None`` when none does.
 
     ``returns_at(theta)``: the same sampled models' returns at new thetas (``M x n``, or their
-    :class:`~mixtune.estimate.ModelBasedCost`); ``None`` without a model. The refined point is checked exactly like a candidate: the safe set is
-    a rule, and the candidates only seed the search.
+    :class:`~mixtune.estimate.ModelBasedCost`); ``None`` without a model. The refined point is
+    checked exactly like a candidate: the safe set is a rule, and the candidates only seed the search.
     """
     idx = np.flatnonzero(safe.mask)
     if idx.size == 0:

@@ -22,9 +22,9 @@ class ReturnSpec:
     """How a query of ``L`` steps is turned into a return.
 
     The stage cost is ``cost(y, u, r) + u_weight u^2`` (``u``: the input as a deviation from the
-    operating point); the default ``cost`` is ``(y - r)^2`` (5.11). Every window of ``T`` steps inside the ``L`` steps counts as one trajectory
-    from another initial condition; the return is the mean over the ``L - T + 1``
-    windows of the discounted window sum, Eqs. (5.33)-(5.35).
+    operating point); the default ``cost`` is ``(y - r)^2`` (5.11). Every window of ``T`` steps
+    inside the ``L`` steps counts as one trajectory from another initial condition; the return is
+    the mean over the ``L - T + 1`` windows of the discounted window sum, Eqs. (5.33)-(5.35).
 
     Examples
     --------

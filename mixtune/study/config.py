@@ -38,6 +38,14 @@ def _signal(value: float) -> float:
     return value
 
 
+def _ordered(section, low_key: str, high_key: str):
+    """``section``, once its optional bounds ``low_key`` < ``high_key`` (when both are given)."""
+    low, high = getattr(section, low_key), getattr(section, high_key)
+    if low is not None and high is not None and not low < high:
+        raise MixtuneError(f"{low_key} = {low} must be below {high_key} = {high}")
+    return section
+
+
 #: A number in the rig's signal units: finite, and small enough that its square is too.
 Signal = Annotated[float, AfterValidator(_signal)]
 
@@ -163,9 +171,7 @@ class SafetySection(_Section):
 
     @model_validator(mode="after")
     def _output_ordered(self):
-        if self.output_low is not None and self.output_high is not None and not self.output_low < self.output_high:
-            raise MixtuneError(f"output_low = {self.output_low} must be below output_high = {self.output_high}")
-        return self
+        return _ordered(self, "output_low", "output_high")
 
     def output_limits(self, y_offset: float = 0.0):
         """``(low, high)`` as deviations from ``y_offset`` (an absent side is infinite), or ``None``."""
@@ -193,9 +199,7 @@ class IdentificationSection(_Section):
 
     @model_validator(mode="after")
     def _bounds(self):
-        if self.low is not None and self.high is not None and not self.low < self.high:
-            raise MixtuneError(f"low = {self.low} must be below high = {self.high}")
-        return self
+        return _ordered(self, "low", "high")
 
 
 class ModelSection(_Section):

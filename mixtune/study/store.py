@@ -13,12 +13,12 @@ The budget is the ledger itself: ``used`` is the sum of told experiments,
 from __future__ import annotations
 
 import contextlib
-import urllib.parse
 import json
 import os
 import sqlite3
 import tempfile
 import time
+import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 
