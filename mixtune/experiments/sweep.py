@@ -84,7 +84,9 @@ def _progress(description: str):
 @contextlib.contextmanager
 def _remembered_ctrl_c():
     """Ctrl-C raises :class:`KeyboardInterrupt` as usual and is also remembered: one that a finalizer
-    swallowed (Python prints "Exception ignored" and goes on) stops the sweep after the task at hand."""
+    or an import lock's callback swallowed stops the sweep after the task at hand, and Python's
+    "Exception ignored" report of it (a traceback on the user's screen) is not printed. Other
+    exceptions a finalizer swallows are reported as before."""
     if threading.current_thread() is not threading.main_thread():
         yield lambda: False
         return
@@ -94,10 +96,18 @@ def _remembered_ctrl_c():
         seen.append(signum)
         raise KeyboardInterrupt
 
+    previous_hook = sys.unraisablehook
+
+    def unraisable(report):
+        if not issubclass(report.exc_type, KeyboardInterrupt):
+            previous_hook(report)
+
     previous = signal.signal(signal.SIGINT, handler)
+    sys.unraisablehook = unraisable
     try:
         yield lambda: bool(seen)
     finally:
+        sys.unraisablehook = previous_hook
         signal.signal(signal.SIGINT, previous)
 
 
