@@ -19,13 +19,13 @@ predicts ``log J_plant``) and a set of candidate thetas:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .errors import MixtuneError
 
-__all__ = ["Safety", "SafeSet", "safe_set", "check_points", "propose", "refine", "refine_safely", "theta_star", "choose", "ACQUISITIONS"]
+__all__ = ["Safety", "SafeSet", "safe_set", "grow_from_plant", "check_points", "propose", "refine", "refine_safely", "theta_star", "choose", "ACQUISITIONS"]
 
 #: Acquisition names :func:`propose` knows.
 ACQUISITIONS = ("logei", "lcb", "model-density")
@@ -88,6 +88,9 @@ class SafeSet:
     ucb: np.ndarray  # upper confidence bound of the predicted plant cost
     guard: object = None  # the surrogate whose confidence bound decided
     outside_fraction: np.ndarray | None = None  # sampled models leaving the output limits (None: no limits)
+    seed: int | None = None  # the candidate of the declared safe theta
+    veto_weight: float = 1.0  # how much of its veto the model keeps (:func:`grow_from_plant`)
+    plant: object = None  # the plant GP's SafeOpt sets that grew the set (None: the model decided alone)
 
     @property
     def size(self) -> float:
@@ -137,9 +140,56 @@ def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSe
     mask, exceed, ucb = check_points(cand, guard, safety, limit, mb)
     unstable = np.full(n, np.nan) if mb is None else np.asarray(mb.unstable_fraction, dtype=float)
     t0 = safety.theta0(guard.data.box)
-    mask[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))] = True  # the declared safe theta
+    seed = int(np.argmin(np.linalg.norm(cand - t0, axis=1)))
+    mask[seed] = True  # the declared safe theta
     return SafeSet(theta=cand, mask=mask, limit=float(limit), exceed_fraction=exceed, unstable_fraction=unstable,
-                   ucb=ucb, guard=guard, outside_fraction=None if mb is None else mb.outside_fraction)
+                   ucb=ucb, guard=guard, outside_fraction=None if mb is None else mb.outside_fraction, seed=seed)
+
+
+def grow_from_plant(safe: SafeSet, plant_sets, weight: float, alpha: float, beta: float) -> SafeSet:
+    """The safe set of a model the plant has contradicted, weighing the model's safety checks
+    against the plant GP's by ``weight`` (:func:`mixtune.checks.veto_weight`).
+
+    Each side's risk is its probability of being over the limit over the probability it admits:
+    the model's, the larger of the sampled models' fraction over the cost limit (or outside the
+    output limits) over ``alpha`` and the guard's probability of ``log J`` over the limit over
+    ``Phi(-beta)``; the plant's, the plant GP's probability over the limit
+    (``plant_sets``, :class:`~mixtune.strategies.safeopt.SafeOptSets` on the same candidates)
+    over ``Phi(-beta)``. A candidate is safe when ``weight x model's + (1 - weight) x plant's
+    <= 1``: with ``weight = 1`` this is :func:`safe_set`'s rule, with ``weight = 0`` SafeOpt's.
+    The declared safe theta stays safe.
+    """
+    from scipy.stats import norm
+
+    if plant_sets.theta.shape != safe.theta.shape or not np.allclose(plant_sets.theta, safe.theta):
+        raise MixtuneError("the plant GP's sets must be computed on the safe set's candidates")
+    if not 0.0 <= weight <= 1.0:
+        raise MixtuneError(f"the veto weight {weight} must lie in [0, 1]")
+    if not np.isfinite(beta):  # the plant check is off: the model decides alone
+        return safe
+    log_h, tail = float(np.log(safe.limit)), float(norm.sf(beta))
+
+    def over(mean, sd):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = norm.sf((log_h - mean) / sd)
+        return np.where(sd > 0, p, (mean > log_h).astype(float))
+
+    frac = np.zeros(safe.mask.shape)
+    for f in (safe.exceed_fraction, safe.outside_fraction):
+        if f is not None:
+            frac = np.maximum(frac, np.nan_to_num(np.asarray(f, dtype=float), nan=0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_frac = frac / alpha if alpha > 0 else np.where(frac > 0, np.inf, 0.0)
+    m, v = safe.guard.predict_log(safe.theta)
+    r_model = np.maximum(r_frac, over(m, np.sqrt(np.maximum(v, 0.0))) / tail)
+    pm = 0.5 * (plant_sets.upper + plant_sets.lower)
+    ps = (plant_sets.upper - plant_sets.lower) / (2.0 * beta) if beta > 0 else np.zeros_like(pm)
+    r_plant = over(pm, ps) / tail
+    with np.errstate(invalid="ignore"):
+        mask = weight * r_model + (1.0 - weight) * r_plant <= 1.0
+    if safe.seed is not None:
+        mask[safe.seed] = True
+    return replace(safe, mask=mask, veto_weight=float(weight), plant=plant_sets)
 
 
 def check_points(theta, guard, safety: Safety, limit: float, returns=None):
@@ -296,11 +346,22 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
     box = surrogate.data.box
     if box.shape[0] == 1:
         lo, hi = max(box[0, 0], th[0] - spacing), min(box[0, 1], th[0] + spacing)
+        if safe.plant is not None:
+            # weighed against the plant GP, safety is decided on the candidates: stay on the side
+            # of each neighbour that is safe
+            t = safe.theta[:, 0]
+            below, above = np.flatnonzero(t < th[0]), np.flatnonzero(t > th[0])
+            if below.size and not safe.mask[below[np.argmax(t[below])]]:
+                lo = th[0]
+            if above.size and not safe.mask[above[np.argmin(t[above])]]:
+                hi = th[0]
         res = optimize.minimize_scalar(lambda t: surrogate.predict_log(np.array([[t]]))[0][0], bounds=(lo, hi),
                                        method="bounded", options={"xatol": 1e-4 * spacing})
         cand = np.array([res.x])
         if surrogate.predict_log(cand[None, :])[0][0] >= surrogate.predict_log(th[None, :])[0][0]:
             return th
+        if safe.plant is not None:
+            return cand
         ok = check_points(cand[None, :], safe.guard, safety, safe.limit,
                           None if returns_at is None else returns_at(cand[None, :]))[0]
         return cand if ok[0] else th

@@ -20,7 +20,8 @@ from scipy import stats
 
 from .problem import default_estimator
 
-__all__ = ["CheckBy", "ModelChecks", "MAX_MISFIT", "NOISE_REFERENCE", "misfit_of", "larger_noise", "run_checks"]
+__all__ = ["CheckBy", "ModelChecks", "MAX_MISFIT", "NOISE_REFERENCE", "misfit_of", "larger_noise", "run_checks",
+           "veto_weight"]
 
 #: A model whose simulation residual beyond the noise exceeds this share of its output's sd
 #: does not reproduce its own data: it is rejected before any query, the safe strategy
@@ -30,6 +31,26 @@ MAX_MISFIT = 0.2
 #: The flexible model whose innovation variance is the noise floor of the misfit (its delay
 #: ``nk`` that of the problem's estimator).
 NOISE_REFERENCE = default_estimator()
+
+
+def veto_weight(p: float) -> float:
+    """How much of its veto over the safe set a model keeps once the plant's data give the
+    p-value ``p`` against it: the Sellke-Bayarri-Berger bound on the Bayes factor of the model
+    against any alternative, ``B(p) = -e p ln p`` for ``p < 1/e``, else 1 (Sellke, Bayarri and
+    Berger, *Calibration of p values for testing precise null hypotheses*, 2001).
+
+    It is the largest weight of evidence for the model that a p-value allows, so the veto is
+    lifted no faster than the data support: ``B(0.05) = 0.41``, ``B(0.01) = 0.13``,
+    ``B(1e-3) = 0.019``.
+    """
+    p = float(p)
+    if not p >= 0:
+        raise ValueError(f"p={p} must be a probability")
+    if p >= np.exp(-1.0):
+        return 1.0
+    if p <= 0.0:
+        return 0.0
+    return float(-np.e * p * np.log(p))
 
 
 class CheckBy(StrEnum):
@@ -75,6 +96,12 @@ class ModelChecks:
         queries contradict it at ``level`` (Fisher's ``p``, or with ``by='cost'`` the cost check's)."""
         p = self.p if self.by == CheckBy.TRAJECTORY else self.cost_p
         return self.misfit > MAX_MISFIT or p < self.level
+
+    @property
+    def veto_weight(self) -> float:
+        """:func:`veto_weight` of the p-value the rejection rule reads (``p``, or ``cost_p`` with
+        ``by='cost'``)."""
+        return veto_weight(self.p if self.by == CheckBy.TRAJECTORY else self.cost_p)
 
     def line(self) -> str:
         """One line on what the plant's queries say of the model."""

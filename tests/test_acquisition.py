@@ -84,3 +84,46 @@ def test_a_refined_point_that_fails_the_safety_checks_is_refused():
     # every sampled model over the limit at every refined point: nothing passes
     assert refine_safely(s, s, safe, Safety(), returns_at=lambda t: np.full((10, len(t)), 1e9), kind="lcb",
                          best_log=2.0) is None
+
+
+def test_a_rejected_model_s_safe_set_is_weighed_against_the_plant_gp_s():
+    """``grow_from_plant``: with weight 1 the model's rule, with weight 0 SafeOpt's, and in between
+    the weighed risks, candidate by candidate, against an independent computation."""
+    from mixtune.acquisition import grow_from_plant
+    from mixtune.strategies.safeopt import plant_gp, safeopt_sets
+
+    limit, beta, alpha = np.exp(2.25), 2.0, 0.05
+    guard = one_query_surrogate()  # the model's side: confident near its query at 0.1 only
+    t = GRID[:, 0]
+    exceed = np.clip((t - 0.25) * 4.0, 0.0, 1.0)  # the sampled models call theta > 0.26 unsafe
+    safety = Safety(safe_theta=(0.0,), beta=beta, alpha=alpha)
+    mask, _, _ = check_points(GRID, guard, safety, limit, exceed[None, :].repeat(20, 0))
+    model = safe_set(GRID, guard, safety, limit)
+    model.mask[:], model.exceed_fraction = mask, exceed
+    model.mask[model.seed] = True
+    # the plant has answered well below the limit at 0.2 and 0.4: its GP calls the middle safe
+    gp = plant_gp(BOX, np.array([[0.2], [0.4]]), np.array([1.2, 1.0]), np.array([1e-3, 1e-3]), np.log(limit))
+    sets = safeopt_sets(gp, GRID, limit, beta)
+    assert sets.safe[60] and not model.mask[60]
+    np.testing.assert_array_equal(grow_from_plant(model, sets, 1.0, alpha, beta).mask, model.mask)
+    w0 = grow_from_plant(model, sets, 0.0, alpha, beta).mask
+    expect = sets.safe.copy()
+    expect[model.seed] = True
+    np.testing.assert_array_equal(w0, expect)
+    # in between: w * r_model + (1 - w) * r_plant <= 1, computed here from the definitions
+    tail = stats.norm.sf(beta)
+    m, v = guard.predict_log(GRID)
+    r_model = np.maximum(exceed / alpha, stats.norm.sf((np.log(limit) - m) / np.sqrt(v)) / tail)
+    pm, ps = (sets.upper + sets.lower) / 2, (sets.upper - sets.lower) / (2 * beta)
+    r_plant = stats.norm.sf((np.log(limit) - pm) / ps) / tail
+    masks = []
+    for w in (0.0, 0.02, 0.1, 0.4, 1.0):
+        got = grow_from_plant(model, sets, w, alpha, beta)
+        want = w * r_model + (1 - w) * r_plant <= 1
+        want[model.seed] = True
+        np.testing.assert_array_equal(got.mask, want)
+        assert got.veto_weight == w and got.plant is sets
+        masks.append(got.mask)
+    assert masks[1][60] and not masks[-1][60]  # a small weight lets the plant's evidence through
+    with pytest.raises(MixtuneError, match="veto weight"):
+        grow_from_plant(model, sets, 1.5, alpha, beta)

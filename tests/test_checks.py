@@ -43,3 +43,20 @@ def test_the_misfit_is_the_residual_beyond_the_noise_over_the_output_sd():
     assert misfit_of(est, records, noise_variance=0.3) == pytest.approx(np.sqrt(0.2 / vy))
     assert misfit_of(est, records, noise_variance=0.9) == 0.0  # no model error below the noise floor
     assert misfit_of(est, [SimpleNamespace(y=np.ones(10))]) == 0.0  # a constant output
+
+
+def test_the_veto_weight_is_the_bayes_factor_bound_of_the_p_value():
+    from mixtune.checks import veto_weight
+
+    # B(p) = -e p ln p below 1/e (Sellke, Bayarri and Berger 2001): closed forms
+    assert veto_weight(0.05) == pytest.approx(-np.e * 0.05 * np.log(0.05)) == pytest.approx(0.4072, abs=1e-4)
+    assert veto_weight(1e-3) == pytest.approx(0.018777, rel=1e-4)
+    assert veto_weight(np.exp(-1.0)) == 1.0 and veto_weight(0.9) == 1.0 and veto_weight(0.0) == 0.0
+    p = np.logspace(-300, np.log10(np.exp(-1.0)), 400)
+    w = np.array([veto_weight(x) for x in p])
+    assert np.all(np.diff(w) > 0) and w[-1] == pytest.approx(1.0)  # continuous at 1/e, monotone
+    with pytest.raises(ValueError, match="probability"):
+        veto_weight(float("nan"))
+    c = ModelChecks.combine(0.0, 1e-4, 1e-4, 0.0, 1e-4)
+    assert c.rejected and c.veto_weight == pytest.approx(veto_weight(c.p))
+    assert ModelChecks.combine(0.0, 0.6, 0.7, 0.0, 0.8).veto_weight == 1.0

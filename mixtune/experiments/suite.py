@@ -41,7 +41,7 @@ from ..errors import MixtuneError
 from ..plants import ColouredNoisePlant, Cubic, DeadZone, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
 from ..policies import ThesisIntegrator
 from ..problem import TuningProblem
-from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeSequential
+from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeOptions, SafeSequential
 from ..study import Study
 from ..sysid import ARX
 from .sweep import run_sweep
@@ -57,7 +57,7 @@ FAMILIES = {
     "coloured": "random plant with AR(1) output noise (pole 0.7-0.95, variance x2-5); ARX(10,10) TC",
 }
 #: The strategies compared on every pair: auto against each pure strategy.
-SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant", "safeopt")
+SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant", "safeopt", "auto-weighed")
 NOISE = 0.01
 LIMIT_FACTOR = 2.0
 #: the true cost reaches this multiple of the open loop's at ``theta_max``
@@ -199,8 +199,10 @@ def true_cost(pair: Pair, framed: dict, theta) -> np.ndarray:
 
 
 def _strategy(name: str, problem: TuningProblem, limit: float, seed):
-    if name == "auto":
-        return SafeSequential(problem, safety=Safety(safe_theta=(0.0,), limit=limit), seed=seed)
+    if name in ("auto", "auto-weighed"):
+        options = SafeOptions(trust="weighed") if name == "auto-weighed" else None
+        return SafeSequential(problem, options=options, safety=Safety(safe_theta=(0.0,), limit=limit), seed=seed,
+                              name=name)
     if name == "model-based":
         from dataclasses import replace
 

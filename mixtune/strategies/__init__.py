@@ -13,11 +13,11 @@ identified model and :class:`RelayTuning` a relay experiment with the Ziegler-Ni
 from .base import DEFAULT_DESIGN, Evidence, Strategy, choose_theta, training_points
 from .fixed import BOPlant, FixedSplit, next_query
 from .registry import STRATEGIES, make_strategy, split_of, strategy_names
-from .safe import AUTO_SPLIT, SafeOptions, SafeSequential, SafeState, default_n_mb
+from .safe import AUTO_SPLIT, SafeOptions, SafeSequential, SafeState, Trust, default_n_mb
 from .rules import RelayTuning, Simc
 from .safeopt import SafeOpt, SafeOptSets, safeopt_sets
 
-__all__ = ["Strategy", "Evidence", "FixedSplit", "BOPlant", "SafeSequential", "SafeOptions", "SafeState",
+__all__ = ["Strategy", "Evidence", "FixedSplit", "BOPlant", "SafeSequential", "SafeOptions", "SafeState", "Trust",
            "SafeOpt", "SafeOptSets", "safeopt_sets", "Simc", "RelayTuning",
            "AUTO_SPLIT", "DEFAULT_DESIGN", "STRATEGIES", "make_strategy", "strategy_names", "split_of",
            "default_n_mb", "next_query", "training_points", "choose_theta"]

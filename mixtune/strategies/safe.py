@@ -14,7 +14,7 @@ from ..errors import MixtuneError
 from ..problem import TuningProblem
 from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream, model_spread
 
-__all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance",
+__all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance", "Trust",
            "Selection", "AUTO_SPLIT", "SUGGESTIVE_EVIDENCE", "default_n_mb"]
 
 #: Identification share of the ``auto`` strategy: ``N_mb`` is ``AUTO_SPLIT * N_tot`` rounded
@@ -25,6 +25,10 @@ AUTO_SPLIT = 0.25
 #: gains more than this many nats of log marginal likelihood over the linear model (a Bayes
 #: factor of about 4.5; the limits are kept at 3) asks for a second record before the first query.
 SUGGESTIVE_EVIDENCE = 1.5
+
+#: variance of ``log J`` over the sampled models below which they predict the same cost (float
+#: rounding of identical returns)
+_SAME = 1e-12
 
 #: surrogates that take the model's curve for data about the plant: not chosen once the plant
 #: contradicts the model
@@ -67,6 +71,17 @@ class QueryVariance(StrEnum):
     OWN = "own"
 
 
+class Trust(StrEnum):
+    """What a model the plant has contradicted keeps of its say over the safe set."""
+
+    #: its whole veto: the safe set is the model's checks' alone
+    CHECKS = "checks"
+    #: its veto weighed by the evidence against it (:func:`~mixtune.checks.veto_weight`) against
+    #: the plant GP's own safe set (:func:`~mixtune.acquisition.grow_from_plant`); the final
+    #: checks count too, and only a query where the sampled models differ can confirm the model
+    WEIGHED = "weighed"
+
+
 class Selection(StrEnum):
     """How :func:`mixtune.surrogates.select` picks the surrogate."""
 
@@ -95,9 +110,9 @@ class SafeOptions:
     n_candidates : int
         Candidate thetas of the acquisition and of the safe set (a grid in d = 1, a Sobol
         design of the next power of two in d > 1).
-    selection, split, guard, check, check_noise, query_variance
+    selection, split, guard, check, check_noise, query_variance, trust
         See :class:`Selection`, :class:`Split`, :class:`Guard`, :class:`~mixtune.checks.CheckBy`,
-        :class:`CheckNoise`, :class:`QueryVariance`.
+        :class:`CheckNoise`, :class:`QueryVariance`, :class:`Trust`.
     check_level : float
         The level at which the queries reject the model (:attr:`ModelChecks.rejected`).
     find_limits : bool
@@ -113,6 +128,7 @@ class SafeOptions:
     check: CheckBy = CheckBy.TRAJECTORY
     check_noise: CheckNoise = CheckNoise.LARGER
     query_variance: QueryVariance = QueryVariance.MODEL
+    trust: Trust = Trust.CHECKS
     check_level: float = 0.05
     find_limits: bool = True
 
@@ -121,7 +137,7 @@ class SafeOptions:
         from ..surrogates import SURROGATES
 
         for name, kind in (("selection", Selection), ("split", Split), ("guard", Guard), ("check", CheckBy),
-                           ("check_noise", CheckNoise), ("query_variance", QueryVariance)):
+                           ("check_noise", CheckNoise), ("query_variance", QueryVariance), ("trust", Trust)):
             value = getattr(self, name)
             try:
                 object.__setattr__(self, name, kind(value))
@@ -305,10 +321,26 @@ class SafeSequential(Strategy):
         limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean, None if ev is None else ev.cost_at)
         safe = safe_set(cand, safe_guard, self.safety, limit, mb)
+        weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
+        if weight is not None and weight < 1 and opts.trust == Trust.WEIGHED:
+            safe = self._grow_from_plant(safe, src, weight)
         state = SafeState(data, surrogate, scores, safe, guard, src)
         self._memo.states = {h.ids: state}
         self._memo.theta_stars = {}
         return state
+
+    def _grow_from_plant(self, safe, src, weight: float):
+        """The safe set once the plant has contradicted the model: the model's checks and the
+        plant GP's (:func:`~mixtune.strategies.safeopt.plant_gp`, prior mean at the cost limit),
+        weighed by ``weight`` (:func:`mixtune.acquisition.grow_from_plant`)."""
+        from ..acquisition import grow_from_plant
+        from .safeopt import plant_gp, safeopt_sets
+
+        gp = plant_gp(self.problem.box, src.q_theta, src.q_log, src.q_var, float(np.log(safe.limit)))
+        # no seed is declared safe to the plant GP: the model's set holds it, and SafeOpt's
+        # choice would spend a query on a seed it knows nothing of
+        sets = safeopt_sets(gp, safe.theta, safe.limit, self.safety.beta)
+        return grow_from_plant(safe, sets, weight, self.safety.alpha, self.safety.beta)
 
     def _query_variances(self, ev, mf, q_theta, misfit: float) -> np.ndarray:
         """The variance of each query's return: its own estimate (5.36), floored by the spread of
@@ -355,15 +387,26 @@ class SafeSequential(Strategy):
     def _model_rejected(self, history, src=None) -> bool:
         """Whether the plant has contradicted the model at any query so far: once rejected, a
         model stays rejected (a later check that passes does not undo what an earlier one saw)."""
-        ends = [i + 1 for i, r in enumerate(history) if r.kind == Kind.QUERY]
-        return any(self._rejected_at(history[:e], src if e == len(history) else None) for e in ends)
+        return self.veto_weight(history, src) is not None
 
-    def _rejected_at(self, history, src=None) -> bool:
-        """Whether the checks of this history alone reject the model (memo per history)."""
+    def veto_weight(self, history, src=None) -> float | None:
+        """How much of its veto over the safe set the model keeps (``None``: the plant has not
+        contradicted it): the smallest :attr:`ModelChecks.veto_weight` of the checks that
+        rejected it after any query so far (and, with ``Trust.WEIGHED``, on the whole history)."""
+        ends = [i + 1 for i, r in enumerate(history) if r.kind == Kind.QUERY]
+        if self.options.trust == Trust.WEIGHED and ends and ends[-1] < len(history):
+            ends.append(len(history))  # the model identified since, against the same queries
+        weights = [self._rejected_at(history[:e], src if e == len(history) else None) for e in ends]
+        weights = [w for w in weights if w is not None]
+        return min(weights) if weights else None
+
+    def _rejected_at(self, history, src=None) -> float | None:
+        """The veto weight the checks of this history alone leave the model, ``None`` when they
+        do not reject it (memo per history)."""
         ids = History(history).ids
         if ids not in self._memo.rejected:
             checks = self.model_checks(history, src) if History(history).identification else None
-            self._memo.rejected[ids] = checks is not None and checks.rejected
+            self._memo.rejected[ids] = checks.veto_weight if checks is not None and checks.rejected else None
         return self._memo.rejected[ids]
 
     def _wants_another_record(self, history) -> bool:
@@ -391,7 +434,8 @@ class SafeSequential(Strategy):
         if n_ident > n_first:  # the adaptive split spent the rest on identification
             return None
         if self.options.split == Split.ADAPTIVE and n_ident >= 1 and n_done >= 1 and budget_left > 0:
-            if not self._model_rejected(history, self.state(history).source):
+            if not self._model_rejected(history, self.state(history).source) and (
+                    self.options.trust == Trust.CHECKS or self._tested(history)):
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)
         if n_done >= self.n_queries or budget_left < L:
@@ -413,6 +457,19 @@ class SafeSequential(Strategy):
                                     best_log=best)
             theta = theta if refined is None else refined
         return self._query(theta)
+
+    def _tested(self, history) -> bool:
+        """Whether a query so far could have contradicted the model: one where the sampled models
+        do not all predict the same cost (at the open loop no input reaches the plant, and every
+        model agrees)."""
+        ev = self.model_evidence(history)
+        if ev is None:
+            return False
+        thetas = np.array([r.theta for r in History(history).queries]).reshape(-1, self.problem.dim)
+        if not thetas.size:
+            return False
+        r = np.log(np.maximum(np.asarray(ev.cost_at(thetas).returns, dtype=float), 1e-300))
+        return r.shape[0] > 1 and bool((r.var(axis=0, ddof=1) > _SAME).any())
 
     def _returns_at(self, history):
         """The sampled models' cost at new thetas (for the safety checks of refined points), or ``None``."""

@@ -46,12 +46,14 @@ class SafeOptSets:
     expanders: np.ndarray
     limit: float
 
-    def next_query(self) -> np.ndarray:
+    def next_query(self, allowed=None) -> np.ndarray:
         """The maximiser or expander of largest confidence width; with neither (every safe point
-        known to the bounds' precision), the safe point of smallest upper bound."""
-        pool = self.maximisers | self.expanders
+        known to the bounds' precision), the safe point of smallest upper bound. ``allowed``: a
+        mask the query must also lie in (a model's veto), with the seed always allowed."""
+        ok = self.safe if allowed is None else self.safe & np.asarray(allowed, dtype=bool)
+        pool = (self.maximisers | self.expanders) & ok
         if not pool.any():
-            return self.theta[int(np.argmin(np.where(self.safe, self.upper, np.inf)))]
+            return self.theta[int(np.argmin(np.where(ok, self.upper, np.inf)))]
         width = np.where(pool, self.upper - self.lower, -np.inf)
         return self.theta[int(np.argmax(width))]
 

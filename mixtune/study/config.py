@@ -119,12 +119,13 @@ class AutoStrategy(_StrategyBase):
     surrogates: list[Literal["data", "discrepancy", "cokriging", "two-task"]] | None = Field(default=None, min_length=1)
     model_check: Literal["outputs", "costs"] = "outputs"
     check_level: float = Field(default=0.05, gt=0, lt=1)
+    trust: Literal["checks", "weighed"] = "checks"
 
     def build(self, problem, safety, seed, find_limits: bool = True):
         from ..strategies import SafeOptions, SafeSequential, default_n_mb
 
         extra = {} if self.surrogates is None else {"surrogates": tuple(self.surrogates)}
-        options = SafeOptions(acquisition=self.acquisition, check_level=self.check_level,
+        options = SafeOptions(acquisition=self.acquisition, check_level=self.check_level, trust=self.trust,
                               check="trajectory" if self.model_check == "outputs" else "cost",
                               find_limits=find_limits, **extra)
         n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
@@ -620,6 +621,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
                        # ("outputs"), or by their costs alone ("costs"); a rejected model
                        # sends the rest of the budget to queries and is not taken for plant data
 # check_level = 0.05   # auto: the level at which the queries reject the model
+# trust = "checks"     # auto: a rejected model keeps its whole veto over the safe set ("checks"),
+                       # or its veto is weighed by the evidence against it, and the safe set grows
+                       # from the plant's own answers ("weighed")
 # amplitude = 1.0      # relay: its amplitude around u_offset (default [identification] amplitude)
 # hysteresis = 0.0     # relay: its hysteresis (output units; above the output noise, or it chatters)
 

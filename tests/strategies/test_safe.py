@@ -131,7 +131,9 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
     *_, (history, _, _) = list(_run_safe(7, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant, check="cost"))
     strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check="cost"), safety=safety, seed=7)
     assert [r.kind for r in history] == ["identify", "query", "query", "query"]
-    assert [strategy._rejected_at(history[:e]) for e in (2, 3, 4)] == [True, False, False]
+    assert [strategy._rejected_at(history[:e]) is not None for e in (2, 3, 4)] == [True, False, False]
+    # the weight its veto keeps is the Bayes-factor bound of the p-value that rejected it
+    assert strategy.veto_weight(history) == pytest.approx(strategy.model_checks(history[:2]).veto_weight)
     assert strategy._model_rejected(history)
     with pytest.raises(MixtuneError, match="check='outputs' must be one of 'trajectory', 'cost'"):
         SafeOptions(check="outputs")
@@ -276,3 +278,32 @@ def test_the_cost_limit_is_the_model_s_cost_at_the_safe_theta_itself():
     assert not np.any(np.all(state.safe.theta == 0.0, axis=1))
     j0 = make_plant("prototype").expected_return(PI(), np.zeros((1, 2)), problem.spec)[0]  # 10.10
     assert abs(state.safe.limit / (2 * j0) - 1) < 0.05
+
+
+def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
+    """A resonant plant (optimum 0.461, J <= 10.1 over the whole box) identified as ARX(1,1): the
+    queries reject the model. With its whole veto the safe set creeps up from the safe seed and
+    stops short of the optimum after four queries; with the veto weighed by the evidence against
+    it, the plant GP's own safe set carries it to the optimum in the same four queries."""
+    from mixtune.plants import LTIPlant
+    from mixtune.policies import ThesisIntegrator
+    from mixtune.study import Study
+    from mixtune.sysid import ARX
+
+    num, den = [0, 0, 0.12, 0.10], [1, -1.5, 0.7]
+    problem = TuningProblem(n_total=250, bounds=(0.0, 0.5), n_mc=200, estimator=ARX(na=1, nb=1, nk=1, kernel="tc"))
+    exact = LTIPlant(num, den, 0.01).expected_return
+    reached = {}
+    for trust in ("checks", "weighed"):
+        strategy = SafeSequential(problem, n_mb=50, options=SafeOptions(trust=trust, split="fixed"),
+                                  safety=Safety(safe_theta=(0.0,)), seed=0)
+        with Study.simulated(strategy) as study:
+            rec = study.optimize(LTIPlant(num, den, 0.01, 0), progress=False)
+            history = study.history()
+        queries = np.array([r.theta[0] for r in history if r.kind == "query"])
+        assert len(queries) == 4 and queries[0] == 0.0
+        assert np.all(exact(ThesisIntegrator(), queries, problem.spec) < rec.cost_limit)
+        assert strategy.veto_weight(history) is not None  # rejected either way
+        reached[trust] = (rec.safe_set.interval()[1], queries.max())
+    assert reached["checks"][0] < 0.461 and reached["checks"][1] < 0.3
+    assert reached["weighed"][0] >= 0.461 and reached["weighed"][1] >= 0.4
