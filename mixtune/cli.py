@@ -267,7 +267,7 @@ def reproduce_mismatch(
     runs: int = typer.Option(200, "--runs", help="Independent repetitions."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
     mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
-    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density, auto-total, auto-cost, safeopt; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check, auto-adaptive, auto-sim, auto-own, auto-linear (no search for actuator limits); with --case saturation model-based-limits, model-based-dense-limits, auto-limits: told the actuator limits)."),
+    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density, auto-total, auto-cost, safeopt; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check, auto-adaptive, auto-sim, auto-own, auto-linear (no search for actuator limits), auto-weighed (a rejected model's veto weighed against the plant GP, on auto's random streams); with --case saturation model-based-limits, model-based-dense-limits, auto-limits: told the actuator limits)."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
@@ -314,9 +314,9 @@ def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out):
     for name in SUITE_STRATEGIES:
         table.add_column(name, justify="right")
     for fam, s in res["summary"].items():
-        table.add_row(f"{fam} ({s['auto']['n']})", *[f"{s[n]['median']:.4f} / {s[n]['p90']:.4f} "
-                                                      f"({s['queries_over_limit'][n]}, {s['band_coverage'][n]:.0%})"
-                                                      for n in SUITE_STRATEGIES])
+        table.add_row(f"{fam} ({s[SUITE_STRATEGIES[0]]['n']})", *[f"{s[n]['median']:.4f} / {s[n]['p90']:.4f} "
+                                                                  f"({s['queries_over_limit'][n]}, {s['band_coverage'][n]:.0%})"
+                                                                  for n in SUITE_STRATEGIES])
     console.print(table)
     console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, suite.png, "
                   "pairs.png", highlight=False)

@@ -85,6 +85,10 @@ VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-che
             "auto-own", "auto-linear", "auto-weighed")
 #: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
+#: the order that gives each strategy its random streams
+_ORDER = STRATEGIES + VARIANTS + LIMITS
+#: variants that run on another strategy's streams (common random numbers)
+_SEEDED_AS = {"auto-weighed": "auto"}
 
 
 #: ``auto`` and its ablations: ``name -> (N_mb or None for the default, SafeOptions keywords)``.
@@ -203,8 +207,12 @@ def _one_run(task):
     limit = cost_limit(case, problem)
     out = {"theta_star": {}, "true_cost": {}, "queries": {}, "unsafe_queries": {}, "surrogate": {}, "limits": {},
            "band": {}}
-    for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
-        plant_ss, strat_ss = child.spawn(2)
+    children = seed_seq.spawn(len(_ORDER))
+    for name in config.strategies:
+        # streams by the name's place in _ORDER, whichever strategies run: a run of a few of them
+        # reproduces theirs in a run of all; a variant of auto runs on auto's (paired comparison)
+        child = children[_ORDER.index(_SEEDED_AS.get(name, name))]
+        plant_ss, strat_ss = np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2)
         plant = case.plant(np.random.default_rng(plant_ss))
         strategy = _strategy(name, problem, limit, strat_ss, case.actuator)
         with Study.simulated(strategy) as study:

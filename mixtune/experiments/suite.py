@@ -72,10 +72,14 @@ class SuiteConfig:
     seed: int = 0
     n_mc: int = 500
     families: tuple = tuple(FAMILIES)
+    strategies: tuple = SUITE_STRATEGIES
 
     def check(self) -> "SuiteConfig":
         if self.pairs < 1:
             raise MixtuneError(f"--pairs {self.pairs} must be >= 1")
+        unknown = [s for s in self.strategies if s not in SUITE_STRATEGIES]
+        if unknown or not self.strategies:
+            raise MixtuneError(f"unknown strategies {unknown}; choose from {', '.join(SUITE_STRATEGIES)}")
         bad = [f for f in self.families if f not in FAMILIES]
         if bad:
             raise MixtuneError(f"unknown families {bad}; choose from {', '.join(FAMILIES)}")
@@ -214,9 +218,14 @@ def _strategy(name: str, problem: TuningProblem, limit: float, seed):
     return BOPlant(problem, seed=seed)
 
 
+#: strategies that run on another's random streams (common random numbers)
+_SEEDED_AS = {"auto-weighed": "auto"}
+
+
 def _one_pair(task):
     """Draw a pair of the task's family (redrawn until tuning matters), frame it, run every strategy."""
     config, index, family, seed_seq = task
+    strategies = config.strategies
     pair_ss, run_ss = seed_seq.spawn(2)
     rng = np.random.default_rng(pair_ss)
     for _ in range(50):
@@ -231,8 +240,11 @@ def _one_pair(task):
     out = {"index": index, "pair": asdict(pair), "theta_max": framed["theta_max"], "theta_opt": framed["theta_opt"],
            "j_opt": framed["j_opt"], "limit": framed["limit"], "exact": pair.exact,
            "max_standard_error": float(np.max(framed["se"])), "strategies": {}}
-    for name, child in zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))):
-        plant_ss, strat_ss = child.spawn(2)
+    children = dict(zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))))
+    for name in strategies:
+        # a variant of auto runs on auto's plant noise and seed: the comparison is paired
+        child = children[_SEEDED_AS.get(name, name)]
+        plant_ss, strat_ss = np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2)
         strategy = _strategy(name, problem, framed["limit"], strat_ss)
         with Study.simulated(strategy) as study:
             rec = study.optimize(pair.plant(np.random.default_rng(plant_ss)), progress=False)
@@ -265,13 +277,15 @@ def run_suite(config: SuiteConfig, out_dir=None, *, workers: int = 1, scheduler:
         summary = {}
         for fam in list(config.families) + ["all"]:
             ps = [p for p in pairs if fam == "all" or p["pair"]["family"] == fam]
-            summary[fam] = {name: _summary([p["strategies"][name]["regret"] for p in ps]) for name in SUITE_STRATEGIES}
+            names = config.strategies
+            summary[fam] = {name: _summary([p["strategies"][name]["regret"] for p in ps]) for name in names}
             summary[fam]["queries_over_limit"] = {name: int(sum(p["strategies"][name]["queries_over_limit"] for p in ps))
-                                                  for name in SUITE_STRATEGIES}
+                                                  for name in names}
             summary[fam]["band_coverage"] = {name: float(np.mean([p["strategies"][name]["in_band"] for p in ps]))
-                                             for name in SUITE_STRATEGIES}
+                                             for name in names}
         results = {"experiment": "mismatch-suite", "families": {f: FAMILIES[f] for f in config.families},
-                   "settings": {"pairs": config.pairs, "seed": config.seed, "n_mc": config.n_mc, "N_tot": 200, "L": 50,
+                   "settings": {"pairs": config.pairs, "seed": config.seed, "n_mc": config.n_mc,
+                                "strategies": list(config.strategies), "N_tot": 200, "L": 50,
                                 "T": 10, "sigma2": NOISE, "limit_factor": LIMIT_FACTOR, "edge_factor": EDGE_FACTOR,
                                 "workers": workers, "wall_time_s": wall},
                    "summary": summary, "pairs": pairs}
@@ -287,12 +301,13 @@ def suite_figures(results: dict, out) -> None:
 
     plt = pyplot()
     fams = list(results["families"])
+    names = list(results["pairs"][0]["strategies"])
     fig, axes = plt.subplots(1, len(fams), figsize=(3.2 * len(fams), 3.8), sharey=True, squeeze=False)
     for ax, fam in zip(axes[0], fams):
         ps = [p for p in results["pairs"] if p["pair"]["family"] == fam]
-        data = [np.clip([p["strategies"][n]["regret"] for p in ps], 1e-5, SHOWN_MAX) for n in SUITE_STRATEGIES]
+        data = [np.clip([p["strategies"][n]["regret"] for p in ps], 1e-5, SHOWN_MAX) for n in names]
         ax.boxplot(data, whis=(10, 90))
-        ax.set_xticks(range(1, len(SUITE_STRATEGIES) + 1), SUITE_STRATEGIES, rotation=40, ha="right", fontsize=8)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=40, ha="right", fontsize=8)
         ax.set_yscale("log")
         ax.set_title(f"{fam} ({len(ps)} pairs)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
@@ -301,6 +316,8 @@ def suite_figures(results: dict, out) -> None:
     out.figure(fig, "suite.png", dpi=110)
     plt.close(fig)
 
+    if not {"auto", "model-based", "model-free"} <= set(names):
+        return
     fig, ax = plt.subplots(figsize=(5.5, 5))
     for k, fam in enumerate(fams):
         ps = [p for p in results["pairs"] if p["pair"]["family"] == fam]
