@@ -158,7 +158,8 @@ class Recommendation:
 
     def to_dict(self) -> dict:
         out = {"theta_star": np.asarray(self.theta_star).tolist(), "predicted_cost": float(self.predicted_cost),
-               "band": [float(self.band[0]), float(self.band[1])]}
+               # a side that overflowed is null, not JSON's non-standard Infinity
+               "band": [float(b) if np.isfinite(b) else None for b in self.band]}
         if self.surrogate_name is not None:
             out.update(surrogate=self.surrogate_name, scores=self.scores, trust=self.trust,
                        cost_limit=self.cost_limit,

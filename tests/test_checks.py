@@ -60,3 +60,14 @@ def test_the_veto_weight_is_the_bayes_factor_bound_of_the_p_value():
     c = ModelChecks.combine(0.0, 1e-4, 1e-4, 0.0, 1e-4)
     assert c.rejected and c.veto_weight == pytest.approx(veto_weight(c.p))
     assert ModelChecks.combine(0.0, 0.6, 0.7, 0.0, 0.8).veto_weight == 1.0
+
+
+def test_a_band_that_overflowed_is_null_in_json():
+    import json
+
+    from mixtune.asktell import Recommendation
+
+    rec = Recommendation(theta_star=np.array([0.1]), predicted_cost=2.0, band=(1.5, float("inf")), surrogate=None,
+                         evidence=None)
+    text = json.dumps(rec.to_dict(), allow_nan=False)  # strict JSON: no Infinity
+    assert json.loads(text)["band"] == [1.5, None]

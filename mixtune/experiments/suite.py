@@ -239,7 +239,7 @@ def _one_pair(task):
                             n_mc=config.n_mc, estimator=ARX(na=pair.na, nb=pair.nb, nk=pair.nk, kernel="tc"))
     out = {"index": index, "pair": asdict(pair), "theta_max": framed["theta_max"], "theta_opt": framed["theta_opt"],
            "j_opt": framed["j_opt"], "limit": framed["limit"], "exact": pair.exact,
-           "max_standard_error": float(np.max(framed["se"])), "strategies": {}}
+           "max_standard_error": _finite_or_none(np.max(framed["se"])), "strategies": {}}
     children = dict(zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))))
     for name in strategies:
         # a variant of auto runs on auto's plant noise and seed: the comparison is paired
@@ -257,6 +257,11 @@ def _one_pair(task):
                                    "band": [float(rec.band[0]), float(rec.band[1])],
                                    "in_band": bool(rec.band[0] <= j <= rec.band[1])}
     return out
+
+
+def _finite_or_none(x):
+    """``x`` as a float, or ``None`` (JSON's null) where it is not finite (a loop that diverges)."""
+    return float(x) if np.isfinite(x) else None
 
 
 def _summary(regrets) -> dict:
