@@ -71,3 +71,37 @@ def test_a_band_that_overflowed_is_null_in_json():
                          evidence=None)
     text = json.dumps(rec.to_dict(), allow_nan=False)  # strict JSON: no Infinity
     assert json.loads(text)["band"] == [1.5, None]
+
+
+def test_the_trust_decision_on_synthetic_evidence_with_a_known_answer():
+    """Sampled model curves with a known spread and three queries: queries drawn from the model
+    itself are not evidence against it (its veto stays whole in most draws, as often as p >= 1/e
+    under the null); queries whose log cost is shifted by a known amount give ``d2 = shift^2 1'S^-1 1``
+    (S known) and a veto weight that falls with the shift as B(p) says."""
+    from scipy import stats
+
+    from mixtune.checks import veto_weight
+    from mixtune.surrogates import SourceData, model_check
+
+    rng = np.random.default_rng(0)
+    box, grid = np.array([[0.0, 1.0]]), np.linspace(0.0, 1.0, 11)[:, None]
+    curve = 1.0 + grid[:, 0] ** 2
+    sd_model, sd_query, q_idx = 0.05, 0.05, np.array([2, 5, 8])
+    samples = curve[None, :] + sd_model * rng.standard_normal((4000, 1))  # one shift per sampled model
+    S = sd_model**2 * np.ones((3, 3)) + sd_query**2 * np.eye(3)
+    kept = 0
+    for k in range(200):  # the model is the plant
+        q = curve[q_idx] + sd_model * rng.standard_normal() + sd_query * rng.standard_normal(3)
+        d = SourceData(box, grid, curve, np.full(11, sd_model**2), grid[q_idx], q, np.full(3, sd_query**2),
+                       mb_samples=samples)
+        kept += veto_weight(model_check(d)[2]) == 1.0
+    assert abs(kept / 200 - (1 - np.exp(-1.0))) < 0.1  # p is uniform under the model: P(p >= 1/e) = 1 - 1/e
+    weights = []
+    for shift in (0.1, 0.3, 0.6):
+        d = SourceData(box, grid, curve, np.full(11, sd_model**2), grid[q_idx], curve[q_idx] + shift,
+                       np.full(3, sd_query**2), mb_samples=samples)
+        d2, n, p = model_check(d)
+        want = shift**2 * np.ones(3) @ np.linalg.solve(S, np.ones(3))
+        assert d2 == pytest.approx(want, rel=0.05) and p == pytest.approx(stats.chi2.sf(d2, 3))
+        weights.append(veto_weight(p))
+    assert weights[0] > weights[1] > weights[2] and weights[2] < 1e-6
