@@ -39,8 +39,9 @@ def veto_weight(p: float) -> float:
     against any alternative, ``B(p) = -e p ln p`` for ``p < 1/e``, else 1 (Sellke, Bayarri and
     Berger, *Calibration of p values for testing precise null hypotheses*, 2001).
 
-    It is the largest weight of evidence for the model that a p-value allows, so the veto is
-    lifted no faster than the data support: ``B(0.05) = 0.41``, ``B(0.01) = 0.13``,
+    ``B(p)`` is the smallest Bayes factor for the model that the p-value allows over a broad class
+    of alternatives: the least credit the data leave the model, so the veto is lifted as fast as
+    the evidence against it could justify. ``B(0.05) = 0.41``, ``B(0.01) = 0.13``,
     ``B(1e-3) = 0.019``.
     """
     p = float(p)
