@@ -322,6 +322,58 @@ def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out):
                   "pairs.png", highlight=False)
 
 
+@reproduce_app.command("sensitivity")
+@user_errors
+def reproduce_sensitivity(
+    pairs: int = typer.Option(200, "--pairs", help="Pairs of the random suite (the families in turn)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the suite (the same pairs as `reproduce mismatch --suite "
+                             "random --seed S`)."),
+    mc: int = typer.Option(500, "--mc", help="Number N_MC of sampled models per run."),
+    factors: str = typer.Option("0.5,2", "--factors", help="Comma-separated factors applied to each constant in turn."),
+    constants: Optional[str] = typer.Option(None, "--constants", help="Comma-separated subset of AUTO_SPLIT, "
+                                            "SUGGESTIVE_EVIDENCE, MAX_MISFIT, check_level, DISCREPANCY_SD, "
+                                            "MISFIT_GAIN, GUARD_LENGTHSCALE (default: all)."),
+    workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/sensitivity[-N]."),
+):
+    """auto with each of its constants halved and doubled on the random suite: how far each
+    family's median regret moves, against its standard error (JSON + PNG)."""
+    from rich.table import Table
+
+    from .experiments.sensitivity import CONSTANTS, SensitivityConfig, run_sensitivity
+
+    try:
+        fs = tuple(float(x) for x in factors.split(",") if x.strip())
+    except ValueError:
+        raise UserError(f"--factors {factors!r}: give numbers separated by commas, e.g. 0.5,2") from None
+    _at_least(("--pairs", pairs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
+    names = tuple(CONSTANTS) if constants is None else tuple(x.strip() for x in constants.split(",") if x.strip())
+    try:
+        config = SensitivityConfig(pairs=pairs, seed=seed, n_mc=mc, factors=fs, constants=names).check()
+    except MixtuneError as exc:
+        raise UserError(f"--factors/--constants: {exc}") from None
+    res = run_sensitivity(config, out, workers=workers, scheduler=scheduler)
+    table = Table(title=f"auto's median regret with one constant changed, {pairs} pairs, seed {seed} "
+                        "(*: moved by more than the unperturbed median's standard error)")
+    table.add_column("variant")
+    fams = list(res["summary"])
+    for fam in fams:
+        table.add_column(f"{fam} ({res['summary'][fam]['n']})", justify="right")
+    table.add_row("s.e. of the median", *[f"{res['summary'][f]['median_standard_error']:.2%}" for f in fams])
+    rows = res["summary"][fams[0]]["variants"]
+    for k, r in enumerate(rows):
+        label = "as is" if r["constant"] is None else f"{r['constant']} x {r['factor']:g}"
+        cells = []
+        for fam in fams:
+            v, se = res["summary"][fam]["variants"][k], res["summary"][fam]["median_standard_error"]
+            cells.append(f"{v['median']:.2%}" + ("*" if k and abs(v["change"]) > se else ""))
+        table.add_row(label, *cells)
+    console.print(table)
+    console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, "
+                  "sensitivity.png", highlight=False)
+
+
 @reproduce_app.command("rig")
 @user_errors
 def reproduce_rig(

@@ -202,11 +202,12 @@ def true_cost(pair: Pair, framed: dict, theta) -> np.ndarray:
     return np.interp(th, framed["grid"], framed["cost"])
 
 
-def _strategy(name: str, problem: TuningProblem, limit: float, seed):
+def _strategy(name: str, problem: TuningProblem, limit: float, seed, options: dict | None = None):
+    """The strategy ``name`` on a pair's problem; ``options``: :class:`SafeOptions` fields of auto's."""
     if name in ("auto", "auto-weighed"):
-        options = SafeOptions(trust="weighed") if name == "auto-weighed" else None
-        return SafeSequential(problem, options=options, safety=Safety(safe_theta=(0.0,), limit=limit), seed=seed,
-                              name=name)
+        opts = dict(options or {}) | ({"trust": "weighed"} if name == "auto-weighed" else {})
+        return SafeSequential(problem, options=SafeOptions(**opts) if opts else None,
+                              safety=Safety(safe_theta=(0.0,), limit=limit), seed=seed, name=name)
     if name == "model-based":
         from dataclasses import replace
 
@@ -222,10 +223,43 @@ def _strategy(name: str, problem: TuningProblem, limit: float, seed):
 _SEEDED_AS = {"auto-weighed": "auto"}
 
 
-def _one_pair(task):
-    """Draw a pair of the task's family (redrawn until tuning matters), frame it, run every strategy."""
-    config, index, family, seed_seq = task
-    strategies = config.strategies
+@dataclass(frozen=True)
+class FramedPair:
+    """A pair drawn and framed from its task's seed, with the streams of every strategy's run."""
+
+    index: int
+    pair: Pair
+    framed: dict
+    problem: TuningProblem
+    streams: dict  # strategy name -> SeedSequence
+
+    def header(self) -> dict:
+        f = self.framed
+        return {"index": self.index, "pair": asdict(self.pair), "theta_max": f["theta_max"], "theta_opt": f["theta_opt"],
+                "j_opt": f["j_opt"], "limit": f["limit"], "exact": self.pair.exact,
+                "max_standard_error": _finite_or_none(np.max(f["se"]))}
+
+    def run(self, name: str, options: dict | None = None) -> dict:
+        """One run of strategy ``name`` (``options``: see :func:`_strategy`) on the pair: theta*, its
+        true cost and regret, the queries, how many were over the limit, the band."""
+        pair, framed = self.pair, self.framed
+        # a variant of auto runs on auto's plant noise and seed: the comparison is paired
+        child = self.streams[_SEEDED_AS.get(name, name)]
+        plant_ss, strat_ss = np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2)
+        strategy = _strategy(name, self.problem, framed["limit"], strat_ss, options)
+        with Study.simulated(strategy) as study:
+            rec = study.optimize(pair.plant(np.random.default_rng(plant_ss)), progress=False)
+            queries = [float(r.theta[0]) for r in study.history() if r.kind == "query"]
+        th = float(rec.theta_star[0])
+        j = float(true_cost(pair, framed, [th])[0])
+        over = int(np.sum(true_cost(pair, framed, queries) > framed["limit"])) if queries else 0
+        return {"theta_star": th, "true_cost": j, "regret": j / framed["j_opt"] - 1.0, "queries": queries,
+                "queries_over_limit": over, "band": [float(rec.band[0]), float(rec.band[1])],
+                "in_band": bool(rec.band[0] <= j <= rec.band[1])}
+
+
+def framed_pair(config: "SuiteConfig", index: int, family: str, seed_seq) -> FramedPair:
+    """Draw a pair of ``family`` from ``seed_seq`` (redrawn until tuning matters) and frame it."""
     pair_ss, run_ss = seed_seq.spawn(2)
     rng = np.random.default_rng(pair_ss)
     for _ in range(50):
@@ -237,26 +271,15 @@ def _one_pair(task):
         raise MixtuneError(f"family {family!r} gave no plant worth tuning in 50 draws")
     problem = TuningProblem(bounds=(0.0, framed["theta_max"]), grid=np.linspace(0.0, framed["theta_max"], 6),
                             n_mc=config.n_mc, estimator=ARX(na=pair.na, nb=pair.nb, nk=pair.nk, kernel="tc"))
-    out = {"index": index, "pair": asdict(pair), "theta_max": framed["theta_max"], "theta_opt": framed["theta_opt"],
-           "j_opt": framed["j_opt"], "limit": framed["limit"], "exact": pair.exact,
-           "max_standard_error": _finite_or_none(np.max(framed["se"])), "strategies": {}}
-    children = dict(zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))))
-    for name in strategies:
-        # a variant of auto runs on auto's plant noise and seed: the comparison is paired
-        child = children[_SEEDED_AS.get(name, name)]
-        plant_ss, strat_ss = np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2)
-        strategy = _strategy(name, problem, framed["limit"], strat_ss)
-        with Study.simulated(strategy) as study:
-            rec = study.optimize(pair.plant(np.random.default_rng(plant_ss)), progress=False)
-            queries = [float(r.theta[0]) for r in study.history() if r.kind == "query"]
-        th = float(rec.theta_star[0])
-        j = float(true_cost(pair, framed, [th])[0])
-        over = int(np.sum(true_cost(pair, framed, queries) > framed["limit"])) if queries else 0
-        out["strategies"][name] = {"theta_star": th, "true_cost": j, "regret": j / framed["j_opt"] - 1.0,
-                                   "queries": queries, "queries_over_limit": over,
-                                   "band": [float(rec.band[0]), float(rec.band[1])],
-                                   "in_band": bool(rec.band[0] <= j <= rec.band[1])}
-    return out
+    streams = dict(zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))))
+    return FramedPair(index, pair, framed, problem, streams)
+
+
+def _one_pair(task):
+    """Draw a pair of the task's family (redrawn until tuning matters), frame it, run every strategy."""
+    config, index, family, seed_seq = task
+    fp = framed_pair(config, index, family, seed_seq)
+    return fp.header() | {"strategies": {name: fp.run(name) for name in config.strategies}}
 
 
 def _finite_or_none(x):
