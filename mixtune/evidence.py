@@ -21,7 +21,7 @@ from .problem import TuningProblem
 from .simulators import simulator_cost
 from .sysid.base import clone
 
-__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS"]
+__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "model_spread"]
 
 #: Local refinement of the model-based design for d > 1: rounds x (half-width as a share of
 #: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser.
@@ -40,6 +40,14 @@ def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
                           open_loop_unstable_fraction=a.open_loop_unstable_fraction, noise=a.noise,
                           outside_fraction=None if a.outside_fraction is None
                           else np.concatenate([a.outside_fraction, b.outside_fraction]))
+
+
+def model_spread(cost) -> float:
+    """Variance of ``log J`` over the sampled models at one theta (``cost``: their
+    :class:`~mixtune.estimate.ModelBasedCost` there): how uncertain the model is of the plant's
+    cost, as the band of a recommendation that trusts it should say."""
+    r = np.log(np.maximum(np.asarray(cost.returns, dtype=float)[:, 0], 1e-300))
+    return float(r.var(ddof=1)) if r.size > 1 else 0.0
 
 
 @dataclass(eq=False)
@@ -183,6 +191,30 @@ class ModelEvidence:
         return model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
                                 noise_variance=self.estimator.output_noise_variance_, actuator=self.actuator,
                                 random_state=self.noise_seed, output_limits=p.output_limits)
+
+    def spread_at(self, theta) -> float:
+        """Variance of ``log J`` at one ``theta`` (``1 x d``) that the model is unsure of the plant's
+        cost by, as the band of a recommendation that trusts it should say: the variance over the
+        sampled models, plus that of the noise variance they were given.
+
+        That noise variance is estimated from the ``n`` samples of the identification records,
+        with relative variance ``2 / n`` (a chi-square's); a model's cost grows with it (linearly:
+        ``J = J_0 + k sigma^2``), so ``log J`` inherits ``(noise share of J)^2 x 2 / n``. Where
+        noise makes much of the cost (a derivative term), this is the larger of the two."""
+        cost = self.cost_at(theta)
+        spread = model_spread(cost)
+        if self.samples is None:  # a simulator's noise is the user's, not an estimate
+            return spread
+        p = self.problem
+        quiet = model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
+                                 actuator=self.actuator)
+        total, free = np.asarray(cost.returns, dtype=float)[:, 0], np.asarray(quiet.returns, dtype=float)[:, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.clip(1.0 - free / total, 0.0, 1.0)
+        share = share[np.isfinite(share)]
+        if share.size == 0:
+            return spread
+        return spread + float(np.mean(share)) ** 2 * 2.0 / max(self.estimator.n_samples_, 1)
 
     @property
     def misfit(self) -> float:

@@ -72,21 +72,14 @@ def choose_theta(data: Evidence, problem: TuningProblem, design: GPDesign) -> Fu
     return FusionGP(problem.box, design).fit(theta, y, var, prior_points=prior)
 
 
-def model_spread(cost) -> float:
-    """Variance of ``log J`` over the sampled models at one theta (``cost``: their
-    :class:`~mixtune.estimate.ModelBasedCost` there): how uncertain the model is of the plant's
-    cost, as the band of a recommendation that trusts it should say."""
-    r = np.log(np.maximum(np.asarray(cost.returns, dtype=float)[:, 0], 1e-300))
-    return float(r.var(ddof=1)) if r.size > 1 else 0.0
-
-
 def fusion_recommendation(gp: FusionGP, data: Evidence, spread: float = 0.0) -> Recommendation:
     """``theta*`` of a fitted fusion GP with its predicted cost and 95 % band.
 
     The fusion takes the model-based points for independent observations, so its posterior at
     ``theta*`` averages the models' spread away, although every point comes from the same sampled
-    models; ``spread`` (:func:`model_spread` at ``theta*``) is added to the band's variance (in the
-    fitted scale) to keep the model's own uncertainty in it."""
+    models; ``spread`` (:meth:`ModelEvidence.spread_at <mixtune.evidence.ModelEvidence.spread_at>`
+    ``theta*``) is added to the band's variance (in the fitted scale) to keep the model's own
+    uncertainty in it."""
     th = np.asarray(gp.theta_star_, dtype=float).reshape(1, -1)
     m, v = gp.predict(th, warped=True)
     if gp.design.warp != "log" and spread:
@@ -245,7 +238,7 @@ class Strategy:
         spread = 0.0
         if data.mb is not None:
             ev = self.model_evidence(history)
-            spread = model_spread(ev.cost_at(np.asarray(gp.theta_star_, dtype=float).reshape(1, -1)))
+            spread = ev.spread_at(np.asarray(gp.theta_star_, dtype=float).reshape(1, -1))
         return fusion_recommendation(gp, data, spread)
 
     def recommend(self, history, design: GPDesign | None = None) -> Recommendation | None:

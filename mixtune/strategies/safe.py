@@ -12,7 +12,7 @@ from ..asktell import History, Kind, Recommendation
 from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, run_checks
 from ..errors import MixtuneError
 from ..problem import TuningProblem
-from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream, model_spread
+from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
 
 __all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance", "Trust",
            "Selection", "AUTO_SPLIT", "SUGGESTIVE_EVIDENCE", "default_n_mb"]
@@ -503,8 +503,8 @@ class SafeSequential(Strategy):
         ev = self.model_evidence(history)
         if sur.name in _TRUSTING and ev is not None:
             # a surrogate that takes the model's curve for plant data averages the models' spread
-            # away (every point comes from the same models): the band keeps it (model_spread)
-            var += model_spread(ev.cost_at(th[None, :]))
+            # away (every point comes from the same models): the band keeps it
+            var += ev.spread_at(th[None, :])
         sd = float(np.sqrt(max(var, 0.0)))
         found = None
         if ev is not None and ev.found_limits is not None:

@@ -5,6 +5,7 @@ import pytest
 
 from mixtune.asktell import Kind
 from mixtune.errors import MixtuneError
+from mixtune.estimate import model_based_cost
 from mixtune.plants import make_plant
 from mixtune.policies import PI
 from mixtune.problem import TuningProblem
@@ -130,3 +131,53 @@ def test_the_model_based_band_keeps_the_models_spread_and_covers_the_true_cost()
         inside.append(rec.band[0] <= j <= rec.band[1])
         gp_inside.append(abs(np.log(j) - m[0]) <= 1.96 * np.sqrt(v[0]))
     assert sum(inside) >= 11 and sum(gp_inside) <= 8
+
+
+def _pid_model_based(seed):
+    from mixtune.experiments.controllers import TASKS
+
+    task = TASKS["pid"]
+    problem = task.problem(n_mc=50)
+    strategy = FixedSplit(problem, 0, seed=seed)
+    with Study.simulated(strategy) as study:
+        rec = study.optimize(task.plant(np.random.default_rng(100 + seed)), progress=False)
+        history = study.history()
+    return task, problem, rec, strategy.model_evidence(history)
+
+
+def test_the_noise_estimates_share_of_the_band_follows_from_the_cost_being_linear_in_it():
+    # the cost is linear in the noise variance a model is given: the share of it that noise makes
+    # is (J(2 s2) - J(s2)) / J(s2), a route independent of the noise-free run spread_at takes
+    from mixtune.evidence import model_spread
+
+    task, problem, rec, ev = _pid_model_based(0)
+    th = rec.theta_star[None, :]
+    noise_term = ev.spread_at(th) - model_spread(ev.cost_at(th))
+    nv = ev.estimator.output_noise_variance_
+    twice = model_based_cost(ev.samples, problem.policy, th, problem.spec, problem.reference_signal(),
+                             noise="exact", noise_variance=2 * nv).returns[:, 0]
+    once = ev.cost_at(th).returns[:, 0]
+    share = np.mean((twice - once) / once)
+    assert 0.3 < share < 0.45  # PID on plant (5.37): J = J_0 + 13.5 sigma^2, J_0 = 0.23
+    assert noise_term == pytest.approx(share ** 2 * 2 / ev.estimator.n_samples_, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_the_band_keeps_the_uncertainty_of_the_noise_estimate_where_noise_makes_the_cost():
+    # PID on plant (5.37): output noise makes about 37 % of the cost (J = J_0 + 13.5 sigma^2), and
+    # the noise variance estimated from 200 samples is off by 10 % (sd): the band of the sampled
+    # models alone (about +-2 %) misses the exact expected cost in most runs; with the noise
+    # estimate's own variance (2 / n, a chi-square's) it holds it in most
+    from mixtune.evidence import model_spread
+
+    inside, models_only = [], []
+    for s in range(10):
+        task, problem, rec, ev = _pid_model_based(s)
+        th = rec.theta_star[None, :]
+        j = task.true_cost(th)[0]
+        noise_term = ev.spread_at(th) - model_spread(ev.cost_at(th))
+        m = np.log(rec.predicted_cost)
+        var = ((np.log(rec.band[1]) - m) / 1.96) ** 2
+        inside.append(rec.band[0] <= j <= rec.band[1])
+        models_only.append(abs(np.log(j) - m) <= 1.96 * np.sqrt(var - noise_term))
+    assert sum(inside) >= 8 and sum(models_only) <= 2  # measured: 8 and 0 of 10
