@@ -37,7 +37,7 @@ from ..problem import TuningProblem
 from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeOptions, SafeSequential
 from ..study import Study
 from ..sysid import ARX
-from .sweep import run_sweep
+from .sweep import run_streams, run_sweep
 
 __all__ = ["CASES", "MismatchConfig", "run_mismatch", "STRATEGIES"]
 
@@ -87,8 +87,6 @@ VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-che
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 #: the order that gives each strategy its random streams
 _ORDER = STRATEGIES + VARIANTS + LIMITS
-#: variants that run on another strategy's streams (common random numbers)
-_SEEDED_AS = {"auto-weighed": "auto"}
 
 
 #: ``auto`` and its ablations: ``name -> (N_mb or None for the default, SafeOptions keywords)``.
@@ -207,12 +205,11 @@ def _one_run(task):
     limit = cost_limit(case, problem)
     out = {"theta_star": {}, "true_cost": {}, "queries": {}, "unsafe_queries": {}, "surrogate": {}, "limits": {},
            "band": {}}
-    children = seed_seq.spawn(len(_ORDER))
+    children = dict(zip(_ORDER, seed_seq.spawn(len(_ORDER))))
     for name in config.strategies:
         # streams by the name's place in _ORDER, whichever strategies run: a run of a few of them
         # reproduces theirs in a run of all; a variant of auto runs on auto's (paired comparison)
-        child = children[_ORDER.index(_SEEDED_AS.get(name, name))]
-        plant_ss, strat_ss = np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2)
+        plant_ss, strat_ss = run_streams(children, name)
         plant = case.plant(np.random.default_rng(plant_ss))
         strategy = _strategy(name, problem, limit, strat_ss, case.actuator)
         with Study.simulated(strategy) as study:

@@ -44,7 +44,7 @@ from ..problem import TuningProblem
 from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeOptions, SafeSequential
 from ..study import Study
 from ..sysid import ARX
-from .sweep import run_sweep
+from .sweep import run_streams, run_sweep
 
 __all__ = ["FAMILIES", "SUITE_STRATEGIES", "SuiteConfig", "Pair", "draw_pair", "run_suite"]
 
@@ -219,10 +219,6 @@ def _strategy(name: str, problem: TuningProblem, limit: float, seed, options: di
     return BOPlant(problem, seed=seed)
 
 
-#: strategies that run on another's random streams (common random numbers)
-_SEEDED_AS = {"auto-weighed": "auto"}
-
-
 @dataclass(frozen=True)
 class FramedPair:
     """A pair drawn and framed from its task's seed, with the streams of every strategy's run."""
@@ -243,9 +239,7 @@ class FramedPair:
         """One run of strategy ``name`` (``options``: see :func:`_strategy`) on the pair: theta*, its
         true cost and regret, the queries, how many were over the limit, the band."""
         pair, framed = self.pair, self.framed
-        # a variant of auto runs on auto's plant noise and seed: the comparison is paired
-        child = self.streams[_SEEDED_AS.get(name, name)]
-        plant_ss, strat_ss = np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2)
+        plant_ss, strat_ss = run_streams(self.streams, name)
         strategy = _strategy(name, self.problem, framed["limit"], strat_ss, options)
         with Study.simulated(strategy) as study:
             rec = study.optimize(pair.plant(np.random.default_rng(plant_ss)), progress=False)

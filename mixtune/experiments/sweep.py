@@ -14,7 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ..errors import MixtuneError
 
-__all__ = ["run_sweep", "limited_threads", "tune_malloc", "WORKER_CONFIG"]
+__all__ = ["run_sweep", "limited_threads", "tune_malloc", "WORKER_CONFIG", "SEEDED_AS", "run_streams"]
 
 #: Dask settings for workers that run many one-second numerical tasks, used for the
 #: ``LocalCluster`` that ``run_sweep`` starts; start your own cluster inside
@@ -33,6 +33,20 @@ WORKER_CONFIG = {
 }
 
 log = logging.getLogger(__name__)
+
+#: variants that run on another strategy's random streams (common random numbers: a paired comparison)
+SEEDED_AS = {"auto-weighed": "auto"}
+
+
+def run_streams(streams, name: str):
+    """``(plant, strategy)`` seed sequences of strategy ``name``'s run from ``streams`` (a mapping
+    from strategy names to one :class:`numpy.random.SeedSequence` each); a variant of
+    :data:`SEEDED_AS` gets its peer's, from a fresh copy (spawning from the shared one would
+    advance it)."""
+    import numpy as np
+
+    child = streams[SEEDED_AS.get(name, name)]
+    return tuple(np.random.SeedSequence(child.entropy, spawn_key=child.spawn_key).spawn(2))
 
 
 _MALLOC_TUNED = False
