@@ -199,6 +199,7 @@ def sensitivity_figure(results: dict, out) -> None:
         ax.set_title(f"{fam} ({s['n']}): median {base:.3g} %", fontsize=8)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
+        ax.ticklabel_format(axis="x", useOffset=False, style="plain")
         ax.set_xlabel("change of median regret (points of %)", fontsize=7)
     axes[0][0].set_yticks(y, labels)
     axes[0][0].invert_yaxis()
