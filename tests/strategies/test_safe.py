@@ -304,6 +304,7 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
         assert len(queries) == 4 and queries[0] == 0.0
         assert np.all(exact(ThesisIntegrator(), queries, problem.spec) < rec.cost_limit)
         assert strategy.veto_weight(history) is not None  # rejected either way
+        assert rec.surrogate_name != "data"  # a rejected model never gives the model's own band
         reached[trust] = (rec.safe_set.interval()[1], queries.max())
     assert reached["checks"][0] < 0.461 and reached["checks"][1] < 0.3
     assert reached["weighed"][0] >= 0.461 and reached["weighed"][1] >= 0.4
