@@ -202,12 +202,12 @@ def _print_prototype_table(results: dict) -> None:
     )
     for dname, d in results["designs"].items():
         table = Table(title=f"true expected cost of theta* over {results['settings']['runs']} runs, GP design '{dname}'")
-        for col in ("strategy", "N_mb", "queries", "median", "IQR", "median regret", "mean", "max"):
+        for col in ("strategy", "N_mb", "queries", "median", "IQR", "median regret", "mean", "max", "band coverage"):
             table.add_column(col, justify="right")
         for name, s in d["summary"].items():
             st = d["strategies"][name]
             table.add_row(name, str(st["n_mb"]), str(st["n_queries"]), f"{s['median']:.4f}", f"{s['iqr']:.4f}",
-                          f"{s['median_regret']:.4f}", f"{s['mean']:.4g}", f"{s['max']:.4g}")
+                          f"{s['median_regret']:.4f}", f"{s['mean']:.4g}", f"{s['max']:.4g}", f"{st['band_coverage']:.0%}")
         console.print(table)
         cl = d["claims"]
         spread = ", ".join(f"vs {k}: p={v:.2g}" for k, v in cl["model_free_larger_spread_p"].items())

@@ -41,6 +41,8 @@ def test_reproduce_cli_schema_and_errors(tmp_path):
     assert set(d["strategies"]) == {"model-based", "mixed-1", "mixed-2", "mixed-3", "model-free", "auto"}
     assert d["strategies"]["mixed-1"]["n_mb"] == 150 and len(d["strategies"]["mixed-1"]["true_cost"]) == 2
     assert min(min(s["true_cost"]) for s in d["strategies"].values()) >= d["j_opt"] - 1e-9
+    assert all(s["band_coverage"] in (0.0, 0.5, 1.0) for s in d["strategies"].values())  # of 2 runs
+    assert "band" in r.stdout  # the table's last column (rich wraps its header at 80 columns)
     for args, msg in ((["--workers", "0"], "--workers"), (["--mc", "1"], "--mc"), (["--mb-noise", "x"], "--mb-noise"),
                       (["--grid-points", "1"], "grid_points")):
         r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--out", str(tmp_path / "q"), *args],

@@ -79,7 +79,7 @@ def _one_run(task):
     problem = config.problem()
     names = strategy_names(problem) + ["auto"]
     true_plant = make_plant("prototype", noise_variance=config.noise_variance)
-    out = {"theta_star": {}, "true_cost": {}, "curves": {}, "split": {}}
+    out = {"theta_star": {}, "true_cost": {}, "in_band": {}, "curves": {}, "split": {}}
     for name, child in zip(names, seed_seq.spawn(len(names))):
         plant_ss, strat_ss = child.spawn(2)
         plant = make_plant("prototype", noise_variance=config.noise_variance, random_state=np.random.default_rng(plant_ss))
@@ -95,9 +95,9 @@ def _one_run(task):
             gp, data = rec.surrogate, rec.evidence
             th = float(rec.theta_star[0])
             out["theta_star"].setdefault(dname, {})[name] = th
-            out["true_cost"].setdefault(dname, {})[name] = float(
-                true_plant.expected_return(problem.policy, [th], problem.spec)[0]
-            )
+            j = float(true_plant.expected_return(problem.policy, [th], problem.spec)[0])
+            out["true_cost"].setdefault(dname, {})[name] = j
+            out["in_band"].setdefault(dname, {})[name] = bool(rec.band[0] <= j <= rec.band[1])
             if keep_curves:
                 grid = np.linspace(*problem.bounds, 201)
                 m, v = gp.predict(grid[:, None], warped=True)
@@ -189,6 +189,8 @@ def _run_prototype(config, out, workers, scheduler):
                 "n_queries": int(k),
                 "theta_star": [r["theta_star"][dname][name] for r in runs],
                 "true_cost": [r["true_cost"][dname][name] for r in runs],
+                # the share of runs whose 95 % band held the true cost
+                "band_coverage": float(np.mean([r["in_band"][dname][name] for r in runs])),
             }
         tc = {n: s["true_cost"] for n, s in strategies.items()}
         by_design[dname] = {"design": asdict(config.designs[dname]), "strategies": strategies,
