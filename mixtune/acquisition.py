@@ -12,7 +12,9 @@ predicts ``log J_plant``) and a set of candidate thetas:
   ``UpperConfidenceBound`` (as a lower confidence bound for minimisation) over
   the safe candidates, or the thesis's proposal (Sec. 5.4, future work): draw
   theta with a density inversely proportional to the model-based cost, with a
-  share of uniform draws for exploration.
+  share of uniform draws for exploration; or the knowledge gradient
+  (:func:`knowledge_gradient`): the expected fall of the smallest predicted cost
+  that one more query at a candidate buys.
 * :func:`choose` -- ``theta*``, the minimiser of the predicted plant cost over
   the safe candidates.
 """
@@ -25,10 +27,13 @@ import numpy as np
 
 from .errors import MixtuneError
 
-__all__ = ["Safety", "SafeSet", "safe_set", "grow_from_plant", "check_points", "propose", "refine", "refine_safely", "theta_star", "choose", "ACQUISITIONS"]
+__all__ = ["Safety", "SafeSet", "safe_set", "grow_from_plant", "check_points", "propose", "refine", "refine_safely", "theta_star", "choose", "knowledge_gradient", "ACQUISITIONS"]
 
 #: Acquisition names :func:`propose` knows.
-ACQUISITIONS = ("logei", "lcb", "model-density")
+ACQUISITIONS = ("logei", "lcb", "model-density", "kg")
+
+#: Gauss-Hermite nodes of :func:`knowledge_gradient`'s expectation over the next answer
+_KG_NODES = 64
 
 
 @dataclass(frozen=True)
@@ -265,6 +270,31 @@ def _botorch_values(surrogate, cand: np.ndarray, kind: str, best_log: float, bet
         return _acquisition(surrogate, kind, best_log, beta)(surrogate._x(cand).unsqueeze(-2)).numpy()
 
 
+def knowledge_gradient(mean, cov, noise_var: float) -> np.ndarray:
+    """The knowledge gradient of each candidate (Frazier, Powell & Dayanik 2009): how far the
+    smallest posterior mean over the candidates is expected to fall if the next observation,
+    with noise variance ``noise_var``, is made there.
+
+    ``mean`` (``n``) and ``cov`` (``n x n``) are the joint posterior at the candidates. After an
+    answer at ``i`` the mean is ``mean + cov[:, i] / sqrt(cov[i, i] + noise_var) Z`` with
+    ``Z ~ N(0, 1)``; the expectation over ``Z`` is by Gauss-Hermite quadrature. A candidate whose
+    answer is already known (no posterior variance) is worth 0: no query is spent there."""
+    mean, cov = np.asarray(mean, dtype=float), np.asarray(cov, dtype=float)
+    z, w = np.polynomial.hermite_e.hermegauss(_KG_NODES)
+    w = w / w.sum()
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0) + max(float(noise_var), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = np.where(sd > 0, cov / sd, 0.0)  # b[j, i]: how candidate j's mean moves with an answer at i
+    best = float(mean.min())
+    out = np.empty(mean.size)
+    block = max(1, 2**22 // max(mean.size * z.size, 1))
+    for lo in range(0, mean.size, block):
+        bi = b[:, lo:lo + block].T  # (i, j)
+        after = (mean[None, :, None] + bi[:, :, None] * z[None, None, :]).min(axis=1)  # (i, nodes)
+        out[lo:lo + block] = best - after @ w
+    return np.maximum(out, 0.0)
+
+
 def propose(surrogate, candidates, mask=None, kind: str = "logei", rng=None, best_log: float | None = None,
             beta: float = 2.0, mb_mean=None, explore: float = 0.2) -> np.ndarray:
     """The next theta among the (safe) candidates.
@@ -285,6 +315,12 @@ def propose(surrogate, candidates, mask=None, kind: str = "logei", rng=None, bes
         w = 1.0 / np.maximum(np.asarray(mb_mean, dtype=float)[idx], 1e-300)
         p = (1 - explore) * w / w.sum() + explore / idx.size
         return cand[rng.choice(idx, p=p / p.sum())]
+    if kind == "kg":
+        d = surrogate.data
+        # the next answer is as noisy as the queries' so far (before any, as the model's spread)
+        noise = float(np.median(d.q_var)) if d.n_queries else float(np.median(d.mb_var)) if d.mb_var is not None else 0.0
+        m, c = surrogate.predict_log_joint(cand[idx])
+        return cand[idx[int(np.argmax(knowledge_gradient(m, c, noise)))]]
     if kind not in ("logei", "lcb"):
         raise MixtuneError(f"unknown acquisition {kind!r}; choose from {', '.join(ACQUISITIONS)}")
     if best_log is None:

@@ -267,20 +267,22 @@ def reproduce_mismatch(
     runs: int = typer.Option(200, "--runs", help="Independent repetitions."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
     mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
-    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density, auto-total, auto-cost, safeopt; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check, auto-adaptive, auto-sim, auto-own, auto-linear (no search for actuator limits), auto-weighed (a rejected model's veto weighed against the plant GP, on auto's random streams); with --case saturation model-based-limits, model-based-dense-limits, auto-limits: told the actuator limits)."),
+    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density, auto-total, auto-cost, safeopt; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check, auto-adaptive, auto-sim, auto-own, auto-linear (no search for actuator limits), auto-weighed (a rejected model's veto weighed against the plant GP), auto-kg (queries by the knowledge gradient), auto-weighed-kg (both), on auto's random streams; with --case saturation model-based-limits, model-based-dense-limits, auto-limits: told the actuator limits)."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
     suite: Optional[str] = typer.Option(None, "--suite", help="random: instead of one case, --pairs plant/model pairs "
                                         "drawn from families (right, under-parameterised, wrong delay, nonlinear "
                                         "actuator, drift), auto against each pure strategy pair by pair."),
-    pairs: int = typer.Option(40, "--pairs", help="With --suite: the number of pairs (the families in turn)."),
+    pairs: int = typer.Option(40, "--pairs", help="With --suite: the number of pairs (the families in turn); "
+                              "--strategies there: a subset of auto, model-based, model-free, bo-plant, safeopt, "
+                              "auto-weighed, auto-kg, auto-weighed-kg (default: the first six)."),
 ):
     """Every strategy on a plant whose model is wrong: regret of theta*, unsafe queries (JSON + PNG)."""
     from .experiments.mismatch import CASES, STRATEGIES, MismatchConfig, run_mismatch
 
     if suite is not None:
-        return _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out)
+        return _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies)
     if case not in CASES:
         raise UserError(f"--case {case!r} is not a case; choose from {', '.join(CASES)}")
     _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
@@ -299,24 +301,29 @@ def reproduce_mismatch(
                   highlight=False)
 
 
-def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out):
+def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies=None):
     from rich.table import Table
 
-    from .experiments.suite import SUITE_STRATEGIES, SuiteConfig, run_suite
+    from .experiments.suite import DEFAULT_STRATEGIES, SuiteConfig, run_suite
 
     if suite != "random":
         raise UserError(f"--suite {suite!r} is not a suite; the one suite is 'random'")
     _at_least(("--pairs", pairs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
-    res = run_suite(SuiteConfig(pairs=pairs, seed=seed, n_mc=mc), out, workers=workers, scheduler=scheduler)
+    names = DEFAULT_STRATEGIES if strategies is None else tuple(x.strip() for x in strategies.split(",") if x.strip())
+    try:
+        config = SuiteConfig(pairs=pairs, seed=seed, n_mc=mc, strategies=names).check()
+    except MixtuneError as exc:
+        raise UserError(f"--strategies: {exc}") from None
+    res = run_suite(config, out, workers=workers, scheduler=scheduler)
     table = Table(title=f"regret of theta* (median / p90), {pairs} pairs, seed {seed}; (queries over the limit, "
                         "band coverage)")
     table.add_column("family")
-    for name in SUITE_STRATEGIES:
+    for name in names:
         table.add_column(name, justify="right")
     for fam, s in res["summary"].items():
-        table.add_row(f"{fam} ({s[SUITE_STRATEGIES[0]]['n']})", *[f"{s[n]['median']:.4f} / {s[n]['p90']:.4f} "
-                                                                  f"({s['queries_over_limit'][n]}, {s['band_coverage'][n]:.0%})"
-                                                                  for n in SUITE_STRATEGIES])
+        table.add_row(f"{fam} ({s[names[0]]['n']})", *[f"{s[n]['median']:.4f} / {s[n]['p90']:.4f} "
+                                                       f"({s['queries_over_limit'][n]}, {s['band_coverage'][n]:.0%})"
+                                                       for n in names])
     console.print(table)
     console.print(f"wall time {res['settings']['wall_time_s']:.1f} s; wrote {res['out_dir']}/results.json, suite.png, "
                   "pairs.png", highlight=False)

@@ -127,3 +127,31 @@ def test_a_rejected_model_s_safe_set_is_weighed_against_the_plant_gp_s():
     assert masks[1][60] and not masks[-1][60]  # a small weight lets the plant's evidence through
     with pytest.raises(MixtuneError, match="veto weight"):
         grow_from_plant(model, sets, 1.5, alpha, beta)
+
+
+def test_the_knowledge_gradient_of_two_independent_candidates_has_its_closed_form():
+    # min(mu1, mu2 + s Z): KG at 2 is s phi(D / s) - D Phi(-D / s), D = mu2 - mu1, s the sd of
+    # the mean's move, var2 / sqrt(var2 + noise); at 1, whose mean is the smallest, the same with
+    # the roles swapped
+    from scipy.stats import norm
+
+    from mixtune.acquisition import knowledge_gradient
+
+    mu, var, noise = np.array([1.0, 1.3]), np.array([0.04, 0.25]), 0.1
+    kg = knowledge_gradient(mu, np.diag(var), noise)
+    d = mu[1] - mu[0]
+    for i in (0, 1):
+        s = var[i] / np.sqrt(var[i] + noise)
+        assert kg[i] == pytest.approx(s * norm.pdf(d / s) - d * norm.cdf(-d / s), rel=1e-2, abs=1e-5)  # quadrature
+    # a candidate whose answer is known (no posterior variance, uncorrelated) is worth nothing
+    kg = knowledge_gradient(np.array([1.0, 1.3, 0.9]), np.diag([0.04, 0.25, 0.0]), noise)
+    assert kg[2] == 0.0 and kg[0] > 0 and kg[1] > 0
+    # fully correlated candidates: an answer at either moves both; the one to ask is the one
+    # whose answer carries more (the larger variance), and the values match a Monte Carlo
+    cov = np.array([[0.04, 0.1], [0.1, 0.25]])
+    kg = knowledge_gradient(mu, cov, noise)
+    z = np.random.default_rng(0).standard_normal(400_000)
+    for i in (0, 1):
+        move = cov[:, i] / np.sqrt(cov[i, i] + noise)
+        mc = mu.min() - np.minimum(mu[0] + move[0] * z, mu[1] + move[1] * z).mean()
+        assert kg[i] == pytest.approx(mc, abs=2e-3)

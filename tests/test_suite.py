@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mixtune.experiments.suite import FAMILIES, SUITE_STRATEGIES, SuiteConfig, _one_pair, draw_pair, frame, random_plant
+from mixtune.experiments.suite import DEFAULT_STRATEGIES, FAMILIES, SuiteConfig, _one_pair, draw_pair, frame, random_plant
 from mixtune.errors import MixtuneError
 from mixtune.policies import ThesisIntegrator
 from mixtune.problem import TuningProblem
@@ -57,7 +57,7 @@ def test_a_framed_pair_has_its_optimum_inside_and_the_limit_crossed_at_the_edge(
 
 def test_one_pair_end_to_end():
     out = _one_pair((SuiteConfig(n_mc=50), 0, "right", np.random.default_rng(0).bit_generator.seed_seq))
-    assert set(out["strategies"]) == set(SUITE_STRATEGIES) and out["exact"]
+    assert set(out["strategies"]) == set(DEFAULT_STRATEGIES) and out["exact"]
     for s in out["strategies"].values():
         assert s["regret"] >= -1e-9 and 0 <= s["theta_star"] <= out["theta_max"]
     assert out["strategies"]["auto"]["queries_over_limit"] == 0

@@ -82,7 +82,7 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
               "auto-fixed", "auto-density", "auto-total", "auto-cost", "safeopt")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
-            "auto-own", "auto-linear", "auto-weighed")
+            "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg")
 #: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 #: the order that gives each strategy its random streams
@@ -102,6 +102,8 @@ AUTO_VARIANTS = {
     "auto-sim": (None, {"check_noise": "residual"}),  # the outputs judged with the in-sample residual as noise
     "auto-check": (None, {"selection": "check"}),
     "auto-weighed": (None, {"trust": "weighed"}),  # a rejected model's veto weighed against the plant GP
+    "auto-kg": (None, {"acquisition": "kg"}),  # queries where an answer lowers theta*'s predicted cost most
+    "auto-weighed-kg": (None, {"trust": "weighed", "acquisition": "kg"}),
     "auto-logei": (None, {"acquisition": "logei", "split": "fixed"}),
     "auto-n100": (100, {"split": "fixed"}),
     "auto-n150": (150, {"split": "fixed"}),

@@ -46,7 +46,7 @@ from ..study import Study
 from ..sysid import ARX
 from .sweep import run_streams, run_sweep
 
-__all__ = ["FAMILIES", "SUITE_STRATEGIES", "SuiteConfig", "Pair", "draw_pair", "run_suite"]
+__all__ = ["FAMILIES", "SUITE_STRATEGIES", "DEFAULT_STRATEGIES", "SuiteConfig", "Pair", "draw_pair", "run_suite"]
 
 FAMILIES = {
     "right": "random stable plant, ARX(10,10) TC with the right delay: the model is right",
@@ -57,7 +57,13 @@ FAMILIES = {
     "coloured": "random plant with AR(1) output noise (pole 0.7-0.95, variance x2-5); ARX(10,10) TC",
 }
 #: The strategies compared on every pair: auto against each pure strategy.
-SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant", "safeopt", "auto-weighed")
+SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant", "safeopt", "auto-weighed", "auto-kg",
+                    "auto-weighed-kg")
+#: The strategies a suite runs unless told otherwise.
+DEFAULT_STRATEGIES = SUITE_STRATEGIES[:6]
+#: auto's variants in the suite: their :class:`SafeOptions` fields (on auto's random streams)
+AUTO_VARIANTS = {"auto": {}, "auto-weighed": {"trust": "weighed"}, "auto-kg": {"acquisition": "kg"},
+                 "auto-weighed-kg": {"trust": "weighed", "acquisition": "kg"}}
 NOISE = 0.01
 LIMIT_FACTOR = 2.0
 #: the true cost reaches this multiple of the open loop's at ``theta_max``
@@ -72,7 +78,7 @@ class SuiteConfig:
     seed: int = 0
     n_mc: int = 500
     families: tuple = tuple(FAMILIES)
-    strategies: tuple = SUITE_STRATEGIES
+    strategies: tuple = DEFAULT_STRATEGIES
 
     def check(self) -> "SuiteConfig":
         if self.pairs < 1:
@@ -204,8 +210,8 @@ def true_cost(pair: Pair, framed: dict, theta) -> np.ndarray:
 
 def _strategy(name: str, problem: TuningProblem, limit: float, seed, options: dict | None = None):
     """The strategy ``name`` on a pair's problem; ``options``: :class:`SafeOptions` fields of auto's."""
-    if name in ("auto", "auto-weighed"):
-        opts = dict(options or {}) | ({"trust": "weighed"} if name == "auto-weighed" else {})
+    if name in AUTO_VARIANTS:
+        opts = dict(options or {}) | AUTO_VARIANTS[name]
         return SafeSequential(problem, options=SafeOptions(**opts) if opts else None,
                               safety=Safety(safe_theta=(0.0,), limit=limit), seed=seed, name=name)
     if name == "model-based":

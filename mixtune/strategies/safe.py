@@ -105,8 +105,8 @@ class SafeOptions:
     ----------
     surrogates : tuple of str
         Candidates of the surrogate selection (:data:`mixtune.surrogates.SURROGATES`).
-    acquisition : {'lcb', 'logei', 'model-density'}
-        Where to query inside the safe set.
+    acquisition : {'lcb', 'logei', 'model-density', 'kg'}
+        Where to query inside the safe set (:func:`mixtune.acquisition.propose`).
     n_candidates : int
         Candidate thetas of the acquisition and of the safe set (a grid in d = 1, a Sobol
         design of the next power of two in d > 1).

@@ -115,7 +115,7 @@ class AutoStrategy(_StrategyBase):
 
     name: Literal["auto"] = "auto"
     n_identify: int | None = Field(default=None, ge=0)
-    acquisition: Literal["lcb", "logei", "model-density"] = "lcb"
+    acquisition: Literal["lcb", "logei", "model-density", "kg"] = "lcb"
     surrogates: list[Literal["data", "discrepancy", "cokriging", "two-task"]] | None = Field(default=None, min_length=1)
     model_check: Literal["outputs", "costs"] = "outputs"
     check_level: float = Field(default=0.05, gt=0, lt=1)
@@ -615,8 +615,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
                        # "relay": a relay experiment (amplitude, hysteresis), the Ziegler-Nichols
                        # PI of its limit cycle, one query of it
 # n_identify = 50      # auto: identification samples (default: a quarter of n_tot, rounded up to L)
-# acquisition = "lcb"  # auto: "lcb" (lower confidence bound), "logei", or "model-density" (the
-                       # thesis's proposal: theta drawn inversely to the model-based cost)
+# acquisition = "lcb"  # auto: "lcb" (lower confidence bound), "logei", "model-density" (the
+                       # thesis's proposal: theta drawn inversely to the model-based cost), or
+                       # "kg" (the knowledge gradient: where an answer lowers theta*'s cost most)
 # model_check = "outputs"  # auto: the queries judge the model by their outputs and costs
                        # ("outputs"), or by their costs alone ("costs"); a rejected model
                        # sends the rest of the budget to queries and is not taken for plant data

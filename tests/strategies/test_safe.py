@@ -294,8 +294,8 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
     problem = TuningProblem(n_total=250, bounds=(0.0, 0.5), n_mc=200, estimator=ARX(na=1, nb=1, nk=1, kernel="tc"))
     exact = LTIPlant(num, den, 0.01).expected_return
     reached = {}
-    for trust in ("checks", "weighed"):
-        strategy = SafeSequential(problem, n_mb=50, options=SafeOptions(trust=trust, split="fixed"),
+    for trust, acq in (("checks", "lcb"), ("weighed", "lcb"), ("weighed", "kg")):
+        strategy = SafeSequential(problem, n_mb=50, options=SafeOptions(trust=trust, split="fixed", acquisition=acq),
                                   safety=Safety(safe_theta=(0.0,)), seed=0)
         with Study.simulated(strategy) as study:
             rec = study.optimize(LTIPlant(num, den, 0.01, 0), progress=False)
@@ -305,6 +305,8 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
         assert np.all(exact(ThesisIntegrator(), queries, problem.spec) < rec.cost_limit)
         assert strategy.veto_weight(history) is not None  # rejected either way
         assert rec.surrogate_name != "data"  # a rejected model never gives the model's own band
-        reached[trust] = (rec.safe_set.interval()[1], queries.max())
-    assert reached["checks"][0] < 0.461 and reached["checks"][1] < 0.3
-    assert reached["weighed"][0] >= 0.461 and reached["weighed"][1] >= 0.4
+        reached[trust, acq] = (rec.safe_set.interval()[1], queries.max(), len(set(queries)))
+    assert reached["checks", "lcb"][0] < 0.461 and reached["checks", "lcb"][1] < 0.3
+    assert reached["weighed", "lcb"][0] >= 0.461 and reached["weighed", "lcb"][1] >= 0.4
+    # with the knowledge gradient the set grows as far, and its four queries are four different thetas
+    assert reached["weighed", "kg"][0] >= 0.461 and reached["weighed", "kg"][2] == 4
