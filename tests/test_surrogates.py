@@ -189,3 +189,27 @@ def test_in_two_dimensions_the_model_prior_surrogates_learn_the_offset_and_the_s
     np.testing.assert_allclose(ck.predict_log(inner)[0], 0.5 * bowl2(inner) + 0.3, atol=0.05)
     with pytest.raises(MixtuneError, match="scalar theta"):
         fit_surrogate("posterior", SourceData(**{**d.__dict__, "mb_samples": np.zeros((3, 64))}))
+
+
+def test_a_fit_whose_hyperparameters_break_the_covariance_keeps_the_prior(monkeypatch):
+    # a fit that ends with a NaN outputscale (a run-away optimiser) would make every later
+    # prediction raise NotPSDError: the prior's hyperparameters are kept instead, with a warning
+    import botorch.fit
+    import torch
+
+    box = np.array([[0.0, 0.5]])
+    th = np.linspace(0, 0.5, 11)[:, None]
+    data = SourceData.from_costs(box, th, 8 + (th[:, 0] - 0.13) ** 2 * 50, np.full(11, 0.01),
+                                 np.array([[0.1], [0.1]]), [8.2, 9.0], [0.02, 0.02])
+    good = fit_surrogate("discrepancy", data)
+    assert good.fit_warning_ is None
+
+    def broken(mll, **kw):
+        mll.model.covar_module.raw_outputscale.data.fill_(float("nan"))
+        return mll
+
+    monkeypatch.setattr(botorch.fit, "fit_gpytorch_mll", broken)
+    s = fit_surrogate("discrepancy", data)
+    assert "cannot predict" in s.fit_warning_
+    m, v = s.predict_log(np.array([[0.1], [0.3]]))
+    assert np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and torch.isfinite(s.model.covar_module.outputscale)
