@@ -18,7 +18,24 @@ import numpy as np
 from .errors import MixtuneError
 from .optim import fit_seeded, local_optima
 
-__all__ = ["FusionGP", "GPDesign", "THESIS_DESIGN", "LOG_DESIGN"]
+__all__ = ["FusionGP", "GPDesign", "THESIS_DESIGN", "LOG_DESIGN", "log_variance"]
+
+
+def log_variance(mean, var) -> np.ndarray:
+    """Variance of ``log J`` of estimates with ``mean`` and ``var`` (delta method: ``var / mean^2``).
+
+    A variance that is itself not finite (a query or a sampled model whose loop diverged, whose
+    window sums overflowed) says only that the cost is uncertain by a large factor: it is given
+    the largest finite relative variance of the others, and at least 1 (an e-fold), so that it
+    neither breaks the GP's covariance nor is taken for an exact observation."""
+    mean, var = np.asarray(mean, dtype=float), np.asarray(var, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        rel = var / mean**2  # a finite variance over a square that overflowed: 0, as it should be
+    ok = np.isfinite(rel) & (rel >= 0)
+    if ok.all():
+        return rel
+    fill = max(float(rel[ok].max()) if ok.any() else 0.0, 1.0)
+    return np.where(ok, rel, fill)
 
 
 @dataclass(frozen=True)
@@ -100,7 +117,7 @@ class FusionGP:
         if self.design.warp == "log":
             if np.any(y <= 0):
                 raise MixtuneError("the log-warped fit needs positive costs; use warp='none' for signed costs")
-            return np.log(y), var / y**2
+            return np.log(y), log_variance(y, var)
         return y, var
 
     def fit(self, theta, y, var, prior_points=None):

@@ -43,7 +43,7 @@ from typing import Protocol
 import numpy as np
 
 from .errors import MixtuneError
-from .fusion import LOG_DESIGN, FusionGP, GPDesign
+from .fusion import LOG_DESIGN, FusionGP, GPDesign, log_variance
 from .optim import fit_seeded as _fit
 
 __all__ = ["SourceData", "CostModel", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
@@ -62,6 +62,11 @@ DISCREPANCY_SD = 0.4
 #: the mean's constant ``c``: a model whose cost is off by a constant factor still knows where
 #: the optimum is). Chosen on pilot runs of the ARX(2,2) mismatch case among 0.25, 0.5 and 1.0.
 MISFIT_GAIN = 0.5
+#: The misfit beyond which a model counts as no better than useless in that prior (sd 5.4 in
+#: log J: a factor of about 200 in cost). A model whose own simulation diverges has a misfit of
+#: 1e16 and more; uncapped, that prior's variance swamps the queries' noise in floating point
+#: and the GP's covariance is no longer positive definite.
+MISFIT_CAP = 10.0
 
 
 @dataclass(frozen=True)
@@ -95,8 +100,8 @@ class SourceData:
     @property
     def discrepancy_prior_sd(self) -> float:
         """Prior standard deviation of ``log J_plant - log J_model``: :data:`DISCREPANCY_SD` plus
-        :data:`MISFIT_GAIN` x the misfit."""
-        return DISCREPANCY_SD + MISFIT_GAIN * float(self.misfit)
+        :data:`MISFIT_GAIN` x the misfit (at most :data:`MISFIT_CAP`)."""
+        return DISCREPANCY_SD + MISFIT_GAIN * min(float(self.misfit), MISFIT_CAP)
 
     @classmethod
     def from_costs(cls, box, mb_theta, mb_mean, mb_var, q_theta, q_mean, q_var, misfit: float = 0.0,
@@ -108,7 +113,7 @@ class SourceData:
             mean, var = np.asarray(mean, dtype=float).ravel(), np.asarray(var, dtype=float).ravel()
             if np.any(mean <= 0) or not np.all(np.isfinite(mean)):
                 raise MixtuneError("costs must be positive and finite to be fitted in log scale")
-            return np.log(mean), var / mean**2
+            return np.log(mean), log_variance(mean, var)
 
         mb = (None, None, None)
         if mb_theta is not None:

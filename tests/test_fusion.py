@@ -67,3 +67,16 @@ def test_theta_star_in_two_dimensions_is_the_continuous_minimiser_not_a_sobol_po
     m_star, _ = gp.predict(gp.theta_star_[None, :], warped=True)
     m_cand, _ = gp.predict(cand, warped=True)
     assert m_star[0] <= m_cand.min()
+
+
+def test_the_log_variance_of_a_diverged_estimate_is_large_not_nan():
+    from mixtune.fusion import log_variance
+
+    mean, var = np.array([2.0, 4.0]), np.array([0.4, 1.6])
+    np.testing.assert_array_equal(log_variance(mean, var), var / mean**2)  # the delta method, bit for bit
+    # a cost whose square overflows: its finite variance is 0 relative to it
+    assert log_variance(np.array([1e200]), np.array([1e300]))[0] == 0.0
+    # a variance that overflowed (inf over inf is NaN): the largest finite relative variance, at least 1
+    got = log_variance(np.array([2.0, 1e201, 3.0]), np.array([0.4, np.inf, 27.0]))
+    np.testing.assert_allclose(got, [0.1, 3.0, 3.0])
+    assert log_variance(np.array([2.0, 1e201]), np.array([0.4, np.inf]))[1] == 1.0

@@ -213,3 +213,20 @@ def test_a_fit_whose_hyperparameters_break_the_covariance_keeps_the_prior(monkey
     assert "cannot predict" in s.fit_warning_
     m, v = s.predict_log(np.array([[0.1], [0.3]]))
     assert np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and torch.isfinite(s.model.covar_module.outputscale)
+
+
+def test_a_model_whose_simulation_diverges_does_not_break_the_guard():
+    # an identified model that is unstable in simulation has a misfit of 1e16: uncapped, the
+    # discrepancy prior's variance (1e33) swamps two queries at the same theta, and the guard's
+    # covariance is not positive definite; capped, it is a wide but usable prior
+    from mixtune.surrogates import MISFIT_CAP
+
+    box = np.array([[0.0, 0.5]])
+    th = np.linspace(0, 0.5, 11)[:, None]
+    data = SourceData.from_costs(box, th, np.exp(169.0 - th[:, 0]), np.full(11, 1.0), np.array([[0.0], [0.0]]),
+                                 [10.15, 10.14], [0.01, 0.03], misfit=8e16)
+    assert data.discrepancy_prior_sd == pytest.approx(0.4 + 0.5 * MISFIT_CAP)
+    for name in ("guard", "discrepancy", "cokriging"):
+        m, v = fit_surrogate(name, data).predict_log(np.array([[0.0], [0.2]]))
+        assert np.all(np.isfinite(m)) and np.all(np.isfinite(v))
+        assert abs(m[0] - np.log(10.15)) < 0.05  # the queries pin the open loop's cost
