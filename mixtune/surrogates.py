@@ -192,12 +192,23 @@ class Surrogate:
             return m, v
         return np.exp(m), (np.exp(v) - 1.0) * np.exp(2 * m + v)
 
+    def _posterior(self, theta):
+        """The BoTorch posterior at ``theta``; a covariance that floating point cannot factor is
+        :class:`numpy.linalg.LinAlgError` (a failure on the data, as the study treats it)."""
+        from linear_operator.utils.errors import NotPSDError
+
+        try:
+            return self.model.posterior(self._x(theta))
+        except NotPSDError as exc:
+            raise np.linalg.LinAlgError(f"the {self.name} surrogate's covariance is not positive definite "
+                                        f"on these data ({exc})") from exc
+
     def predict_log(self, theta) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance of ``log J_plant`` (latent, without query noise)."""
         import torch
 
         with torch.no_grad():
-            post = self.model.posterior(self._x(theta))
+            post = self._posterior(theta)
             m = post.mean.reshape(-1).numpy() * self.scale + self.offset
             v = post.variance.reshape(-1).numpy() * self.scale**2
         return m, np.maximum(v, 0.0)
@@ -207,7 +218,7 @@ class Surrogate:
         import torch
 
         with torch.no_grad():
-            post = self.model.posterior(self._x(theta))
+            post = self._posterior(theta)
             m = post.mean.reshape(-1).numpy() * self.scale + self.offset
             c = post.mvn.covariance_matrix.numpy() * self.scale**2
         return m, c

@@ -230,3 +230,21 @@ def test_a_model_whose_simulation_diverges_does_not_break_the_guard():
         m, v = fit_surrogate(name, data).predict_log(np.array([[0.0], [0.2]]))
         assert np.all(np.isfinite(m)) and np.all(np.isfinite(v))
         assert abs(m[0] - np.log(10.15)) < 0.05  # the queries pin the open loop's cost
+
+
+def test_a_covariance_floating_point_cannot_factor_is_a_linear_algebra_error(monkeypatch):
+    # the study treats LinAlgError as a failure on the data: it rejects the latest record and
+    # goes on, instead of failing every later ask
+    from linear_operator.utils.errors import NotPSDError
+
+    box = np.array([[0.0, 0.5]])
+    th = np.linspace(0, 0.5, 11)[:, None]
+    data = SourceData.from_costs(box, th, 8 + th[:, 0], np.full(11, 0.01), np.array([[0.1]]), [8.2], [0.02])
+    s = fit_surrogate("discrepancy", data)
+
+    def fails(*a, **k):
+        raise NotPSDError("Matrix not positive definite after repeatedly adding jitter up to 1.0e-03.")
+
+    monkeypatch.setattr(s.model, "posterior", fails)
+    with pytest.raises(np.linalg.LinAlgError, match="discrepancy surrogate's covariance is not positive definite"):
+        s.predict_log(np.array([[0.2]]))
