@@ -63,13 +63,12 @@ def test_the_unperturbed_variant_is_the_suites_auto_and_a_changed_split_changes_
     assert safe.AUTO_SPLIT == 0.25
 
 
-@pytest.mark.parametrize("args, says", [(("--factors", "a"), "--factors 'a'"), (("--factors", "nan"), "positive"),
-                                        (("--constants", "SPLIT"), "choose from AUTO_SPLIT")])
-def test_the_cli_refuses_bad_options_in_one_line(tmp_path, args, says):
+def test_the_cli_refuses_bad_options_in_one_line(tmp_path):
+    # the config's own errors are tested above; here the CLI's parsing and its exit
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "sensitivity", *args, "--out", str(tmp_path / "s")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "sensitivity", "--factors", "a", "--out",
+                        str(tmp_path / "s")], capture_output=True, text=True)
+    assert r.returncode == 2 and "--factors 'a'" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "s").exists()
