@@ -19,7 +19,7 @@ import numpy as np
 
 from .._files import claimed
 from ..errors import MixtuneError
-from .suite import FAMILIES, SuiteConfig, framed_pair
+from .suite import FAMILIES, SuiteConfig, framed_pair, pair_tasks
 from .sweep import run_sweep
 
 __all__ = ["CONSTANTS", "SensitivityConfig", "overridden", "run_sensitivity", "median_standard_error"]
@@ -142,8 +142,7 @@ def run_sensitivity(config: SensitivityConfig, out_dir=None, *, workers: int = 1
     variant is the suite's ``auto``); write ``results.json`` and ``sensitivity.png``."""
     config.check()
     with claimed(out_dir, "out/sensitivity") as out:
-        seqs = np.random.SeedSequence([config.seed, 22]).spawn(config.pairs)
-        tasks = [(config, i, config.families[i % len(config.families)], s) for i, s in enumerate(seqs)]
+        tasks = pair_tasks(config)
         t0 = time.perf_counter()
         pairs = run_sweep(_one_pair, tasks, workers=workers, scheduler=scheduler, description="sensitivity")
         wall = time.perf_counter() - t0

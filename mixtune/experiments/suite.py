@@ -275,6 +275,13 @@ def framed_pair(config: "SuiteConfig", index: int, family: str, seed_seq) -> Fra
     return FramedPair(index, pair, framed, problem, streams)
 
 
+def pair_tasks(config) -> list[tuple]:
+    """``(config, index, family, seed sequence)`` of each of ``config.pairs`` pairs (the families in
+    turn) of the suite of seed ``config.seed``: the same pairs for every sweep over the suite."""
+    seqs = np.random.SeedSequence([config.seed, 22]).spawn(config.pairs)
+    return [(config, i, config.families[i % len(config.families)], s) for i, s in enumerate(seqs)]
+
+
 def _one_pair(task):
     """Draw a pair of the task's family (redrawn until tuning matters), frame it, run every strategy."""
     config, index, family, seed_seq = task
@@ -297,8 +304,7 @@ def run_suite(config: SuiteConfig, out_dir=None, *, workers: int = 1, scheduler:
     ``results.json``, ``suite.png`` and ``pairs.png``; return the results."""
     config.check()
     with claimed(out_dir, "out/mismatch-suite") as out:
-        seqs = np.random.SeedSequence([config.seed, 22]).spawn(config.pairs)
-        tasks = [(config, i, config.families[i % len(config.families)], s) for i, s in enumerate(seqs)]
+        tasks = pair_tasks(config)
         t0 = time.perf_counter()
         pairs = run_sweep(_one_pair, tasks, workers=workers, scheduler=scheduler, description="mismatch suite")
         wall = time.perf_counter() - t0
