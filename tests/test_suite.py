@@ -63,3 +63,11 @@ def test_one_pair_end_to_end():
     assert out["strategies"]["auto"]["queries_over_limit"] == 0
     with pytest.raises(MixtuneError, match="unknown families"):
         SuiteConfig(families=("tanks",)).check()
+
+
+def test_fewer_pairs_than_families_summarise_the_families_drawn(tmp_path):
+    from mixtune.experiments.suite import run_suite
+
+    r = run_suite(SuiteConfig(pairs=2, n_mc=20, strategies=("model-free",)), tmp_path / "s")
+    assert list(r["summary"]) == ["right", "under", "all"] and r["summary"]["all"]["model-free"]["n"] == 2
+    assert (tmp_path / "s" / "suite.png").is_file()

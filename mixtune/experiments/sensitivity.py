@@ -19,7 +19,7 @@ import numpy as np
 
 from .._files import claimed
 from ..errors import MixtuneError
-from .suite import FAMILIES, SuiteConfig, framed_pair, pair_tasks
+from .suite import FAMILIES, SuiteConfig, drawn_families, framed_pair, pair_tasks
 from .sweep import run_sweep
 
 __all__ = ["CONSTANTS", "SensitivityConfig", "overridden", "run_sensitivity", "median_standard_error"]
@@ -148,7 +148,7 @@ def run_sensitivity(config: SensitivityConfig, out_dir=None, *, workers: int = 1
         wall = time.perf_counter() - t0
         variants = config.variants()
         summary = {}
-        for fam in list(config.families) + ["all"]:
+        for fam in drawn_families(config, pairs):
             ps = [p for p in pairs if fam == "all" or p["pair"]["family"] == fam]
             base = [p["runs"][0]["regret"] for p in ps]
             se = median_standard_error(base)

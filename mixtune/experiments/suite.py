@@ -282,6 +282,12 @@ def pair_tasks(config) -> list[tuple]:
     return [(config, i, config.families[i % len(config.families)], s) for i, s in enumerate(seqs)]
 
 
+def drawn_families(config, pairs) -> list[str]:
+    """The families the pairs were drawn from (fewer pairs than families leave some out), and ``'all'``."""
+    drawn = {p["pair"]["family"] for p in pairs}
+    return [f for f in config.families if f in drawn] + ["all"]
+
+
 def _one_pair(task):
     """Draw a pair of the task's family (redrawn until tuning matters), frame it, run every strategy."""
     config, index, family, seed_seq = task
@@ -309,7 +315,7 @@ def run_suite(config: SuiteConfig, out_dir=None, *, workers: int = 1, scheduler:
         pairs = run_sweep(_one_pair, tasks, workers=workers, scheduler=scheduler, description="mismatch suite")
         wall = time.perf_counter() - t0
         summary = {}
-        for fam in list(config.families) + ["all"]:
+        for fam in drawn_families(config, pairs):
             ps = [p for p in pairs if fam == "all" or p["pair"]["family"] == fam]
             names = config.strategies
             summary[fam] = {name: _summary([p["strategies"][name]["regret"] for p in ps]) for name in names}
@@ -334,7 +340,7 @@ def suite_figures(results: dict, out) -> None:
     from .figures import pyplot
 
     plt = pyplot()
-    fams = list(results["families"])
+    fams = [f for f in results["summary"] if f != "all"]
     names = list(results["pairs"][0]["strategies"])
     fig, axes = plt.subplots(1, len(fams), figsize=(3.2 * len(fams), 3.8), sharey=True, squeeze=False)
     for ax, fam in zip(axes[0], fams):
