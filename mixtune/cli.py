@@ -348,7 +348,7 @@ def reproduce_sensitivity(
     family's median regret moves, against its standard error (JSON + PNG)."""
     from rich.table import Table
 
-    from .experiments.sensitivity import CONSTANTS, SensitivityConfig, run_sensitivity
+    from .experiments.sensitivity import CONSTANTS, SensitivityConfig, run_sensitivity, variant_label
 
     try:
         fs = tuple(float(x) for x in factors.split(",") if x.strip())
@@ -370,7 +370,7 @@ def reproduce_sensitivity(
     table.add_row("s.e. of the median", *[f"{res['summary'][f]['median_standard_error']:.2%}" for f in fams])
     rows = res["summary"][fams[0]]["variants"]
     for k, r in enumerate(rows):
-        label = "as is" if r["constant"] is None else f"{r['constant']} x {r['factor']:g}"
+        label = variant_label(r["constant"], r["factor"])
         cells = []
         for fam in fams:
             v, se = res["summary"][fam]["variants"][k], res["summary"][fam]["median_standard_error"]

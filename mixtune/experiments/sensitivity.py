@@ -22,7 +22,7 @@ from ..errors import MixtuneError
 from .suite import FAMILIES, SuiteConfig, drawn_families, framed_pair, pair_tasks
 from .sweep import run_sweep
 
-__all__ = ["CONSTANTS", "SensitivityConfig", "overridden", "run_sensitivity", "median_standard_error"]
+__all__ = ["CONSTANTS", "SensitivityConfig", "overridden", "run_sensitivity", "median_standard_error", "variant_label"]
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,8 @@ def median_standard_error(x, n_boot: int = 2000, seed: int = 0) -> float:
     return float(np.std(np.median(x[idx], axis=1), ddof=1))
 
 
-def _label(name, factor) -> str:
+def variant_label(name, factor) -> str:
+    """How a variant is named in tables and figures: ``"as is"`` or ``"NAME x FACTOR"``."""
     return "as is" if name is None else f"{name} x {factor:g}"
 
 
@@ -161,7 +162,7 @@ def run_sensitivity(config: SensitivityConfig, out_dir=None, *, workers: int = 1
                              "queries_over_limit": int(sum(p["runs"][k]["queries_over_limit"] for p in ps)),
                              "band_coverage": float(np.mean([p["runs"][k]["in_band"] for p in ps]))})
             summary[fam] = {"n": len(ps), "median_standard_error": se, "variants": rows,
-                            "moved": [_label(r["constant"], r["factor"]) for r in rows[1:] if abs(r["change"]) > se]}
+                            "moved": [variant_label(r["constant"], r["factor"]) for r in rows[1:] if abs(r["change"]) > se]}
         results = {"experiment": "sensitivity",
                    "constants": {c: {"value": default_value(c), "what": CONSTANTS[c].what} for c in config.constants},
                    "settings": {"pairs": config.pairs, "seed": config.seed, "n_mc": config.n_mc,
@@ -181,7 +182,7 @@ def sensitivity_figure(results: dict, out) -> None:
     plt = pyplot()
     fams = list(results["summary"])
     rows = results["summary"][fams[0]]["variants"][1:]
-    labels = [_label(r["constant"], r["factor"]) for r in rows]
+    labels = [variant_label(r["constant"], r["factor"]) for r in rows]
     fig, axes = plt.subplots(1, len(fams), figsize=(2.4 * len(fams) + 1.5, 0.3 * len(rows) + 1.6), sharey=True,
                              squeeze=False)
     y = np.arange(len(rows))
