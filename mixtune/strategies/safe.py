@@ -14,7 +14,7 @@ from ..errors import MixtuneError
 from ..problem import TuningProblem
 from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
 
-__all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance", "Trust",
+__all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance", "Trust", "Confirm",
            "Selection", "AUTO_SPLIT", "SUGGESTIVE_EVIDENCE", "default_n_mb"]
 
 #: Identification share of the ``auto`` strategy: ``N_mb`` is ``AUTO_SPLIT * N_tot`` rounded
@@ -77,9 +77,18 @@ class Trust(StrEnum):
     #: its whole veto: the safe set is the model's checks' alone
     CHECKS = "checks"
     #: its veto weighed by the evidence against it (:func:`~mixtune.checks.veto_weight`) against
-    #: the plant GP's own safe set (:func:`~mixtune.acquisition.grow_from_plant`); the final
-    #: checks count too, and only a query where the sampled models differ can confirm the model
+    #: the plant GP's own safe set (:func:`~mixtune.acquisition.grow_from_plant`)
     WEIGHED = "weighed"
+
+
+class Confirm(StrEnum):
+    """What confirms the model, so that the adaptive split identifies the rest of the budget."""
+
+    #: no query so far rejects it
+    QUERIES = "queries"
+    #: no query so far rejects it, one of them could have (the sampled models differ there),
+    #: and the model identified since still passes against them
+    TESTED = "tested"
 
 
 class Selection(StrEnum):
@@ -110,9 +119,9 @@ class SafeOptions:
     n_candidates : int
         Candidate thetas of the acquisition and of the safe set (a grid in d = 1, a Sobol
         design of the next power of two in d > 1).
-    selection, split, guard, check, check_noise, query_variance, trust
+    selection, split, guard, check, check_noise, query_variance, trust, confirm
         See :class:`Selection`, :class:`Split`, :class:`Guard`, :class:`~mixtune.checks.CheckBy`,
-        :class:`CheckNoise`, :class:`QueryVariance`, :class:`Trust`.
+        :class:`CheckNoise`, :class:`QueryVariance`, :class:`Trust`, :class:`Confirm`.
     check_level : float
         The level at which the queries reject the model (:attr:`ModelChecks.rejected`).
     find_limits : bool
@@ -129,6 +138,7 @@ class SafeOptions:
     check_noise: CheckNoise = CheckNoise.LARGER
     query_variance: QueryVariance = QueryVariance.MODEL
     trust: Trust = Trust.CHECKS
+    confirm: Confirm = Confirm.QUERIES
     check_level: float = 0.05
     find_limits: bool = True
 
@@ -137,7 +147,8 @@ class SafeOptions:
         from ..surrogates import SURROGATES
 
         for name, kind in (("selection", Selection), ("split", Split), ("guard", Guard), ("check", CheckBy),
-                           ("check_noise", CheckNoise), ("query_variance", QueryVariance), ("trust", Trust)):
+                           ("check_noise", CheckNoise), ("query_variance", QueryVariance), ("trust", Trust),
+                           ("confirm", Confirm)):
             value = getattr(self, name)
             try:
                 object.__setattr__(self, name, kind(value))
@@ -392,9 +403,9 @@ class SafeSequential(Strategy):
     def veto_weight(self, history, src=None) -> float | None:
         """How much of its veto over the safe set the model keeps (``None``: the plant has not
         contradicted it): the smallest :attr:`ModelChecks.veto_weight` of the checks that
-        rejected it after any query so far (and, with ``Trust.WEIGHED``, on the whole history)."""
+        rejected it after any query so far (and, with ``Confirm.TESTED``, on the whole history)."""
         ends = [i + 1 for i, r in enumerate(history) if r.kind == Kind.QUERY]
-        if self.options.trust == Trust.WEIGHED and ends and ends[-1] < len(history):
+        if self.options.confirm == Confirm.TESTED and ends and ends[-1] < len(history):
             ends.append(len(history))  # the model identified since, against the same queries
         weights = [self._rejected_at(history[:e], src if e == len(history) else None) for e in ends]
         weights = [w for w in weights if w is not None]
@@ -435,7 +446,7 @@ class SafeSequential(Strategy):
             return None
         if self.options.split == Split.ADAPTIVE and n_ident >= 1 and n_done >= 1 and budget_left > 0:
             if not self._model_rejected(history, self.state(history).source) and (
-                    self.options.trust == Trust.CHECKS or self._tested(history)):
+                    self.options.confirm == Confirm.QUERIES or self._tested(history)):
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)
         if n_done >= self.n_queries or budget_left < L:

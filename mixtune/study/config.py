@@ -120,13 +120,14 @@ class AutoStrategy(_StrategyBase):
     model_check: Literal["outputs", "costs"] = "outputs"
     check_level: float = Field(default=0.05, gt=0, lt=1)
     trust: Literal["checks", "weighed"] = "checks"
+    confirm: Literal["queries", "tested"] = "queries"
 
     def build(self, problem, safety, seed, find_limits: bool = True):
         from ..strategies import SafeOptions, SafeSequential, default_n_mb
 
         extra = {} if self.surrogates is None else {"surrogates": tuple(self.surrogates)}
         options = SafeOptions(acquisition=self.acquisition, check_level=self.check_level, trust=self.trust,
-                              check="trajectory" if self.model_check == "outputs" else "cost",
+                              confirm=self.confirm, check="trajectory" if self.model_check == "outputs" else "cost",
                               find_limits=find_limits, **extra)
         n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
         return SafeSequential(problem, n_mb=n_mb, options=options, safety=safety, seed=seed)
@@ -625,6 +626,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # trust = "checks"     # auto: a rejected model keeps its whole veto over the safe set ("checks"),
                        # or its veto is weighed by the evidence against it, and the safe set grows
                        # from the plant's own answers ("weighed")
+# confirm = "queries"  # auto: the rest of the budget identifies when no query rejects the model
+                       # ("queries"), or only when one of them could have: where the sampled
+                       # models differ, not at the open loop ("tested")
 # amplitude = 1.0      # relay: its amplitude around u_offset (default [identification] amplitude)
 # hysteresis = 0.0     # relay: its hysteresis (output units; above the output noise, or it chatters)
 

@@ -98,6 +98,34 @@ def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
         SafeOptions(split="sometimes")
 
 
+def test_a_query_at_the_open_loop_confirms_the_model_only_when_confirm_is_queries():
+    """A cost limit 5 % over the open loop's leaves only the safe seed (theta = 0, no input reaches
+    the plant) in the safe set, and the first query goes there. Every sampled model predicts its
+    cost alike, so it cannot contradict the model: with ``confirm='queries'`` it still confirms it
+    and the rest of the budget identifies; with ``confirm='tested'`` the rest goes to queries."""
+    problem = TuningProblem(n_mc=200)
+    j0 = float(make_plant("prototype").expected_return(problem.policy, [0.0], problem.spec)[0])
+    safety = Safety(safe_theta=(0.0,), limit=1.05 * j0)
+    kinds = {}
+    for confirm in ("queries", "tested"):
+        strategy = SafeSequential(problem, options=SafeOptions(confirm=confirm), safety=safety, seed=1)
+        history, step = [], 0
+        plant = make_plant("prototype", random_state=1)
+        while (exp := strategy.propose(tuple(history), step, problem.n_total - sum(r.n_samples for r in history))):
+            if exp.kind == "identify":
+                history.append(Record(step + 1, "identify", exp.n_samples, exp.u, plant.identify(exp.u)))
+            else:
+                assert exp.theta[0] == 0.0
+                tr = plant.run(problem.policy, exp.theta, exp.n_samples, exp.reference)
+                history.append(Record(step + 1, "query", exp.n_samples, tr.u, tr.y, exp.theta, exp.reference))
+            step += 1
+        kinds[confirm] = [r.kind for r in history]
+        assert not strategy._tested(tuple(history))
+    assert kinds == {"queries": ["identify", "query", "identify"], "tested": ["identify", "query", "query", "query"]}
+    with pytest.raises(MixtuneError, match="confirm='always' must be one of 'queries', 'tested'"):
+        SafeOptions(confirm="always")
+
+
 def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not():
     """After identification the plant's gain grows by 30 %: at the model's optimum that moves the
     cost by 7 %, about one query's noise, and the cost check confirms the stale model. In these
