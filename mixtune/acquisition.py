@@ -52,7 +52,10 @@ class Safety:
         An absolute cost limit (the same units as the return).
     alpha : float
         Largest admitted fraction of sampled models whose ``L``-step return
-        exceeds the limit at a queried theta; ``1`` switches the model check off.
+        exceeds the limit at a queried theta (:class:`~mixtune.strategies.SafeSequential`
+        judges each at its worst over a gain error the size of the model's misfit:
+        :meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`); ``1`` switches the model
+        check off.
     beta : float
         Width of the confidence bound of the predicted plant cost, in standard
         deviations of ``log J``; ``inf`` switches the plant check off.

@@ -87,6 +87,7 @@ class ModelEvidence:
     #: for d > 1, the Sobol points each round of :meth:`_local_design` added (given: not searched again)
     local_points: tuple | None = None
     _misfit: float | None = field(default=None, repr=False)
+    _safety_curve: ModelBasedCost | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
     memo: dict = field(default_factory=dict, repr=False)
 
@@ -185,12 +186,53 @@ class ModelEvidence:
         if self.samples is None:
             return simulator_cost(p.simulator, p.policy, theta, p.spec, p.reference_signal(), p.n_mc,
                                   self.simulator_seed)
+        return self._sampled_cost(self.samples, theta)
+
+    def _sampled_cost(self, samples, theta) -> ModelBasedCost:
+        p = self.problem
         # a clipped loop has no closed-form noise term: behind a found actuator each model runs once
         # with its own noise (``noise='sample'``), so that its returns scatter as a query's do
         noise = p.mb_noise if self.found_limits is None else "sample"
-        return model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
+        return model_based_cost(samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
                                 noise_variance=self.estimator.output_noise_variance_, actuator=self.actuator,
                                 random_state=self.noise_seed, output_limits=p.output_limits)
+
+    def safety_cost_at(self, theta) -> ModelBasedCost:
+        """The model-based cost at ``theta`` (``n x d``) that the safety checks judge: each sampled
+        model's worst return over its input gain times ``1 - m``, ``1`` and ``1 + m``, with ``m``
+        the :attr:`misfit` (at most 1); the mean and variance are :meth:`cost_at`'s.
+
+        The sampled models only scatter as far as the model's structure lets them. A model that
+        misses its own identification data by ``m`` of the output's sd cannot tell the plant from
+        one whose gain differs from its own by ``m`` (a gain error ``g - 1`` leaves a simulation
+        residual of ``(g - 1) y``), and near the loop's stability margin that difference decides
+        whether a query is ruinous. With a simulator, or a model that reproduces its data, this is
+        :meth:`cost_at` (``m = 0``)."""
+        from dataclasses import replace
+
+        cost = self.cost_at(theta)
+        m = min(self.misfit, 1.0)
+        if self.samples is None or m <= 0.0:
+            return cost
+        returns, unstable, outside = [cost.returns], [cost.unstable_fraction], [cost.outside_fraction]
+        b = self.samples.orders.slices()["b"]
+        for gain in (1.0 - m, 1.0 + m):
+            params = np.array(self.samples.parameters, dtype=float)
+            params[:, b] *= gain
+            c = self._sampled_cost(replace(self.samples, parameters=params), theta)
+            returns.append(c.returns), unstable.append(c.unstable_fraction), outside.append(c.outside_fraction)
+        with np.errstate(invalid="ignore"):
+            worst = np.fmax.reduce(np.asarray(returns, dtype=float), axis=0)
+        return replace(cost, returns=worst, unstable_fraction=np.max(unstable, axis=0),
+                       outside_fraction=None if cost.outside_fraction is None else np.max(outside, axis=0))
+
+    @property
+    def safety_curve(self) -> ModelBasedCost:
+        """:meth:`safety_cost_at` on the curve's thetas (computed once)."""
+        if self._safety_curve is None:
+            plain = self.samples is None or self.misfit <= 0.0
+            self._safety_curve = self.curve if plain else self.safety_cost_at(self.curve.theta)
+        return self._safety_curve
 
     def spread_at(self, theta) -> float:
         """Variance of ``log J`` at one ``theta`` (``1 x d``) that the model is unsure of the plant's

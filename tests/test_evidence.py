@@ -39,3 +39,29 @@ def test_the_evidence_of_a_right_model_predicts_the_true_cost_and_is_reproducibl
 def test_a_biased_model_misses_its_data():
     problem = TuningProblem(n_mc=50, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
     assert _evidence(problem, _records(n=200)).misfit > 0.5
+
+
+def test_the_safety_checks_judge_a_biased_model_s_samples_with_their_gain_off_by_the_misfit():
+    """ARX(2,2) misses the prototype's data by m > 0.5 of the output's sd. Under proportional
+    control a model whose input gain is ``g`` times its own is the same loop as the model at
+    ``g theta`` (the stage cost is ``(r - y)^2``): the safety checks' returns at theta are each
+    sampled model's worst return over theta (1 - m), theta and theta (1 + m)."""
+    from mixtune.policies import Proportional
+
+    problem = TuningProblem(n_mc=50, policy=Proportional(), estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    ev = _evidence(problem, _records(n=200))
+    m = ev.misfit
+    assert 0.5 < m < 1.0
+    theta = np.array([[0.05], [0.2], [0.4]])
+    safety = ev.safety_cost_at(theta)
+    scaled = [ev.cost_at(theta * g).returns for g in (1 - m, 1.0, 1 + m)]
+    np.testing.assert_allclose(safety.returns, np.max(scaled, axis=0), rtol=1e-10)
+    np.testing.assert_array_equal(safety.mean, ev.cost_at(theta).mean)  # the prediction is the model's own
+    assert np.all(safety.unstable_fraction >= ev.cost_at(theta).unstable_fraction)
+    # on the curve, computed once
+    assert ev.safety_curve is ev.safety_curve
+    np.testing.assert_allclose(ev.safety_curve.returns, ev.safety_cost_at(GRID).returns, rtol=1e-12)
+    # a model that reproduces its data up to the noise is judged as it is
+    right = _evidence(TuningProblem(n_mc=50), _records())
+    right._misfit = 0.0
+    assert right.safety_curve is right.curve

@@ -226,7 +226,8 @@ class SafeSequential(Strategy):
     the best is refitted (:func:`mixtune.surrogates.select`); the first query goes where the
     model puts the optimum, each later one maximises the acquisition over the safe set
     (:mod:`mixtune.acquisition`), judged by the ``discrepancy`` surrogate (which keeps the
-    model's error bars) and a guard GP. ``theta*`` is the minimiser of the selected
+    model's error bars), a guard GP and the sampled models, each at its worst over a gain error
+    the size of the model's misfit (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`). ``theta*`` is the minimiser of the selected
     surrogate's predicted plant cost over the safe set (:func:`mixtune.acquisition.theta_star`).
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
@@ -331,7 +332,7 @@ class SafeSequential(Strategy):
         cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
         limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean, None if ev is None else ev.cost_at)
-        safe = safe_set(cand, safe_guard, self.safety, limit, mb)
+        safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else ev.safety_curve)
         weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
         if weight is not None and weight < 1 and opts.trust == Trust.WEIGHED:
             safe = self._grow_from_plant(safe, src, weight)
@@ -483,9 +484,10 @@ class SafeSequential(Strategy):
         return r.shape[0] > 1 and bool((r.var(axis=0, ddof=1) > _SAME).any())
 
     def _returns_at(self, history):
-        """The sampled models' cost at new thetas (for the safety checks of refined points), or ``None``."""
+        """The sampled models' cost at new thetas as the safety checks judge it
+        (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`, for refined points), or ``None``."""
         ev = self.model_evidence(history)
-        return None if ev is None else ev.cost_at
+        return None if ev is None else ev.safety_cost_at
 
     def _theta_star(self, history, state: SafeState) -> np.ndarray:
         """:func:`mixtune.acquisition.theta_star` of the state, memo per history (the first query

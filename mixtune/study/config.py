@@ -637,6 +637,8 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 limit_factor = 2.0     # cost limit = limit_factor x the model's cost at safe_theta ...
 # limit = 20.0         # ... or an absolute cost limit
 alpha = 0.05           # at most this fraction of sampled models may exceed the limit at a query
+                       # (each at its worst with its gain off by the share m of the output that
+                       # the model misses on its own data: x (1 - m), x (1 + m))
 beta = 2.0             # and the predicted plant cost + beta sd (log scale) must stay below it
 # output_low = -1.0    # the output's limits (raw units): at most alpha of the sampled models may
 # output_high = 2.0    # leave them during a query; told queries report whether the plant did
