@@ -82,7 +82,7 @@ def suite_section() -> list[str]:
     if "auto-weighed" in names:
         a = [p["strategies"]["auto"]["regret"] for p in pairs]
         w = [p["strategies"]["auto-weighed"]["regret"] for p in pairs]
-        out += ["", "`auto-weighed` is `auto` with `trust = \"weighed\"` on the same random streams, so the two are "
+        out += ["", "`auto-weighed` is `auto` with `trust = \"weighed\"` and `confirm = \"tested\"` on the same random streams, so the two are "
                 f"compared pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} pairs, worse on "
                 f"{sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
     out += [""] + _figures(RESULTS / "mismatch-suite") + [""]
@@ -100,7 +100,7 @@ def variants_section() -> list[str]:
            f"`mixtune reproduce mismatch --suite random --pairs {st['pairs']} --seed {st['seed']} --strategies "
            f"{','.join(names)}`: the seeds the decisions were tuned on, each variant on `auto`'s random streams; "
            f"N_MC = {st['n_mc']}, {st['wall_time_s']:.0f} s on {st['workers']} workers. `kg`: queries by the knowledge "
-           "gradient (`acquisition = \"kg\"`); `weighed`: `trust = \"weighed\"`. Regret median / p90 (queries over "
+           "gradient (`acquisition = \"kg\"`); `weighed`: `trust = \"weighed\"`, `confirm = \"tested\"`. Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():
         out.append(f"| {fam} ({sm[names[0]]['n']}) | " + " | ".join(
@@ -132,7 +132,8 @@ def weighed_section() -> list[str]:
         return []
     return ["## A rejected model's veto weighed by the evidence: `trust = \"weighed\"`", "",
             "`mixtune reproduce mismatch --case CASE --strategies auto-weighed`, on `auto`'s random streams, so each run "
-            "is paired with `auto`'s run in the case's table above. Regret median / p90 (queries over the cost limit, "
+            "is paired with `auto`'s run in the case's table above (`auto-weighed`: `trust = \"weighed\"` and "
+            "`confirm = \"tested\"`). Regret median / p90 (queries over the cost limit, "
             "band coverage):", "", "| case | auto | auto-weighed | runs with the same theta* |", "|---|---|---|---|"] + rows + [""]
 
 
