@@ -223,12 +223,13 @@ class SafeSequential(Strategy):
     after the first query goes to one more identification record when the queries do not
     reject the model (:attr:`ModelChecks.rejected`), otherwise to queries. Before each query
     every candidate surrogate is scored by the prequential density of the queries so far and
-    the best is refitted (:func:`mixtune.surrogates.select`); the first query goes where the
-    model puts the optimum, each later one maximises the acquisition over the safe set
-    (:mod:`mixtune.acquisition`), judged by the ``discrepancy`` surrogate (which keeps the
-    model's error bars), a guard GP and the sampled models, each at its worst over a gain error
-    the size of the model's misfit (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`). ``theta*`` is the minimiser of the selected
-    surrogate's predicted plant cost over the safe set (:func:`mixtune.acquisition.theta_star`).
+    the best is refitted (:func:`mixtune.surrogates.select`). The safe set is judged by the
+    ``discrepancy`` surrogate (which keeps the model's error bars), a guard GP and the sampled
+    models, each at its worst over a gain error the size of the model's misfit
+    (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`). The first query goes where those
+    worst returns are smallest on average inside the safe set (:meth:`_first_query`), each later
+    one maximises the acquisition over it (:mod:`mixtune.acquisition`). ``theta*`` is the
+    minimiser of the selected surrogate's predicted plant cost over the safe set (:func:`mixtune.acquisition.theta_star`).
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
 
@@ -456,7 +457,7 @@ class SafeSequential(Strategy):
         if state is None:  # model-free, nothing told yet: start at the declared safe theta
             return self._query(self.safety.theta0(self.problem.box))
         if n_done == 0:
-            return self._query(self._theta_star(history, state))  # where the model puts the optimum
+            return self._query(self._first_query(history, state))
         mb_mean = None if state.evidence.mb is None else state.evidence.mb.mean
         # where to learn is decided with the model's error bars (the discrepancy surrogate): a
         # surrogate that trusts the model has none, and would ask for the same theta again
@@ -469,6 +470,25 @@ class SafeSequential(Strategy):
                                     best_log=best)
             theta = theta if refined is None else refined
         return self._query(theta)
+
+    def _first_query(self, history, state: SafeState) -> np.ndarray:
+        """Where the model puts the optimum inside the safe set: the safe candidate of the smallest
+        mean return over the sampled models, each at its worst over the gain error its misfit
+        allows (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`); without a model, ``theta*``.
+
+        The mean of the returns, not a GP through them: near the stability margin a few sampled
+        models' returns explode, the Monte Carlo mean's variance with them, and a GP that weighs
+        each point by that variance smooths the rise away and puts the optimum on the margin."""
+        ev = self.model_evidence(history)
+        if ev is None or state.evidence.mb is None:
+            return self._theta_star(history, state)
+        cost = ev.safety_curve
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = np.asarray(cost.returns, dtype=float).mean(axis=0)
+        mean = np.where(state.safe.mask & np.isfinite(mean), mean, np.inf)
+        if not np.isfinite(mean).any():
+            return self._theta_star(history, state)
+        return np.asarray(cost.theta[int(np.argmin(mean))], dtype=float)
 
     def _tested(self, history) -> bool:
         """Whether a query so far could have contradicted the model: one where the sampled models

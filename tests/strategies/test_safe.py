@@ -338,3 +338,30 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
     assert reached["weighed", "lcb"][0] >= 0.461 and reached["weighed", "lcb"][1] >= 0.4
     # with the knowledge gradient the set grows as far, and its four queries are four different thetas
     assert reached["weighed", "kg"][0] >= 0.461 and reached["weighed", "kg"][2] == 4
+
+
+
+def test_the_first_query_is_where_the_sampled_models_at_their_worst_gain_cost_least_on_average():
+    """Pair 37 of the random suite's tuning seeds: a plant of order 3-6 identified as ARX(2,2),
+    which misses its data by half the output's sd. The GP through the model-based costs puts the
+    optimum next to the model's stability margin, where the plant's cost is over the limit; the
+    first query goes instead to the safe candidate of the smallest mean return over the sampled
+    models, each at its worst over the gain error the misfit allows, and is below the limit."""
+    from mixtune.experiments.suite import SuiteConfig, _strategy, framed_pair, pair_tasks, true_cost
+    from mixtune.experiments.sweep import run_streams
+
+    fp = framed_pair(*pair_tasks(SuiteConfig(pairs=38, seed=0, n_mc=500))[37])
+    assert fp.pair.family == "under" and (fp.pair.na, fp.pair.nb) == (2, 2)
+    plant_ss, strategy_ss = run_streams(fp.streams, "auto")
+    limit = fp.framed["limit"]
+    strategy = _strategy("auto", fp.problem, limit, strategy_ss)
+    plant = fp.pair.plant(np.random.default_rng(plant_ss))
+    exp = strategy.propose((), 0, fp.problem.n_total)
+    history = (Record(1, "identify", exp.n_samples, exp.u, plant.identify(exp.u)),)
+    query = strategy.propose(history, 1, fp.problem.n_total - exp.n_samples)
+    ev, state = strategy.model_evidence(history), strategy.state(history)
+    assert 0.3 < ev.misfit < 1.0
+    mean = ev.safety_curve.returns.mean(axis=0)
+    np.testing.assert_array_equal(query.theta, state.safe.theta[np.argmin(np.where(state.safe.mask, mean, np.inf))])
+    on_margin = strategy._theta_star(history, state)
+    assert true_cost(fp.pair, fp.framed, on_margin)[0] > limit > true_cost(fp.pair, fp.framed, query.theta)[0]
