@@ -99,8 +99,9 @@ def variants_section() -> list[str]:
     out = ["## auto's variants on the tuning seeds", "",
            f"`mixtune reproduce mismatch --suite random --pairs {st['pairs']} --seed {st['seed']} --strategies "
            f"{','.join(names)}`: the seeds the decisions were tuned on, each variant on `auto`'s random streams; "
-           f"N_MC = {st['n_mc']}, {st['wall_time_s']:.0f} s on {st['workers']} workers. `kg`: queries by the knowledge "
-           "gradient (`acquisition = \"kg\"`); `weighed`: `trust = \"weighed\"`, `confirm = \"tested\"`. Regret median / p90 (queries over "
+           f"N_MC = {st['n_mc']}, {st['wall_time_s']:.0f} s on {st['workers']} workers. "
+           + ("`kg`: queries by the knowledge gradient (`acquisition = \"kg\"`); " if any("kg" in n for n in names) else "")
+           + "`weighed`: `trust = \"weighed\"`, `confirm = \"tested\"`. Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():
         out.append(f"| {fam} ({sm[names[0]]['n']}) | " + " | ".join(
