@@ -208,9 +208,13 @@ class ModelEvidence:
         residual of ``(g - 1) y``), and near the loop's stability margin that difference decides
         whether a query is ruinous. With a simulator, or a model that reproduces its data, this is
         :meth:`cost_at` (``m = 0``)."""
+        return self._at_worst_gain(self.cost_at(theta), theta)
+
+    def _at_worst_gain(self, cost: ModelBasedCost, theta) -> ModelBasedCost:
+        """``cost`` (:meth:`cost_at` at ``theta``) with each sampled model's worst return over the
+        gains of :meth:`safety_cost_at`."""
         from dataclasses import replace
 
-        cost = self.cost_at(theta)
         m = min(self.misfit, 1.0)
         if self.samples is None or m <= 0.0:
             return cost
@@ -231,7 +235,7 @@ class ModelEvidence:
         """:meth:`safety_cost_at` on the curve's thetas (computed once)."""
         if self._safety_curve is None:
             plain = self.samples is None or self.misfit <= 0.0
-            self._safety_curve = self.curve if plain else self.safety_cost_at(self.curve.theta)
+            self._safety_curve = self.curve if plain else self._at_worst_gain(self.curve, self.curve.theta)
         return self._safety_curve
 
     def spread_at(self, theta) -> float:
