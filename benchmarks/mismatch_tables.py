@@ -25,6 +25,7 @@ LABELS = {
     "auto-total": "auto, safe set judged by the acquisition's GP (no shape guard)",
     "auto-cost": "auto, model judged by the queries' costs alone",
     "auto-own": "auto, each query's own variance (5.36), no model floor",
+    "auto-floored": "auto, each query's own variance (5.36) floored by the model's run-to-run spread",
     "auto-sim": "auto, outputs' noise the in-sample residual",
     "auto-linear": "auto, no search for actuator limits (`find_limits=False`)",
     "auto-limits": "auto, told the actuator limits",

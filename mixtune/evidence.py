@@ -21,7 +21,7 @@ from .problem import TuningProblem
 from .simulators import simulator_cost
 from .sysid.base import clone
 
-__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "model_spread"]
+__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "RESIDUAL_AR_ORDER", "model_spread"]
 
 #: Local refinement of the model-based design for d > 1: rounds x (half-width as a share of
 #: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser.
@@ -30,6 +30,11 @@ LOCAL_ROUNDS = (0.125, 0.04)
 #: Noisy runs of the identified model per query for the floor of the query variances
 #: (:meth:`ModelEvidence.run_variance`).
 QUERY_VARIANCE_RUNS = 200
+
+#: Largest order of the autoregressive picture of the identification residual
+#: (:meth:`ModelEvidence.residual_noise`), and the steps its draws run before they are kept.
+RESIDUAL_AR_ORDER = 10
+RESIDUAL_AR_BURN = 200
 
 
 def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
@@ -285,16 +290,48 @@ class ModelEvidence:
             self._misfit = misfit_of(est, self.records, noise_variance=ref.noise_variance_)
         return self._misfit
 
+    def residual_noise(self, rng, shape) -> np.ndarray:
+        """Output noise shaped like the identification's simulation residual: an autoregressive
+        process (Yule-Walker, order by AIC up to :data:`RESIDUAL_AR_ORDER`) fitted to the residual
+        of every record, scaled to the larger of the model's two noise variances, drawn from its
+        stationary distribution; ``shape`` ends with the time axis."""
+        from scipy.linalg import solve_toeplitz
+        from scipy.signal import lfilter
+
+        est = self.estimator
+        res = [np.asarray(r.y, dtype=float) - est.simulate(self.received(r.u)) for r in self.records]
+        res = [e - e.mean() for e in res if e.size > 1]
+        n = sum(e.size for e in res)
+        order = min(RESIDUAL_AR_ORDER, max(n // 10, 0))
+        acov = np.array([sum(float(e[k:] @ e[:e.size - k]) for e in res) / n for k in range(order + 1)])
+        a, best = np.zeros(0), np.inf
+        if acov[0] > 0:
+            for p in range(order + 1):
+                coef = solve_toeplitz(acov[:p], acov[1:p + 1]) if p else np.zeros(0)
+                innovation = acov[0] - float(coef @ acov[1:p + 1])
+                if innovation <= 0 or not np.all(np.abs(np.roots(np.r_[1.0, -coef])) < 1):
+                    break
+                aic = n * np.log(innovation) + 2 * p
+                if aic < best:
+                    a, best = coef, aic
+        den = np.r_[1.0, -a]
+        # the AR's variance per unit innovation, from its impulse response
+        burn = RESIDUAL_AR_BURN if a.size else 0
+        h = lfilter([1.0], den, np.r_[1.0, np.zeros(4 * RESIDUAL_AR_BURN)])
+        sd = np.sqrt(larger_noise(est) / float(h @ h))
+        w = sd * rng.standard_normal(tuple(shape[:-1]) + (shape[-1] + burn,))
+        return lfilter([1.0], den, w, axis=-1)[..., burn:]
+
     def run_variance(self, q_theta, rng) -> np.ndarray:
         """Variance of one run's return at each theta: :data:`QUERY_VARIANCE_RUNS` runs of the
-        identified (posterior mean) model, with white output noise of the larger of its simulation
-        residual and innovation variance, through the same loop and cost."""
+        identified (posterior mean) model through the same loop and cost, with output noise of the
+        larger of its simulation residual and innovation variance, coloured as the residual is
+        (:meth:`residual_noise`)."""
         from .closed_loop import simulate
 
         p = self.problem
         num, den = self.estimator.input_polynomials()
-        sd = np.sqrt(larger_noise(self.estimator))
-        e = sd * rng.standard_normal((QUERY_VARIANCE_RUNS, q_theta.shape[0], p.spec.L))
+        e = self.residual_noise(rng, (QUERY_VARIANCE_RUNS, q_theta.shape[0], p.spec.L))
         tr = simulate(num, den, p.policy, q_theta, p.spec.L, p.reference_signal(), noise=e, actuator=self.actuator)
         with np.errstate(over="ignore", invalid="ignore"):
             r = p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r))

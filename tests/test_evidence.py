@@ -65,3 +65,46 @@ def test_the_safety_checks_judge_a_biased_model_s_samples_with_their_gain_off_by
     right = _evidence(TuningProblem(n_mc=50), _records())
     right._misfit = 0.0
     assert right.safety_curve is right.curve
+
+
+def _coloured_records(pole, n=400, seed=0, variance=0.01):
+    """The prototype's identification record with AR(1) output noise of ``pole`` and stationary
+    ``variance``."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(n)
+    w = np.sqrt(variance * (1 - pole**2)) * rng.standard_normal(n + 200)
+    e = lfilter([1.0], [1.0, -pole], w)[200:]
+    plant = make_plant("prototype")
+    y = lfilter(plant.num, plant.den, u) + e
+    return (Record(1, Kind.IDENTIFY, n, u, y),)
+
+
+def test_a_query_s_run_to_run_variance_follows_the_colour_of_the_identification_residual():
+    """With AR(1) output noise (pole 0.8), the noise the run variances are drawn with has the
+    residual's lag-1 correlation and the model's noise variance, and a run's return scatters as
+    the true plant's does under AR(1) noise of that variance (Monte Carlo of the true loop); with
+    white noise the draws stay white."""
+    from mixtune.checks import larger_noise
+    from mixtune.closed_loop import simulate
+
+    problem = TuningProblem(n_mc=20)
+    theta = np.array([[0.1], [0.2]])
+    for pole in (0.8, 0.0):
+        ev = _evidence(problem, _coloured_records(pole))
+        e = ev.residual_noise(np.random.default_rng(1), (2000, 50))
+        rho = float(np.mean(e[:, 1:] * e[:, :-1]) / np.mean(e * e))
+        assert abs(rho - pole) < 0.06
+        assert abs(e.var() / larger_noise(ev.estimator) - 1) < 0.05
+        # the true plant's return under the same kind of noise, run 4000 times
+        rng = np.random.default_rng(2)
+        from scipy.signal import lfilter
+
+        w = np.sqrt(larger_noise(ev.estimator) * (1 - pole**2)) * rng.standard_normal((4000, 2, problem.spec.L + 200))
+        noise = lfilter([1.0], [1.0, -pole], w, axis=-1)[..., 200:]
+        plant = make_plant("prototype")
+        tr = simulate(plant.num, plant.den, problem.policy, theta, problem.spec.L, problem.reference_signal(),
+                      noise=noise)
+        true_var = problem.spec.returns(problem.spec.stage_costs(tr.y, tr.u, tr.r)).var(axis=0)
+        np.testing.assert_allclose(ev.run_variance(theta, np.random.default_rng(3)), true_var, rtol=0.25)

@@ -82,12 +82,12 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
               "auto-fixed", "auto-density", "auto-total", "auto-cost", "safeopt")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
-            "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg", "auto-grown")
+            "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg", "auto-grown", "auto-floored")
 #: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 #: the order that gives each strategy its random streams (a variant added later goes last, so that
 #: the others keep theirs)
-_ORDER = STRATEGIES + VARIANTS[:-1] + LIMITS + VARIANTS[-1:]
+_ORDER = STRATEGIES + VARIANTS[:-2] + LIMITS + VARIANTS[-2:]
 
 
 #: ``auto`` and its ablations: ``name -> (N_mb or None for the default, SafeOptions keywords)``.
@@ -105,6 +105,8 @@ AUTO_VARIANTS = {
     # a rejected model's veto weighed against the plant GP, and only a query that tested the model confirms it
     "auto-weighed": (None, {"trust": "weighed", "confirm": "tested"}),
     "auto-grown": (None, {"trust": "weighed"}),  # the weighed veto alone
+    # each query's variance (5.36) floored by the identified model's run-to-run spread, not replaced by it
+    "auto-floored": (None, {"query_variance": "model"}),
     "auto-kg": (None, {"acquisition": "kg"}),  # queries where an answer lowers theta*'s predicted cost most
     "auto-weighed-kg": (None, {"trust": "weighed", "confirm": "tested", "acquisition": "kg"}),
     "auto-logei": (None, {"acquisition": "logei", "split": "fixed"}),

@@ -65,6 +65,9 @@ class CheckNoise(StrEnum):
 class QueryVariance(StrEnum):
     """The variance of a query's return."""
 
+    #: the spread of one noisy run's return under the identified model, when the model
+    #: reproduces its own data; its own estimate (5.36) otherwise
+    RUN = "run"
     #: its own estimate (5.36), floored by the spread of one noisy run under the identified model
     MODEL = "model"
     #: its own estimate (5.36) alone
@@ -136,7 +139,7 @@ class SafeOptions:
     guard: Guard = Guard.SHAPE
     check: CheckBy = CheckBy.TRAJECTORY
     check_noise: CheckNoise = CheckNoise.LARGER
-    query_variance: QueryVariance = QueryVariance.MODEL
+    query_variance: QueryVariance = QueryVariance.RUN
     trust: Trust = Trust.CHECKS
     confirm: Confirm = Confirm.QUERIES
     check_level: float = 0.05
@@ -356,21 +359,26 @@ class SafeSequential(Strategy):
         return grow_from_plant(safe, sets, weight, self.safety.alpha, self.safety.beta)
 
     def _query_variances(self, ev, mf, q_theta, misfit: float) -> np.ndarray:
-        """The variance of each query's return: its own estimate (5.36), floored by the spread of
-        one noisy run's return under the identified model (``QueryVariance.MODEL``, when the model
-        reproduces its own data: a biased model's residual is model error, not noise), and with a
-        simulator by the spread of the simulator's episodes at that theta.
+        """The variance of each query's return.
 
-        One run's windows share its initial state, so (5.36) misses the scatter from one run to
-        the next; a simulator's sampled episodes show it (with the parameter uncertainty on top:
-        a conservative floor)."""
+        A query's own estimate (5.36) reads the scatter of its window sums, which holds the
+        step response's transient as well as the noise: a run that settles scatters far more
+        from one window to the next than from one run to the next. When the identified model
+        reproduces its own data (misfit <= :data:`MAX_MISFIT`: a biased model's residual is model
+        error, not noise), the spread of one noisy run's return under it
+        (:meth:`~mixtune.evidence.ModelEvidence.run_variance`, the residual's colour included)
+        is that run-to-run scatter: ``QueryVariance.RUN`` takes it, ``MODEL`` floors (5.36) by
+        it. With a simulator, (5.36) is floored by the spread of the simulator's episodes at
+        that theta (one run's windows share its initial state; the episodes show the scatter from
+        one run to the next, with the parameter uncertainty on top: a conservative floor)."""
         var = np.array([e.var_mean for e in mf], dtype=float)
         if ev is None or not mf:
             return var
         if ev.identified:
-            if self.options.query_variance == QueryVariance.MODEL and misfit <= MAX_MISFIT:
-                return np.maximum(var, ev.run_variance(q_theta, self._rng(Stream.QUERY_VARIANCE, 0)))
-            return var
+            if self.options.query_variance == QueryVariance.OWN or misfit > MAX_MISFIT:
+                return var
+            run = ev.run_variance(q_theta, self._rng(Stream.QUERY_VARIANCE, 0))
+            return run if self.options.query_variance == QueryVariance.RUN else np.maximum(var, run)
         return np.maximum(var, ev.cost_at(q_theta).returns.var(axis=0, ddof=1))
 
     # ------------------------------------------------------------------ model checks

@@ -239,11 +239,13 @@ def test_auto_without_identification_queries_a_two_parameter_box():
     assert rec.theta_star.shape == (2,) and np.all((queries >= 0) & (queries <= [0.1, 0.05]))
 
 
-def test_the_model_floor_of_a_query_s_variance_is_the_plant_s_run_to_run_spread():
-    """(5.36) sees one run's windows, which share its noise: at theta = 0.13 it gives about half
-    the sd of the return from one run to the next. query_variance='model' floors it by the
-    spread of noisy runs of the identified model, which matches the plant's own spread; a model
-    that misses its own data (ARX(2,2)) gets no floor: its residual is model error, not noise."""
+def test_a_query_s_variance_is_the_plant_s_run_to_run_spread():
+    """(5.36) reads the scatter of one run's windows. At theta = 0.13 they share the run's noise
+    and it gives about a third of the variance of the return from one run to the next; at 0.3 the
+    loop rings and the transient's scatter makes it about eight times too large. The default
+    (query_variance='run') is the spread of noisy runs of the identified model, which matches the
+    plant's own spread at both; 'model' floors (5.36) by it and 'own' keeps (5.36). A model that
+    misses its own data (ARX(2,2)) gets (5.36): its residual is model error, not noise."""
     from mixtune.estimate import model_free_estimate
     from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
     from mixtune.sysid import ARX
@@ -251,27 +253,32 @@ def test_the_model_floor_of_a_query_s_variance_is_the_plant_s_run_to_run_spread(
     problem = TuningProblem(n_mc=50)
     rng = np.random.default_rng(4)
     plant = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, rng)
-    theta = np.array([[0.13]])
-    runs = [plant.run(problem.policy, theta, 50) for _ in range(600)]
-    ests = [model_free_estimate(problem.spec.stage_costs(r.y, r.u, r.r), problem.spec, theta[0]) for r in runs]
-    spread = np.var([e.mean for e in ests], ddof=1)
-    assert np.median([e.var_mean for e in ests]) < 0.5 * spread  # (5.36) misses most of it
-
     u = rng.standard_normal(1000)
-    ident = Record(1, "identify", 1000, u, plant.identify(u))
-    query = Record(2, "query", 50, runs[0].u, runs[0].y, theta[0], runs[0].r)
-    history = (ident, query)
-    floor = SafeSequential(problem, seed=0).state(history).source  # the default
+    history = [Record(1, "identify", 1000, u, plant.identify(u))]
+    var_log, ratio = [], []
+    for i, th in enumerate((0.13, 0.3)):
+        theta = np.array([[th]])
+        runs = [plant.run(problem.policy, theta, 50) for _ in range(600)]
+        ests = [model_free_estimate(problem.spec.stage_costs(r.y, r.u, r.r), problem.spec, theta[0]) for r in runs]
+        spread = np.var([e.mean for e in ests], ddof=1)
+        ratio.append(np.median([e.var_mean for e in ests]) / spread)
+        var_log.append(spread / ests[0].mean**2)
+        history.append(Record(2 + i, "query", 50, runs[0].u, runs[0].y, theta[0], runs[0].r))
+    assert ratio[0] < 0.5 and ratio[1] > 4.0  # (5.36) misses the spread at 0.13, overstates it at 0.3
+    run = SafeSequential(problem, seed=0).state(history).source  # the default
+    floor = SafeSequential(problem, options=SafeOptions(query_variance="model"), seed=0).state(history).source
     own = SafeSequential(problem, options=SafeOptions(query_variance="own"), seed=0).state(history).source
-    # the floor is the plant's spread, on the safe side: its noise is the larger of the model's two
-    # noise estimates, and an ARX model's innovation variance exceeds this output-error plant's noise
-    var_log = spread / ests[0].mean**2
-    assert 0.8 * var_log < floor.q_var[0] < 1.8 * var_log and own.q_var[0] < 0.6 * floor.q_var[0]
+    # on the safe side: the noise is the larger of the model's two noise estimates, and an ARX
+    # model's innovation variance exceeds this output-error plant's noise
+    assert np.all((0.8 * np.array(var_log) < run.q_var) & (run.q_var < 1.8 * np.array(var_log)))
+    np.testing.assert_allclose(floor.q_var, np.maximum(run.q_var, own.q_var), rtol=1e-12)
+    assert own.q_var[0] < 0.6 * run.q_var[0] and own.q_var[1] > 3.0 * run.q_var[1]
     biased = replace(problem, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
     a = SafeSequential(biased, seed=0).state(history).source
     b = SafeSequential(biased, options=SafeOptions(query_variance="own"), seed=0).state(history).source
-    assert a.misfit > 0.2 and a.q_var[0] == b.q_var[0]
-    with pytest.raises(MixtuneError, match="query_variance='simulated' must be one of 'model', 'own'"):
+    assert a.misfit > 0.2
+    np.testing.assert_array_equal(a.q_var, b.q_var)
+    with pytest.raises(MixtuneError, match="query_variance='simulated' must be one of 'run', 'model', 'own'"):
         SafeOptions(query_variance="simulated")
 
 
