@@ -35,6 +35,7 @@ not gain. All are BoTorch models, so BoTorch's acquisition functions apply.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from dataclasses import dataclass, field, replace
@@ -46,7 +47,7 @@ from .errors import MixtuneError
 from .fusion import LOG_DESIGN, FusionGP, GPDesign, log_variance
 from .optim import fit_seeded as _fit
 
-__all__ = ["SourceData", "CostModel", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "model_check"]
+__all__ = ["SourceData", "CostModel", "Surrogate", "SURROGATES", "fit_surrogate", "select", "prequential_score", "calibration", "model_check"]
 
 #: Names of the surrogates :func:`fit_surrogate` knows.
 SURROGATES = ("data", "posterior", "discrepancy", "cokriging", "two-task")
@@ -262,6 +263,8 @@ class _SmoothCurve:
             p.requires_grad_(False)
         self._model, self._scale = gp.model_, float(gp._scale)
         self._const = float(gp._prior(data.mb_theta[:1])[0])
+        #: the fit's lengthscale on each axis of the unit box
+        self.lengthscales = self._model.covar_module.lengthscale.detach().numpy().reshape(-1).astype(float)
 
     def torch(self, x):
         import warnings as _w
@@ -371,15 +374,19 @@ def _discrepancy_sd(data: SourceData, centred: bool = False) -> float:
 GUARD_LENGTHSCALE = 0.25
 
 
-def _discrepancy_kernel(sd: float, max_lengthscale: float | None = None):
+def _discrepancy_kernel(sd: float, max_lengthscale: float | None = None, ratios=None):
     """Matern-5/2 with an outputscale whose prior has mean ``sd**2`` (log J units:
-    ``sd = 0.3`` is a relative cost error of ~30 %); the lengthscale at most ``max_lengthscale``."""
+    ``sd = 0.3`` is a relative cost error of ~30 %); the lengthscale at most ``max_lengthscale``.
+
+    ``ratios`` (``d > 1``): each axis's lengthscale relative to the one that is learned
+    (:func:`lengthscale_ratios`); isotropic on the unit box without them."""
     from gpytorch.constraints import GreaterThan, Interval
-    from gpytorch.kernels import MaternKernel, ScaleKernel
+    from gpytorch.kernels import ScaleKernel
     from gpytorch.priors import LogNormalPrior
 
     bound = GreaterThan(0.02) if max_lengthscale is None else Interval(0.02, max_lengthscale)
-    base = MaternKernel(nu=2.5, lengthscale_prior=LogNormalPrior(math.log(0.25), 0.75), lengthscale_constraint=bound)
+    base = _axis_scaled_matern()(ratios, nu=2.5, lengthscale_prior=LogNormalPrior(math.log(0.25), 0.75),
+                                   lengthscale_constraint=bound)
     base.lengthscale = 0.25 if max_lengthscale is None else 0.9 * max_lengthscale
     k = ScaleKernel(base)
     k.outputscale = sd**2
@@ -387,6 +394,41 @@ def _discrepancy_kernel(sd: float, max_lengthscale: float | None = None):
     # whenever they agree with each other, and with it every incentive to explore
     k.raw_outputscale.requires_grad_(False)
     return k
+
+
+@functools.cache
+def _axis_scaled_matern():
+    """The class of a Matern kernel with one learned lengthscale, times a fixed ratio per axis
+    (built on first use: GPyTorch is imported lazily)."""
+    import torch
+    from gpytorch.kernels import MaternKernel
+
+    class AxisScaledMatern(MaternKernel):
+        def __init__(self, ratios=None, **kwargs):
+            super().__init__(**kwargs)
+            self.register_buffer("ratios", None if ratios is None else torch.as_tensor(ratios, dtype=torch.float64))
+
+        def forward(self, x1, x2, **params):
+            if self.ratios is not None:
+                x1, x2 = x1 / self.ratios, x2 / self.ratios
+            return super().forward(x1, x2, **params)
+
+    return AxisScaledMatern
+
+
+def lengthscale_ratios(data: SourceData) -> np.ndarray | None:
+    """For ``d > 1``, the model curve's lengthscales on each axis over their geometric mean
+    (:func:`smooth_curve`, fitted to hundreds of model-based points; ``None`` for ``d = 1``).
+
+    From a handful of queries one lengthscale per axis is not identifiable, and one lengthscale
+    on the unit box makes the discrepancy as smooth along a gain whose interesting range is a
+    twentieth of its box as along one that matters over all of it. The discrepancy GPs assume
+    instead that the model is wrong on the scale its cost varies: the ratios are the model's,
+    the queries learn the common scale."""
+    if data.box.shape[0] == 1 or data.mb_theta is None:
+        return None
+    ls = smooth_curve(data).lengthscales
+    return ls / np.exp(np.mean(np.log(ls)))
 
 
 def _scale(data: SourceData) -> tuple[float, float]:
@@ -448,7 +490,8 @@ def _fit_model_prior(data: SourceData, learn_rho: bool, centred: bool = False) -
         v = torch.tensor(np.maximum(data.q_var / scale**2, 1e-8), dtype=torch.float64).unsqueeze(-1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", InputDataWarning)
-        covar = _discrepancy_kernel(_discrepancy_sd(data, centred), GUARD_LENGTHSCALE if centred else None)
+        covar = _discrepancy_kernel(_discrepancy_sd(data, centred), GUARD_LENGTHSCALE if centred else None,
+                                    lengthscale_ratios(data))
         gp = SingleTaskGP(x, y, v, covar_module=covar, mean_module=mean, outcome_transform=None)
     warn = _fit(gp) if data.n_queries else None
     gp.eval()
@@ -573,22 +616,41 @@ def fit_surrogate(name: str, data: SourceData) -> Surrogate:
     return _FITTERS[name](data)
 
 
+def _prequential(name: str, data: SourceData, fits: dict | None = None) -> list[tuple[float, float, float]]:
+    """``(y_i, mean, variance)`` of each query's ``log J`` predicted by ``name`` fitted to the
+    model curve and the queries before it (the noise of the query included); without a model
+    curve from the second query on. ``fits`` caches the fits on each prefix (key ``(name, n)``)."""
+    fits = {} if fits is None else fits
+    out = []
+    for i in range(0 if data.mb_theta is not None else 1, data.n_queries):
+        key = (name, i)
+        if key not in fits:
+            fits[key] = fit_surrogate(name, data.first(i))
+        m, v = fits[key].predict_log(data.q_theta[i : i + 1])
+        out.append((float(data.q_log[i]), float(m[0]), float(v[0] + data.q_var[i])))
+    return out
+
+
 def prequential_score(name: str, data: SourceData, fits: dict | None = None) -> float:
     """Sum over the queries of ``log p(y_i | model curve, queries before i)``.
 
     ``fits`` caches the fits on each prefix (key ``(name, n)``), so scoring after
     every new query costs one new fit per surrogate.
     """
-    fits = {} if fits is None else fits
-    total = 0.0
-    for i in range(data.n_queries):
-        key = (name, i)
-        if key not in fits:
-            fits[key] = fit_surrogate(name, data.first(i))
-        m, v = fits[key].predict_log(data.q_theta[i : i + 1])
-        s2 = float(v[0] + data.q_var[i])
-        total += -0.5 * (math.log(2 * math.pi * s2) + (data.q_log[i] - m[0]) ** 2 / s2)
-    return total
+    return float(sum(-0.5 * (math.log(2 * math.pi * s2) + (y - m) ** 2 / s2) for y, m, s2 in _prequential(name, data, fits)))
+
+
+def calibration(name: str, data: SourceData, fits: dict | None = None) -> float:
+    """How much wider the surrogate's error bars should be: the mean squared standardised error
+    of its prequential predictions of the queries (1 if they were calibrated), at least 1.
+
+    A GP fitted to a handful of queries learns a lengthscale that is often too long, and its
+    posterior between the queries is then too sure: the predictions it made of each query
+    before seeing it show by how much."""
+    pred = _prequential(name, data, fits)
+    if not pred:
+        return 1.0
+    return max(1.0, float(np.mean([(y - m) ** 2 / s2 for y, m, s2 in pred])))
 
 
 def model_check(data: SourceData) -> tuple[float, int, float]:

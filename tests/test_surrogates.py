@@ -248,3 +248,57 @@ def test_a_covariance_floating_point_cannot_factor_is_a_linear_algebra_error(mon
     monkeypatch.setattr(s.model, "posterior", fails)
     with pytest.raises(np.linalg.LinAlgError, match="discrepancy surrogate's covariance is not positive definite"):
         s.predict_log(np.array([[0.2]]))
+
+
+def test_the_band_s_calibration_is_the_mean_squared_standardised_prequential_error():
+    from mixtune.surrogates import calibration
+
+    # a discrepancy that jumps between the queries: the one-step predictions miss by many sds
+    d = data(lambda t: model(t) + 0.6 * np.sign(np.sin(40 * np.asarray(t)[:, 0])), n=6, noise_sd=0.01)
+    z2 = []
+    for i in range(6):
+        m, v = fit_surrogate("discrepancy", d.first(i)).predict_log(d.q_theta[i : i + 1])
+        z2.append((d.q_log[i] - m[0]) ** 2 / (v[0] + d.q_var[i]))
+    assert np.mean(z2) > 1.5
+    assert calibration("discrepancy", d) == pytest.approx(np.mean(z2), rel=1e-9)
+    # predictions that were no worse than their error bars leave the band as it is
+    assert calibration("discrepancy", data(lambda t: model(t) + 0.02, n=3)) == 1.0
+    assert calibration("discrepancy", data(model, n=0)) == 1.0
+
+
+def test_in_two_dimensions_the_discrepancy_varies_on_each_axis_on_the_scale_the_model_s_cost_does():
+    """The model's cost wiggles along one gain and is smooth along the other: the discrepancy
+    kernel's lengthscale on each axis is its learned one times the model curve's ratio there
+    (geometric mean 1), a Matern-5/2 of ``x / ratios``."""
+    from scipy.stats import qmc
+
+    from mixtune.surrogates import lengthscale_ratios, smooth_curve
+
+    grid = BOX2[:, 0] + qmc.Sobol(2, seed=1).random(128) * (BOX2[:, 1] - BOX2[:, 0])
+
+    def source(axis):
+        u = (grid - BOX2[:, 0]) / (BOX2[:, 1] - BOX2[:, 0])
+        curve = 1.0 + 0.5 * (u[:, 1 - axis] - 0.5) ** 2 + 0.3 * np.sin(12.0 * u[:, axis])
+        q = grid[::16]
+        return SourceData(BOX2, grid, curve, np.full(grid.shape[0], 1e-4), q, curve[::16] + 0.1,
+                          np.full(q.shape[0], 1e-4))
+
+    d = source(1)  # wiggles along the second gain
+    r = lengthscale_ratios(d)
+    ls = smooth_curve(d).lengthscales
+    np.testing.assert_allclose(r, ls / np.sqrt(ls[0] * ls[1]), rtol=1e-12)
+    assert np.prod(r) == pytest.approx(1.0) and r[0] > 2 * r[1]
+    flipped = lengthscale_ratios(source(0))
+    assert flipped[1] > 2 * flipped[0]
+    assert lengthscale_ratios(data(model)) is None  # d = 1
+    s = fit_surrogate("discrepancy", d)
+    kern = s.model.covar_module
+    ell = float(kern.base_kernel.lengthscale.detach())
+    x = d.unit(d.q_theta)
+    dist = np.sqrt((((x[:, None, :] - x[None, :, :]) / (ell * r)) ** 2).sum(-1))
+    matern = (1 + np.sqrt(5) * dist + 5 * dist**2 / 3) * np.exp(-np.sqrt(5) * dist)
+    import torch
+
+    with torch.no_grad():
+        k = kern(torch.as_tensor(x)).to_dense().numpy()
+    np.testing.assert_allclose(k, float(kern.outputscale) * matern, rtol=1e-9)

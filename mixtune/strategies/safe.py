@@ -532,6 +532,8 @@ class SafeSequential(Strategy):
 
     # ------------------------------------------------------------------ recommend
     def recommend(self, history, design=None) -> Recommendation | None:
+        from ..surrogates import calibration
+
         if design is not None:  # the thesis's fusion on the same data, for comparison
             return self.fusion(history, design)
         state = self.state(history)
@@ -546,6 +548,9 @@ class SafeSequential(Strategy):
             # a surrogate that takes the model's curve for plant data averages the models' spread
             # away (every point comes from the same models): the band keeps it
             var += ev.spread_at(th[None, :])
+        if state.source.n_queries:  # as wide as the surrogate's own predictions of the queries were wrong
+            h = History(history)
+            var *= calibration(sur.name, state.source, _PrefixFits(self._memo.fits, h.identification_ids, h.query_ids))
         sd = float(np.sqrt(max(var, 0.0)))
         found = None
         if ev is not None and ev.found_limits is not None:

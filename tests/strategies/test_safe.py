@@ -15,10 +15,10 @@ from mixtune.strategies import SafeOptions, SafeSequential, default_n_mb
 GRID = np.linspace(0.0, 0.5, 101)[:, None]
 
 
-def _run_safe(seed, problem, safety, split="fixed", plant=None, guard="shape", check="trajectory"):
+def _run_safe(seed, problem, safety, split="fixed", plant=None, guard="shape", check="trajectory", **options):
     """Drive SafeSequential on the prototype; yield (history, state) before every query and at the end."""
-    strategy = SafeSequential(problem, options=SafeOptions(split=split, guard=guard, check=check), safety=safety,
-                              seed=seed)
+    strategy = SafeSequential(problem, options=SafeOptions(split=split, guard=guard, check=check, **options),
+                              safety=safety, seed=seed)
     plant = make_plant("prototype", random_state=seed) if plant is None else plant
     history, step = [], 0
     while True:
@@ -128,10 +128,11 @@ def test_a_query_at_the_open_loop_confirms_the_model_only_when_confirm_is_querie
 
 def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not():
     """After identification the plant's gain grows by 30 %: at the model's optimum that moves the
-    cost by 7 %, about one query's noise, and the cost check confirms the stale model. In these
-    two runs the queries' outputs contradict it (check='trajectory'): the rest of the budget is
-    queried and theta* comes from a surrogate that learns the model's error, never from 'data'.
-    A model once rejected stays rejected, though a later check may pass."""
+    cost by 7 %, a few times one query's noise, and in the first run the cost check confirms the
+    stale model (in the second it sees the drift too). In both runs the queries' outputs
+    contradict it (check='trajectory'): the rest of the budget is queried and theta* comes from a
+    surrogate that learns the model's error, never from 'data'. A model once rejected stays
+    rejected, though a later check may pass."""
     from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant
 
     safety = Safety(safe_theta=(0.0,), limit=20.2)
@@ -153,11 +154,15 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
                 sharp = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check=check, check_noise="residual"),
                                        safety=safety, seed=seed)
                 assert sharp.model_checks(history).simulation_p <= c.simulation_p
-        assert kinds == {"cost": ["identify", "query", "identify"], "trajectory": ["identify", "query", "query", "query"]}
-    # here the cost check rejects the model at the first query only; it stays rejected
+        queried = ["identify", "query", "query", "query"]
+        assert kinds == {"cost": ["identify", "query", "identify"] if seed == 0 else queried, "trajectory": queried}
+    # here the cost check rejects the model at the first query only (with each query's variance
+    # floored (5.36), wide enough for the later checks to pass); it stays rejected
     plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, 7)
-    *_, (history, _, _) = list(_run_safe(7, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant, check="cost"))
-    strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check="cost"), safety=safety, seed=7)
+    *_, (history, _, _) = list(_run_safe(7, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant, check="cost",
+                                         query_variance="model"))
+    strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check="cost", query_variance="model"),
+                              safety=safety, seed=7)
     assert [r.kind for r in history] == ["identify", "query", "query", "query"]
     assert [strategy._rejected_at(history[:e]) is not None for e in (2, 3, 4)] == [True, False, False]
     # the weight its veto keeps is the Bayes-factor bound of the p-value that rejected it
