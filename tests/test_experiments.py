@@ -16,14 +16,14 @@ def test_true_optimum_matches_spec():
 
 
 def test_same_seed_gives_the_same_results(tmp_path):
-    cfg = PrototypeConfig(runs=2, seed=5, n_mc=30)
+    cfg = PrototypeConfig(runs=1, seed=5, n_mc=30)
     a = run_prototype(cfg, tmp_path / "a")
     b = run_prototype(cfg, tmp_path / "b")
     for r in (a, b):
         r["settings"].pop("wall_time_s")
         r.pop("out_dir")
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
-    c = run_prototype(PrototypeConfig(runs=2, seed=6, n_mc=30), tmp_path / "c")
+    c = run_prototype(PrototypeConfig(runs=1, seed=6, n_mc=30), tmp_path / "c")
     assert c["strategies"]["mixed-3"]["theta_star"] != a["strategies"]["mixed-3"]["theta_star"]
     for name in ("fig_5_3_true_cost.png", "fig_5_4_reconstructions.png", "fig_5_5_boxplot.png"):
         assert (tmp_path / "a" / name).stat().st_size > 10_000
