@@ -27,7 +27,7 @@ __all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "RESIDUAL_AR_
 #: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser.
 LOCAL_ROUNDS = (0.125, 0.04)
 
-#: Noisy runs of the identified model per query for the floor of the query variances
+#: Noisy runs of the identified model per query for its run-to-run variance
 #: (:meth:`ModelEvidence.run_variance`).
 QUERY_VARIANCE_RUNS = 200
 
