@@ -386,7 +386,7 @@ def reproduce_sensitivity(
 def reproduce_rig(
     seeds: int = typer.Option(10, "--seeds", help="Studies per strategy (seeds 0 .. N-1)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the rig's noise and of the true cost's Monte Carlo."),
-    mc: int = typer.Option(1000, "--mc", help="Sampled models of each study ([model] n_mc)."),
+    mc: int = typer.Option(1000, "--mc", help="Sampled models of each study (\\[model] n_mc)."),
     strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset of auto, "
                                              "model-based, model-free, bo, safeopt, simc, relay (default: all seven)."),
     workers: int = typer.Option(1, "--workers", help="Studies driven at once (each command is its own process)."),
@@ -757,7 +757,7 @@ def study_simulate(
     store: Path = typer.Argument(..., help="The study file."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated plant's noise."),
 ):
-    """Answer every ask with the config's [plant] until the budget is spent."""
+    """Answer every ask with the config's \\[plant] until the budget is spent."""
     from .plants import LTIPlant
 
     with _open_study(store) as study:
@@ -861,7 +861,7 @@ def bench(
 @app.command("run")
 @user_errors
 def run_cmd(
-    config: Path = typer.Argument(..., help="TOML study config with a [plant] section."),
+    config: Path = typer.Argument(..., help="TOML study config with a \\[plant] section."),
     runs: int = typer.Option(20, "--runs", help="Independent simulated studies."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),

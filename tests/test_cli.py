@@ -17,6 +17,19 @@ def test_version_and_help():
     assert r.returncode == 0 and "--kernel" in r.stdout
 
 
+def test_help_texts_keep_the_config_sections_they_name():
+    # rich reads "[plant]" as a markup tag and drops it unless it is escaped
+    from typer.testing import CliRunner
+
+    from mixtune.cli import app
+
+    runner = CliRunner()
+    for args, section in ((["study", "--help"], "[plant]"), (["run", "--help"], "[plant] section"),
+                          (["reproduce", "rig", "--help"], "[model] n_mc")):
+        r = runner.invoke(app, args, terminal_width=200)
+        assert r.exit_code == 0 and section in r.output, (args, r.output)
+
+
 def test_identify_bundled_data_writes_model_json(tmp_path):
     out = tmp_path / "m.json"
     r = run("identify", "--model", "arx", "--na", "4", "--nb", "2", "--nk", "3", "--out", str(out))
