@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
-from scipy import linalg
 
 from .errors import MixtuneError
 
@@ -225,6 +224,8 @@ def lqr_gain(A, B, theta, r: float = 1.0, index=None) -> np.ndarray:
                            f"got {th.tolist()}")
     q = np.ones(n)
     q[idx] = 10.0**th
+    from scipy import linalg  # here, not at import: the study's light commands read policies, not LQR
+
     R = np.atleast_2d(float(r))
     try:
         P = linalg.solve_discrete_are(A, B, np.diag(q), R)
