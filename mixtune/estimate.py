@@ -49,6 +49,34 @@ class ModelBasedCost:
     noise: str = "none"
     outside_fraction: np.ndarray | None = None
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The fields as arrays, for :func:`numpy.savez` (:meth:`from_arrays` reads them back exactly)."""
+        out = {"theta": self.theta, "mean": self.mean, "var": self.var, "returns": self.returns,
+               "unstable_fraction": self.unstable_fraction,
+               "open_loop_unstable_fraction": np.asarray(self.open_loop_unstable_fraction, dtype=float),
+               "noise": np.asarray(str(self.noise))}
+        if self.outside_fraction is not None:
+            out["outside_fraction"] = self.outside_fraction
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "ModelBasedCost":
+        """The cost :meth:`arrays` gave; :class:`~mixtune.errors.MixtuneError` if they do not fit together."""
+        try:
+            theta = np.asarray(arrays["theta"], dtype=float)
+            returns = np.asarray(arrays["returns"], dtype=float)
+            k = theta.shape[0]
+            vectors = {n: np.asarray(arrays[n], dtype=float) for n in ("mean", "var", "unstable_fraction")}
+            outside = arrays.get("outside_fraction")
+            if theta.ndim != 2 or returns.ndim != 2 or returns.shape[1] != k or \
+                    any(v.shape != (k,) for v in vectors.values()) or (outside is not None and np.shape(outside) != (k,)):
+                raise ValueError("shapes")
+            return cls(theta=theta, returns=returns, **vectors,
+                       open_loop_unstable_fraction=float(arrays["open_loop_unstable_fraction"]),
+                       noise=str(arrays["noise"]), outside_fraction=None if outside is None else np.asarray(outside, dtype=float))
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise MixtuneError(f"the kept model-based cost is not readable ({exc})") from None
+
     @classmethod
     def from_returns(cls, theta, returns, unstable_fraction, open_loop_unstable_fraction: float,
                      noise: str, outside_fraction=None) -> "ModelBasedCost":

@@ -99,25 +99,27 @@ class ModelEvidence:
     # ------------------------------------------------------------------ builders
     @classmethod
     def identify(cls, problem: TuningProblem, records, grid, models_rng, noise_rng,
-                 find_limits: bool = False, local_points=None) -> "ModelEvidence":
+                 find_limits: bool = False, local_points=None, curves=None) -> "ModelEvidence":
         """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
         if ``find_limits`` (see :meth:`_with_actuator`), draw ``n_mc`` models with ``models_rng``
         and evaluate the model-based cost on ``grid`` (for d > 1 with ``local_points``, the points
-        an earlier :meth:`_local_design` of the same records found, instead of searching again)."""
+        an earlier :meth:`_local_design` of the same records found, instead of searching again;
+        with ``curves``, what :meth:`kept_curves` of the same records and streams gave, instead of
+        simulating the sampled models again)."""
         records = tuple(records)
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
         actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
         samples = est.sample(problem.n_mc, random_state=models_rng)
         noise_seed = int(noise_rng.integers(2**63))
         ev = cls(problem, records, est, actuator, search, samples, noise_seed, None, local_points=local_points)
-        return ev._evaluated(grid)
+        return ev._evaluated(grid, curves)
 
     @classmethod
-    def from_simulator(cls, problem: TuningProblem, grid, seed_rng, local_points=None) -> "ModelEvidence":
-        """The simulator's variants as the model-based source."""
+    def from_simulator(cls, problem: TuningProblem, grid, seed_rng, local_points=None, curves=None) -> "ModelEvidence":
+        """The simulator's variants as the model-based source (``curves``: as in :meth:`identify`)."""
         ev = cls(problem, (), None, problem.actuator, None, None, None, int(seed_rng.integers(2**63 - 1)),
                  local_points=local_points)
-        return ev._evaluated(grid)
+        return ev._evaluated(grid, curves)
 
     @staticmethod
     def _with_actuator(problem, records, est, find_limits):
@@ -137,7 +139,34 @@ class ModelEvidence:
             return None, est, found
         return Saturation(*found.limits), found.estimator, found
 
-    def _evaluated(self, grid) -> "ModelEvidence":
+    def kept_curves(self) -> dict[str, ModelBasedCost]:
+        """What :meth:`identify` and :meth:`from_simulator` take as ``curves``: the curve, and the
+        safety curve once it was computed (both cost the sampled models' simulations on every point)."""
+        out = {"curve": self.curve}
+        if self._safety_curve is not None and self._safety_curve is not self.curve:
+            out["safety"] = self._safety_curve
+        return out
+
+    def _take(self, curves: dict, grid) -> bool:
+        """Use kept ``curves`` when they were computed on this grid (and, for d > 1, these local points)."""
+        curve = curves.get("curve")
+        theta = [np.asarray(grid, dtype=float)]
+        if self.problem.box.shape[0] > 1:
+            if self.local_points is None:
+                return False
+            theta += [np.asarray(p, dtype=float) for p in self.local_points]
+        theta = np.concatenate(theta)
+        if not isinstance(curve, ModelBasedCost) or not np.array_equal(curve.theta, theta):
+            return False
+        safety = curves.get("safety")
+        if safety is not None and not (isinstance(safety, ModelBasedCost) and np.array_equal(safety.theta, theta)):
+            return False
+        self.curve, self._safety_curve = curve, safety
+        return True
+
+    def _evaluated(self, grid, curves=None) -> "ModelEvidence":
+        if curves and self._take(curves, grid):
+            return self
         mb = self.cost_at(grid)
         if self.problem.box.shape[0] > 1:
             mb = self._local_design(mb)

@@ -4,12 +4,75 @@ fit, and local optima of a BoTorch acquisition from given starts."""
 from __future__ import annotations
 
 import copy
-
+import hashlib
 import warnings
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numpy as np
 
-__all__ = ["fit_seeded", "local_optima"]
+__all__ = ["fit_seeded", "kept_fits", "local_optima"]
+
+#: where :func:`fit_seeded` keeps and looks up its results, when a caller set one (:func:`kept_fits`)
+_KEPT: ContextVar[dict | None] = ContextVar("mixtune_kept_fits", default=None)
+
+
+@contextmanager
+def kept_fits(kept: dict):
+    """Within the block, :func:`fit_seeded` keeps each fit's hyperparameters in ``kept`` (JSON-ready),
+    keyed by everything the fit depends on, and takes them from there instead of fitting again:
+    a process that is given the dict of another gets the same models without their optimisation."""
+    token = _KEPT.set(kept)
+    try:
+        yield kept
+    finally:
+        _KEPT.reset(token)
+
+
+def _fit_key(model) -> str:
+    """A digest of what a marginal-likelihood fit of ``model`` depends on: its module tree, every
+    parameter and buffer, and each module's plain tensors, arrays and numbers (the training data,
+    fixed noise, a prior mean's curve)."""
+    import torch
+
+    h = hashlib.sha256(repr(model).encode())
+
+    def add(name, v):
+        if isinstance(v, torch.Tensor):
+            v = v.detach().cpu().numpy()
+        if isinstance(v, np.ndarray):
+            h.update(f"{name}:{v.dtype}:{v.shape}".encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+        elif isinstance(v, (bool, int, float, str)) or v is None:
+            h.update(f"{name}={v!r}".encode())
+        elif isinstance(v, (tuple, list)):
+            for i, x in enumerate(v):
+                add(f"{name}[{i}]", x)
+
+    add("train_targets", getattr(model, "train_targets", None))
+    for k, v in model.state_dict().items():
+        add(k, v)
+    for prefix, mod in model.named_modules():
+        for k, v in sorted(vars(mod).items()):
+            if k != "training" and not k.startswith("_"):
+                add(f"{prefix}.{k}", v)
+    return h.hexdigest()
+
+
+def _parameters(model) -> dict:
+    return {k: p.detach().cpu().reshape(-1).tolist() for k, p in model.named_parameters()}
+
+
+def _load_parameters(model, values: dict) -> bool:
+    import torch
+
+    params = dict(model.named_parameters())
+    if set(params) != set(values) or any(len(values[k]) != p.numel() for k, p in params.items()):
+        return False
+    with torch.no_grad():
+        for k, p in params.items():
+            p.copy_(torch.tensor(values[k], dtype=p.dtype).reshape(p.shape))
+    return True
 
 
 def fit_seeded(model) -> str | None:
@@ -18,8 +81,23 @@ def fit_seeded(model) -> str | None:
     BoTorch retries a failed fit from random draws of the priors: they are seeded,
     without touching the caller's global torch generator. Returns ``None``, or a
     warning when the optimiser failed and the prior-based hyperparameters are kept.
-    The model is left in eval mode.
+    The model is left in eval mode. Inside :func:`kept_fits` a fit of the same model on
+    the same data is taken from the kept results (the same numbers, to the last bit).
     """
+    kept = _KEPT.get()
+    key = None if kept is None else _fit_key(model)
+    if key is not None and key in kept:
+        entry = kept[key]
+        if isinstance(entry, dict) and _load_parameters(model, entry.get("parameters", {})):
+            model.eval()
+            return entry.get("warning")
+    msg = _fit(model)
+    if key is not None:
+        kept[key] = {"parameters": _parameters(model), "warning": msg}
+    return msg
+
+
+def _fit(model) -> str | None:
     import torch
     from botorch.exceptions.warnings import InputDataWarning
     from botorch.fit import fit_gpytorch_mll

@@ -17,6 +17,7 @@ from enum import IntEnum
 import numpy as np
 
 from ..asktell import Experiment, History, Kind, Recommendation, Record
+from ..errors import MixtuneError
 from ..estimate import ModelBasedCost, ModelFreeEstimate, model_free_estimate
 from ..evidence import ModelEvidence
 from ..fusion import LOG_DESIGN, FusionGP, GPDesign
@@ -120,6 +121,11 @@ class Strategy:
         self._fusion: dict[tuple, FusionGP] = {}
         #: local design points of the d > 1 model curve by identification ids, from :meth:`remember`
         self._local_points: dict[tuple[int, ...], tuple] = {}
+        #: GP hyperparameters by a digest of the fit (:func:`mixtune.optim.kept_fits`), from :meth:`remember`
+        self.kept_fits: dict[str, dict] = {}
+        #: where the model-based curves of an identification computed by another process are found:
+        #: ``ids -> arrays`` (:meth:`memo_curves`'s) or ``None``; set by a study on a store
+        self.curve_source = None
 
     @property
     def mb_grid(self) -> np.ndarray:
@@ -174,29 +180,59 @@ class Strategy:
             return None
         key = tuple(r.id for r in ident)
         if key not in self._models:
-            known = self._local_points.get(key)
+            known, curves = self._local_points.get(key), self._kept_curves(key)
             if p.simulator is not None:
-                ev = ModelEvidence.from_simulator(p, self.mb_grid, self._rng(Stream.MODELS, 0), local_points=known)
+                ev = ModelEvidence.from_simulator(p, self.mb_grid, self._rng(Stream.MODELS, 0), local_points=known,
+                                                  curves=curves)
             else:
                 ev = ModelEvidence.identify(p, ident, self.mb_grid, self._rng(Stream.MODELS, len(ident)),
                                             self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits,
-                                            local_points=known)
+                                            local_points=known, curves=curves)
             self._models[key] = ev
         return self._models[key]
 
     def memo(self) -> dict:
         """What the strategy derived that another process may reuse (JSON): for d > 1, the local design
-        points of each identification's model curve, whose search costs GP fits. The same records
-        and seed give the same points, so a strategy that :meth:`remember` s them gives the same answers."""
+        points of each identification's model curve, whose search costs GP fits, and the hyperparameters
+        of the GP fits made inside :func:`mixtune.optim.kept_fits` (``kept_fits``). The same records and
+        seed give the same points and fits, so a strategy that :meth:`remember` s them gives the same answers."""
         points = {**self._local_points, **{k: ev.local_points for k, ev in self._models.items() if ev.local_points}}
         return {"local_points": {",".join(map(str, k)): [np.asarray(p).tolist() for p in v]
-                                 for k, v in points.items()}}
+                                 for k, v in points.items()},
+                "fits": dict(self.kept_fits)}
+
+    def memo_curves(self) -> dict[tuple[int, ...], dict[str, np.ndarray]]:
+        """The model-based curves of each identification computed so far, as arrays by identification
+        ids (:meth:`~mixtune.evidence.ModelEvidence.kept_curves`): they are most of the cost of a
+        history's state, and the same records and seed give the same curves."""
+        out = {}
+        for key, ev in self._models.items():
+            if ev.curve is not None:
+                out[key] = {f"{name}.{k}": v for name, cost in ev.kept_curves().items() for k, v in cost.arrays().items()}
+        return out
+
+    def _kept_curves(self, key: tuple[int, ...]) -> dict | None:
+        """One identification's curves from :attr:`curve_source` (``None``: computed here)."""
+        arrays = None if self.curve_source is None else self.curve_source(key)
+        if not arrays:
+            return None
+        parts: dict[str, dict] = {}
+        for name, v in arrays.items():
+            part, _, field = str(name).partition(".")
+            parts.setdefault(part, {})[field] = v
+        try:
+            return {name: ModelBasedCost.from_arrays(d) for name, d in parts.items()}
+        except MixtuneError:
+            return None  # damaged: computed again
 
     def remember(self, memo: dict) -> None:
         """Take what :meth:`memo` gave, from another process."""
         for k, v in (memo or {}).get("local_points", {}).items():
             key = tuple(int(i) for i in k.split(",") if i != "")
             self._local_points[key] = tuple(np.asarray(p, dtype=float) for p in v)
+        fits = (memo or {}).get("fits", {})
+        if isinstance(fits, dict):
+            self.kept_fits.update(fits)
 
     def actuator(self, history):
         """The actuator the model of this history is simulated behind (declared, found, or ``None``)."""

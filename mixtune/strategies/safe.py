@@ -281,6 +281,21 @@ class SafeSequential(Strategy):
     def name(self) -> str:
         return self._name
 
+    def memo(self) -> dict:
+        """:meth:`Strategy.memo`, with the veto weight the checks of each earlier history left the
+        model (:meth:`_rejected_at`): each needs that history's whole state, surrogates and all."""
+        out = super().memo()
+        out["rejected"] = {",".join(map(str, ids)): w for ids, w in self._memo.rejected.items()}
+        return out
+
+    def remember(self, memo: dict) -> None:
+        super().remember(memo)
+        rejected = (memo or {}).get("rejected", {})
+        for k, w in rejected.items() if isinstance(rejected, dict) else ():
+            if w is None or (isinstance(w, (int, float)) and not isinstance(w, bool) and np.isfinite(w)):
+                ids = tuple(int(i) for i in str(k).split(",") if i != "")
+                self._memo.rejected.setdefault(ids, None if w is None else float(w))
+
     @property
     def mb_grid(self) -> np.ndarray:
         box, n = self.problem.box, self.options.n_candidates
@@ -377,7 +392,10 @@ class SafeSequential(Strategy):
         if ev.identified:
             if self.options.query_variance == QueryVariance.OWN or misfit > MAX_MISFIT:
                 return var
-            run = ev.run_variance(q_theta, self._rng(Stream.QUERY_VARIANCE, 0))
+            # each query's runs drawn from its own stream: its variance does not depend on the queries
+            # after it, so a history's prefix sees the same data as its own state did
+            run = np.concatenate([ev.run_variance(q_theta[i : i + 1], self._rng(Stream.QUERY_VARIANCE, i))
+                                  for i in range(q_theta.shape[0])])
             return run if self.options.query_variance == QueryVariance.RUN else np.maximum(var, run)
         return np.maximum(var, ev.cost_at(q_theta).returns.var(axis=0, ddof=1))
 

@@ -326,6 +326,42 @@ class Store:
                 self._conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 1000)}")
         return True
 
+    def keep_blob(self, key: str, data: bytes, replaces=()) -> bool:
+        """Keep binary ``data`` under ``key`` (``memo:...``: a strategy's arrays, kept like its memo), in
+        place of the blobs under the keys ``replaces``; returns whether it was kept (not on a
+        read-only store or a busy one)."""
+        if not key.startswith("memo:"):
+            raise StoreError(f"a kept blob's key must start with 'memo:', got {key[:40]!r}")
+        try:
+            self._conn.execute("PRAGMA busy_timeout = 200")
+            with self._transaction() as c:
+                c.execute(_ANSWERS)
+                c.executemany("DELETE FROM answers WHERE key = ?", [(k,) for k in replaces if k != key])
+                c.execute("INSERT OR REPLACE INTO answers (key, value, made_at) VALUES (?, ?, ?)",
+                          (key, sqlite3.Binary(data), time.time()))
+                _version_at_least(c, _TABLES_VERSION)
+        except (StoreError, sqlite3.DatabaseError):
+            return False
+        finally:
+            with contextlib.suppress(sqlite3.DatabaseError):
+                self._conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 1000)}")
+        return True
+
+    def blob_keys(self, prefix: str) -> list[str]:
+        """The keys of the blobs kept under ``prefix`` (:meth:`keep_blob`)."""
+        if not self._has_table("answers"):
+            return []
+        rows = self._query("SELECT key FROM answers WHERE substr(key, 1, ?) = ? AND typeof(value) = 'blob'",
+                           (len(prefix), prefix))
+        return [r[0] for r in rows]
+
+    def blob(self, key: str) -> bytes | None:
+        """The blob kept under ``key``, or ``None``."""
+        if not self._has_table("answers"):
+            return None
+        rows = self._query("SELECT value FROM answers WHERE key = ? AND typeof(value) = 'blob'", (key,))
+        return bytes(rows[0][0]) if rows else None
+
     def data_version(self) -> int:
         """A number that changes whenever another connection commits a change to the store."""
         try:

@@ -11,9 +11,11 @@ any moment resumes from its file.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import random
 import time
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -147,6 +149,7 @@ class Study:
         if self._strategy is None:
             self._strategy = self.config.strategy_object(self.seed)
             self._strategy.remember(self.store.answer(self._memo_key()))
+            self._strategy.curve_source = self._stored_curves
         return self._strategy
 
     def _strategy_name(self) -> str:
@@ -156,11 +159,36 @@ class Study:
     def _memo_key(self) -> str:
         return "memo:" + json.dumps({"seed": _seed_to_json(self.seed), "version": __version__})
 
+    def _curves_key(self, ids) -> str:
+        """The prefix of the keys of an identification's kept curves (the parts they hold follow)."""
+        return f"{self._memo_key()}:curves:{','.join(map(str, ids))}:"
+
+    def _stored_curves(self, ids) -> dict | None:
+        """The arrays of the fullest curves kept for identification ``ids`` (:meth:`Strategy.memo_curves`)."""
+        prefix = self._curves_key(ids)
+        keys = sorted(self.store.blob_keys(prefix), key=lambda k: len(k[len(prefix):].split("+")))
+        if not keys:
+            return None
+        try:
+            with np.load(io.BytesIO(self.store.blob(keys[-1])), allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except (ValueError, OSError, EOFError, TypeError, zipfile.BadZipFile):
+            return None  # damaged: computed again
+
     def _keep_memo(self) -> None:
         if self._strategy is not None and self.config is not None and self.seed is not None:
             memo = self._strategy.memo()
             if memo != self.store.answer(self._memo_key()):
                 self.store.keep_answer(self._memo_key(), memo)
+            for ids, arrays in self._strategy.memo_curves().items():
+                prefix = self._curves_key(ids)
+                parts = "+".join(sorted({name.partition(".")[0] for name in arrays}))
+                kept = self.store.blob_keys(prefix)
+                if prefix + parts in kept:
+                    continue
+                buf = io.BytesIO()
+                np.savez(buf, **arrays)
+                self.store.keep_blob(prefix + parts, buf.getvalue(), replaces=kept)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -234,17 +262,21 @@ class Study:
     def _guarded(self, fn):
         """``fn(history)``; when it fails on the data (:data:`_DATA_ERRORS`) and succeeds without the
         latest told record, that record is kept but rejected (left out of the fit, with the reason)."""
+        from ..optim import kept_fits
+
         history = self.history()
-        try:
-            return fn(history)
-        except _DATA_ERRORS as exc:
-            if not history:
-                raise
+        with kept_fits(self.strategy.kept_fits):  # the fits of earlier processes, and this one's for the next
+            try:
+                return fn(history)
+            except _DATA_ERRORS as exc:
+                if not history:
+                    raise
+                failure = exc
             try:
                 out = fn(history[:-1])
             except _DATA_ERRORS:
-                raise exc from None  # not that record's doing
-            reason = f"the strategy cannot use this record: {exc}"
+                raise failure from None  # not that record's doing
+            reason = f"the strategy cannot use this record: {failure}"
             try:
                 self.store.reject(history[-1].id, reason)
             except StoreError:

@@ -60,6 +60,40 @@ def test_stopping_and_resuming_changes_nothing(tmp_path, small_config):
         assert b.best().theta_star == best_a.theta_star
 
 
+def test_a_new_process_takes_the_kept_curves_and_fits_instead_of_computing_them(tmp_path, small_config, monkeypatch):
+    """What one tell derived (the sampled models' curves, the GP fits, the checks of earlier histories)
+    is kept in the store: recomputing theta* in a new process simulates no sampled model on the
+    model-based grid and fits no GP, and gives the same theta* to the last digit."""
+    import mixtune.estimate
+    import mixtune.evidence
+    from mixtune import optim
+
+    plant = make_plant("prototype", random_state=5)
+    with Study.create(tmp_path / "s.db", small_config, seed=9) as study:
+        best = study.optimize(plant, progress=False)
+        grid = study.strategy.mb_grid.shape[0]
+        assert len(study.history()) >= 3
+    blob = [k for k in Study.open(tmp_path / "s.db").store.blob_keys("memo:")]
+    assert len(blob) >= 1 and ":curves:" in blob[0]
+    sims, fits = [], []
+    real_cost, real_fit = mixtune.estimate.model_based_cost, optim._fit
+    monkeypatch.setattr(mixtune.evidence, "model_based_cost",
+                        lambda samples, policy, theta, *a, **k: sims.append(len(theta)) or real_cost(samples, policy, theta, *a, **k))
+    monkeypatch.setattr(optim, "_fit", lambda m: fits.append(1) or real_fit(m))
+    with Study.open(tmp_path / "s.db") as again:
+        rec = again.best()
+    assert np.array_equal(rec.theta_star, best.theta_star) and rec.band == best.band
+    assert grid not in sims and fits == []
+    # without what was kept, the same answer computed from scratch
+    with Study.open(tmp_path / "s.db") as fresh:
+        fresh.store._conn.execute("DELETE FROM answers")
+        fresh.store._conn.commit()
+        fresh2 = Study.open(tmp_path / "s.db")
+        assert np.array_equal(fresh2.best().theta_star, best.theta_star)
+        fresh2.close()
+    assert grid in sims and fits
+
+
 def test_stale_pending_experiments_are_listed(tmp_path, small_config):
     with Study.create(tmp_path / "s.db", small_config, seed=0) as study:
         e = study.ask()
