@@ -201,12 +201,13 @@ def test_the_misfit_counts_model_error_not_noise():
     from mixtune.plants import Saturation
     from mixtune.asktell import Record
     from mixtune.checks import misfit_of as _misfit_of
-    from mixtune.strategies import SafeSequential
+    from mixtune.strategies import SafeOptions, SafeSequential
 
     def misfits(case, problem):
         out = []
         for seed in range(8):
-            strategy = SafeSequential(problem, seed=0)  # its cache is keyed by the records' ids
+            # its cache is keyed by the records' ids; no search for actuator limits: the misfit is the linear model's
+            strategy = SafeSequential(problem, options=SafeOptions(find_limits=False), seed=0)
             rng = np.random.default_rng(seed)
             u = rng.normal(0, case.input_std, 50)
             history = [Record(1, "identify", 50, u, case.plant(rng).identify(u))]
