@@ -1,4 +1,5 @@
-"""Faults a user meets: two runs into one folder, interrupts, unwritable folders, bad input, as real processes."""
+"""Faults a user meets: two runs into one folder, interrupts, unwritable folders, bad input; as real processes,
+except the refusals of bad options (in this process: they touch nothing)."""
 
 import json
 import os
@@ -12,6 +13,8 @@ import pytest
 
 from mixtune._files import OutputDir
 from mixtune.errors import MixtuneError
+
+from .conftest import cli_here
 
 # a run that claims a folder, writes its result and two figures slowly, and says so
 WRITER = r"""
@@ -149,7 +152,7 @@ def test_the_cli_ctrl_c_says_what_was_left_and_a_rerun_completes(tmp_path):
 def test_bad_options_fail_before_any_work_and_leave_no_folder(tmp_path, args, message):
     out = tmp_path / "o"
     extra = ["--out", str(out)] if args[0] == "reproduce" else []
-    r = mt(*args, *extra)
+    r = cli_here(*args, *extra)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not out.exists()
 

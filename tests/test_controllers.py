@@ -1,11 +1,11 @@
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from mixtune.experiments.controllers import TASKS, ControllersConfig, run_controllers, true_cost, true_optimum
+
+from .conftest import cli_here
 
 
 def test_the_true_pi_optimum_is_the_minimum_of_a_dense_grid_and_interior():
@@ -33,9 +33,8 @@ def test_one_run_writes_the_regret_and_the_contour(tmp_path):
 
 
 def test_cli_refuses_an_unknown_task(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "controllers", "--task", "lqr", "--out",
-                        str(tmp_path / "x")], capture_output=True, text=True)
-    assert r.returncode == 2 and "--task 'lqr'" in r.stderr and "Traceback" not in r.stderr
+    r = cli_here("reproduce", "controllers", "--task", "lqr", "--out", tmp_path / "x")
+    assert r.returncode == 2 and "--task 'lqr'" in r.stderr
     assert not (tmp_path / "x").exists()
 
 

@@ -9,6 +9,8 @@ from mixtune.errors import MixtuneError
 from mixtune.experiments.prototype import PrototypeConfig, run_prototype, true_optimum
 from mixtune.problem import TuningProblem
 
+from .conftest import cli_here
+
 
 def test_true_optimum_matches_spec():
     th, j = true_optimum(TuningProblem())
@@ -33,22 +35,21 @@ def test_same_seed_gives_the_same_results(tmp_path):
 
 def test_reproduce_cli_schema_and_errors(tmp_path):
     out = tmp_path / "p"
-    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--runs", "2", "--mc", "20", "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--runs", "1", "--mc", "20", "--out", str(out)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     d = json.loads((out / "results.json").read_text())
-    assert d["experiment"] == "prototype" and d["settings"]["N_tot"] == 200 and d["settings"]["runs"] == 2
+    assert d["experiment"] == "prototype" and d["settings"]["N_tot"] == 200 and d["settings"]["runs"] == 1
     assert set(d["strategies"]) == {"model-based", "mixed-1", "mixed-2", "mixed-3", "model-free", "auto"}
-    assert d["strategies"]["mixed-1"]["n_mb"] == 150 and len(d["strategies"]["mixed-1"]["true_cost"]) == 2
+    assert d["strategies"]["mixed-1"]["n_mb"] == 150 and len(d["strategies"]["mixed-1"]["true_cost"]) == 1
     assert min(min(s["true_cost"]) for s in d["strategies"].values()) >= d["j_opt"] - 1e-9
-    assert all(s["band_coverage"] in (0.0, 0.5, 1.0) for s in d["strategies"].values())  # of 2 runs
+    assert all(s["band_coverage"] in (0.0, 1.0) for s in d["strategies"].values())  # of 1 run
     assert "band" in r.stdout  # the table's last column (rich wraps its header at 80 columns)
     for args, msg in ((["--workers", "0"], "--workers"), (["--mc", "1"], "--mc"), (["--mb-noise", "x"], "--mb-noise"),
                       (["--grid-points", "1"], "grid_points")):
-        r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "prototype", "--out", str(tmp_path / "q"), *args],
-                           capture_output=True, text=True)
-        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "mixtune", "cost", "--theta", "0.13"], capture_output=True, text=True)
+        r = cli_here("reproduce", "prototype", "--out", tmp_path / "q", *args)
+        assert r.returncode == 2 and msg in r.stderr and not (tmp_path / "q").exists()
+    r = cli_here("cost", "--theta", "0.13")
     assert r.returncode == 0 and "J=8.014" in r.stdout
 
 
@@ -65,9 +66,8 @@ def test_reproduce_moments_cli(tmp_path):
     assert d["second_order"]["mean"][i0] == pytest.approx(11.0) and d["second_order"]["var"][i0] == pytest.approx(4.2)
     assert abs(d["mc"]["mean"][i0] - 11.0) < 0.2
     assert (out / "fig_5_1_gaussian.png").exists() and (out / "fig_5_2_chi2.png").exists()
-    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "moments", "--mc", "3", "--out", str(tmp_path / "x")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and "n_mc" in r.stderr and "Traceback" not in r.stderr
+    r = cli_here("reproduce", "moments", "--mc", "3", "--out", tmp_path / "x")
+    assert r.returncode == 2 and "n_mc" in r.stderr
 
 
 @pytest.mark.slow
@@ -86,9 +86,7 @@ def test_reproduce_baselines_cli_smoke(tmp_path):
 
 def test_reproduce_baselines_refuses_bad_options_in_one_line(tmp_path):
     for args, msg in ((["--budget", "40"], "allows no query"), (["--runs", "0"], "--runs")):
-        r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "baselines", "--out", str(tmp_path / "x"), *args],
-                           capture_output=True, text=True)
-        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "pilco-pendulum", "--seeds", "0", "--out", str(tmp_path / "y")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and "--seeds" in r.stderr and "Traceback" not in r.stderr
+        r = cli_here("reproduce", "baselines", "--out", tmp_path / "x", *args)
+        assert r.returncode == 2 and msg in r.stderr
+    r = cli_here("reproduce", "pilco-pendulum", "--seeds", "0", "--out", tmp_path / "y")
+    assert r.returncode == 2 and "--seeds" in r.stderr

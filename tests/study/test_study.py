@@ -84,13 +84,14 @@ def test_a_new_process_takes_the_kept_curves_and_fits_instead_of_computing_them(
         rec = again.best()
     assert np.array_equal(rec.theta_star, best.theta_star) and rec.band == best.band
     assert grid not in sims and fits == []
-    # without what was kept, the same answer computed from scratch
+    # a damaged blob and no memo: the same answer computed from scratch
+    import sqlite3
+
+    with sqlite3.connect(tmp_path / "s.db") as conn:
+        conn.execute("UPDATE answers SET value = ? WHERE key = ?", (sqlite3.Binary(b"not an npz"), blob[0]))
+        conn.execute("DELETE FROM answers WHERE typeof(value) = 'text'")
     with Study.open(tmp_path / "s.db") as fresh:
-        fresh.store._conn.execute("DELETE FROM answers")
-        fresh.store._conn.commit()
-        fresh2 = Study.open(tmp_path / "s.db")
-        assert np.array_equal(fresh2.best().theta_star, best.theta_star)
-        fresh2.close()
+        assert np.array_equal(fresh.best().theta_star, best.theta_star)
     assert grid in sims and fits
 
 
