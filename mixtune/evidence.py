@@ -36,6 +36,10 @@ QUERY_VARIANCE_RUNS = 200
 RESIDUAL_AR_ORDER = 10
 RESIDUAL_AR_BURN = 200
 
+#: Variance of ``log J`` over the sampled models below which they predict the same cost (float
+#: rounding of identical returns): the plant's dynamics do not enter it.
+SAME_COST = 1e-12
+
 
 def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
     """Two model-based costs of the same sampled models at different thetas, as one."""
@@ -92,6 +96,8 @@ class ModelEvidence:
     #: for d > 1, the Sobol points each round of :meth:`_local_design` added (given: not searched again)
     local_points: tuple | None = None
     _misfit: float | None = field(default=None, repr=False)
+    #: the open loop's noise reference: its innovation and simulation-residual variances, parameters
+    _open_loop_noise: tuple | None = field(default=None, repr=False)
     _safety_curve: ModelBasedCost | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
     memo: dict = field(default_factory=dict, repr=False)
@@ -318,6 +324,52 @@ class ModelEvidence:
                                                            [r.y for r in self.records])
             self._misfit = misfit_of(est, self.records, noise_variance=ref.noise_variance_)
         return self._misfit
+
+    def known_cost(self, theta) -> tuple[float, float] | None:
+        """``(log J, variance)`` of the plant's cost at one ``theta`` (``1 x d``) where it does not
+        depend on the plant's dynamics: every sampled model predicts the same return there (the
+        open loop: no input reaches the plant), so only the output noise makes it. ``None``
+        elsewhere, behind a found actuator (each model runs with its own noise draw) and without
+        identified models.
+
+        The noise is not the model's own (a model that misses its data takes its error for noise)
+        but a flexible reference's, :data:`~mixtune.checks.NOISE_REFERENCE` with no delay (so that
+        a wrong delay cannot bias it), fitted to the same records: the larger of its simulation
+        residual (the output noise at rest, its colour included) and its innovation variance. The
+        variance is the noise's share of the cost squared times the variance of the noise
+        estimate's log (a chi-square's on the ``n - p`` residual degrees of freedom, ``2 / (n - p)``,
+        plus the square of the in-sample bias it may have, up to ``log(n / (n - p))``), plus the
+        squared log ratio of the cost under its two noise estimates."""
+        if self.samples is None or self.found_limits is not None:
+            return None
+        theta = np.asarray(theta, dtype=float).reshape(1, -1)
+        returns = np.asarray(self.cost_at(theta).returns, dtype=float)[:, 0]
+        if returns.size < 2 or not np.all(np.isfinite(returns)) or np.any(returns <= 0):
+            return None
+        if np.log(returns).var(ddof=1) > SAME_COST:
+            return None
+        p, sigma2 = self.problem, float(self.estimator.output_noise_variance_)
+        if sigma2 <= 0.0:
+            return None
+        if self._open_loop_noise is None:
+            ref = clone(NOISE_REFERENCE, nk=0).fit([self.received(r.u) for r in self.records], [r.y for r in self.records])
+            self._open_loop_noise = (float(ref.noise_variance_), float(ref.output_noise_variance_),
+                                     ref.orders_.n_params)
+        *noise, n_params = self._open_loop_noise
+        total = float(returns.mean())
+        free = float(model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
+                                      actuator=self.actuator).returns[0, 0])
+        costs = [free + (total - free) * v / sigma2 for v in noise]
+        if min(costs) <= 0.0:
+            return None
+        known = max(costs)
+        share = 1.0 - free / known
+        n = sum(len(r.y) for r in self.records)
+        dof = max(n - n_params, 1)
+        # the noise variance's log: a chi-square's spread, and an in-sample residual's bias of up to n / (n - p)
+        var_log_noise = 2.0 / dof + float(np.log(n / dof)) ** 2
+        var = share**2 * var_log_noise + float(np.log(max(costs) / min(costs))) ** 2
+        return float(np.log(known)), float(var)
 
     def residual_noise(self, rng, shape) -> np.ndarray:
         """Output noise shaped like the identification's simulation residual: an autoregressive

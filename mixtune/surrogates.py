@@ -136,6 +136,13 @@ class SourceData:
     def n_queries(self) -> int:
         return int(self.q_theta.shape[0])
 
+    def with_point(self, theta, log_cost: float, log_var: float) -> "SourceData":
+        """The same data with one more query in front: a point whose cost is known without running
+        it (:meth:`mixtune.evidence.ModelEvidence.known_cost`)."""
+        theta = np.asarray(theta, dtype=float).reshape(1, self.box.shape[0])
+        return replace(self, q_theta=np.concatenate([theta, self.q_theta]), q_log=np.r_[float(log_cost), self.q_log],
+                       q_var=np.r_[float(log_var), self.q_var])
+
     def first(self, n: int) -> "SourceData":
         """The same model curve with only the first ``n`` queries."""
         return replace(self, q_theta=self.q_theta[:n], q_log=self.q_log[:n], q_var=self.q_var[:n])

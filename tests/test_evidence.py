@@ -67,6 +67,30 @@ def test_the_safety_checks_judge_a_biased_model_s_samples_with_their_gain_off_by
     assert right.safety_curve is right.curve
 
 
+def test_the_open_loop_s_cost_is_known_from_the_noise_even_to_a_model_that_misses_its_data():
+    """At theta = 0 the thesis's integrator never moves the input: the plant's output is its noise,
+    and the expected return is ``J(0) = 10.10`` whatever the dynamics. ARX(1,1) misses the
+    prototype's data and takes its error for noise, so its own curve puts J(0) well above that;
+    the known cost reads the noise from the flexible reference fit and gets it within its sd. Where
+    the input moves, the sampled models disagree and nothing is known."""
+    problem = TuningProblem(n_mc=50)
+    j0 = float(make_plant("prototype").expected_return(problem.policy, [0.0], problem.spec)[0])
+    records = _records(n=200)
+    for estimator, biased in ((None, False), (ARX(na=1, nb=1, nk=1, kernel="tc"), True)):
+        ev = _evidence(problem if estimator is None else TuningProblem(n_mc=50, estimator=estimator), records)
+        own = float(ev.curve.mean[0])
+        assert (ev.misfit > 0.5 and own > 1.2 * j0) if biased else (ev.misfit < 0.1 and abs(own / j0 - 1) < 0.01)
+        log_j, var = ev.known_cost([[0.0]])
+        assert 0 < var < 1e-3
+        assert abs(log_j - np.log(j0)) < 3 * np.sqrt(var)
+        assert ev.known_cost([[0.1]]) is None
+    # coloured noise: the open loop's cost counts the noise's stationary variance, not its innovation
+    ev = _evidence(problem, _coloured_records(0.9, variance=0.1))
+    log_j, var = ev.known_cost([[0.0]])
+    j0 = 10.0 * (1.0 + 0.1)  # J(0) = 10 (r^2 + var y)
+    assert abs(log_j - np.log(j0)) < 3 * np.sqrt(var) and np.sqrt(var) < 0.1
+
+
 def _coloured_records(pole, n=400, seed=0, variance=0.01):
     """The prototype's identification record with AR(1) output noise of ``pole`` and stationary
     ``variance``."""

@@ -11,6 +11,7 @@ import numpy as np
 from ..asktell import History, Kind, Recommendation
 from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, run_checks
 from ..errors import MixtuneError
+from ..evidence import SAME_COST
 from ..problem import TuningProblem
 from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
 
@@ -25,10 +26,6 @@ AUTO_SPLIT = 0.25
 #: gains more than this many nats of log marginal likelihood over the linear model (a Bayes
 #: factor of about 4.5; the limits are kept at 3) asks for a second record before the first query.
 SUGGESTIVE_EVIDENCE = 1.5
-
-#: variance of ``log J`` over the sampled models below which they predict the same cost (float
-#: rounding of identical returns)
-_SAME = 1e-12
 
 #: surrogates that take the model's curve for data about the plant: not chosen once the plant
 #: contradicts the model
@@ -181,6 +178,10 @@ class SafeState:
     safe: object
     guard: object
     source: object
+    #: ``(theta, log J, variance)`` of the safe seed when its cost is known without a query
+    #: (:meth:`~mixtune.evidence.ModelEvidence.known_cost`): the guard and the plant GP take it
+    #: as data, and no query is spent there while another theta is safe
+    known: tuple | None = None
 
 
 @dataclass
@@ -341,21 +342,24 @@ class SafeSequential(Strategy):
         # where to query is decided by the surrogate that trusts the model no more than its prior
         # allows (the discrepancy surrogate), whether it is safe by the guard
         guard = safe_guard = surrogate
+        cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
+        known = None if mb is None else self._known_seed(ev, cand)
+        # the safety side (guard, plant GP) and the acquisition take a seed whose cost is known as data
+        guard_src = src if known is None else src.with_point(*known)
         if mb is not None:
             names = ("discrepancy", "guard") if opts.guard == Guard.SHAPE else ("discrepancy",)
-            for name in names:
-                if (name, src.n_queries) not in fits:
-                    fits[(name, src.n_queries)] = fit_surrogate(name, src)
-            guard = fits[("discrepancy", src.n_queries)]
-            safe_guard = fits[(names[-1], src.n_queries)]
-        cand = self.mb_grid if mb is None else mb.theta  # with the locally refined points for d > 1
+            keys = [(name if known is None else name + "+seed", src.n_queries) for name in names]
+            for name, key in zip(names, keys):
+                if key not in fits:
+                    fits[key] = fit_surrogate(name, guard_src)
+            guard, safe_guard = fits[keys[0]], fits[keys[-1]]
         limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean, None if ev is None else ev.cost_at)
         safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else ev.safety_curve)
         weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
         if weight is not None and weight < 1 and opts.trust == Trust.WEIGHED:
-            safe = self._grow_from_plant(safe, src, weight)
-        state = SafeState(data, surrogate, scores, safe, guard, src)
+            safe = self._grow_from_plant(safe, guard_src, weight)
+        state = SafeState(data, surrogate, scores, safe, guard, src, known)
         self._memo.states = {h.ids: state}
         self._memo.theta_stars = {}
         return state
@@ -372,6 +376,25 @@ class SafeSequential(Strategy):
         # choice would spend a query on a seed it knows nothing of
         sets = safeopt_sets(gp, safe.theta, safe.limit, self.safety.beta)
         return grow_from_plant(safe, sets, weight, self.safety.alpha, self.safety.beta)
+
+    def _known_seed(self, ev, cand) -> tuple | None:
+        """``(theta, log J, variance)`` of the safe seed (the candidate nearest the declared safe
+        theta, as :func:`~mixtune.acquisition.safe_set` takes it) when the identified model knows
+        its cost without a query (:meth:`~mixtune.evidence.ModelEvidence.known_cost`), else ``None``."""
+        if ev is None or not ev.identified:
+            return None
+        t0 = self.safety.theta0(self.problem.box)
+        seed = np.asarray(cand[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))], dtype=float)[None, :]
+        found = ev.known_cost(seed)
+        return None if found is None else (seed, *found)
+
+    @staticmethod
+    def _query_mask(state: SafeState) -> np.ndarray:
+        """The safe set's mask less a seed whose cost is known, while another candidate is safe."""
+        mask = np.asarray(state.safe.mask, dtype=bool).copy()
+        if state.known is not None and state.safe.seed is not None and mask.sum() > 1:
+            mask[state.safe.seed] = False
+        return mask
 
     def _query_variances(self, ev, mf, q_theta, misfit: float) -> np.ndarray:
         """The variance of each query's return.
@@ -482,13 +505,14 @@ class SafeSequential(Strategy):
         state = self.state(history)
         if state is None:  # model-free, nothing told yet: start at the declared safe theta
             return self._query(self.safety.theta0(self.problem.box))
-        if n_done == 0:
-            return self._query(self._first_query(history, state))
+        first = self._first_query(history, state) if n_done == 0 else None
+        if first is not None:
+            return self._query(first)
         mb_mean = None if state.evidence.mb is None else state.evidence.mb.mean
         # where to learn is decided with the model's error bars (the discrepancy surrogate): a
         # surrogate that trusts the model has none, and would ask for the same theta again
         guard, safe, kind = state.guard, state.safe, self.options.acquisition
-        theta = propose(guard, safe.theta, safe.mask, kind=kind, rng=self._rng(Stream.PROPOSE, step),
+        theta = propose(guard, safe.theta, self._query_mask(state), kind=kind, rng=self._rng(Stream.PROPOSE, step),
                         mb_mean=mb_mean)
         if self.problem.dim > 1 and kind in ("lcb", "logei"):
             best = float(guard.predict_log(guard.data.q_theta)[0].min())
@@ -497,10 +521,12 @@ class SafeSequential(Strategy):
             theta = theta if refined is None else refined
         return self._query(theta)
 
-    def _first_query(self, history, state: SafeState) -> np.ndarray:
+    def _first_query(self, history, state: SafeState) -> np.ndarray | None:
         """Where the model puts the optimum inside the safe set: the safe candidate of the smallest
         mean return over the sampled models, each at its worst over the gain error its misfit
         allows (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`); without a model, ``theta*``.
+        ``None`` (the acquisition decides) when that is a seed whose cost is known and another
+        candidate is safe.
 
         The mean of the returns, not a GP through them: near the stability margin a few sampled
         models' returns explode, the Monte Carlo mean's variance with them, and a GP that weighs
@@ -514,7 +540,11 @@ class SafeSequential(Strategy):
         mean = np.where(state.safe.mask & np.isfinite(mean), mean, np.inf)
         if not np.isfinite(mean).any():
             return self._theta_star(history, state)
-        return np.asarray(cost.theta[int(np.argmin(mean))], dtype=float)
+        best = int(np.argmin(mean))
+        if state.known is not None and best == state.safe.seed:
+            # the model puts the optimum at the seed, whose cost is known: learn where the acquisition says
+            return None if state.safe.mask.sum() > 1 else np.asarray(cost.theta[best], dtype=float)
+        return np.asarray(cost.theta[best], dtype=float)
 
     def _tested(self, history) -> bool:
         """Whether a query so far could have contradicted the model: one where the sampled models
@@ -527,7 +557,7 @@ class SafeSequential(Strategy):
         if not thetas.size:
             return False
         r = np.log(np.maximum(np.asarray(ev.cost_at(thetas).returns, dtype=float), 1e-300))
-        return r.shape[0] > 1 and bool((r.var(axis=0, ddof=1) > _SAME).any())
+        return r.shape[0] > 1 and bool((r.var(axis=0, ddof=1) > SAME_COST).any())
 
     def _returns_at(self, history):
         """The sampled models' cost at new thetas as the safety checks judge it

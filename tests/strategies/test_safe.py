@@ -55,12 +55,12 @@ def test_on_the_prototype_the_safe_set_is_safe_and_holds_the_optimum_once_confir
         assert abs(rec.theta_star[0] - theta_opt) < 0.011 and rec.band[0] <= rec.predicted_cost <= rec.band[1]
 
 
-def test_with_a_biased_model_the_shape_guard_stays_safe_and_lets_the_queries_go_further():
-    """ARX(2,2) puts the prototype's cost ~4x too high: a level the mean's constant learns.
-    Counting that level in the guard's amplitude ('total') pins the queries to a few
-    hundredths around theta = 0; the shape guard lets them go further, and its safe set never
-    holds a theta whose true cost exceeds the limit (the 'total' guard's learned lengthscale
-    let one in, in one of these runs: that is not asserted for it)."""
+def test_with_a_biased_model_the_shape_guard_stays_safe_and_its_queries_reach_the_optimum():
+    """ARX(2,2) puts the prototype's cost ~4x too high: a level the mean's constant learns. The
+    shape guard's safe set never holds a theta whose true cost exceeds the limit, and from the
+    open loop's known cost its three queries climb to the optimum (0.131). The 'total' guard,
+    whose amplitude counts the level too, learns a longer lengthscale from the same queries: in
+    one of these runs its safe set held, and its third query asked, a theta over the limit."""
     from mixtune.sysid import ARX
 
     problem = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
@@ -68,17 +68,17 @@ def test_with_a_biased_model_the_shape_guard_stays_safe_and_lets_the_queries_go_
     limit = 2 * float(true.expected_return(problem.policy, [0.0], problem.spec)[0])
     safety = Safety(safe_theta=(0.0,), limit=limit)
     j_grid = true.expected_return(problem.policy, GRID[:, 0], problem.spec)
-    reach = {}
+    unsafe = {}
     for guard in ("shape", "total"):
         for seed in range(3):
             for history, state, exp in _run_safe(seed, problem, safety, guard=guard):
-                safe = state.safe
-                if guard == "shape":
-                    assert np.all(j_grid[safe.mask] < limit), "an unsafe theta is in the safe set"
-            reach[guard, seed] = max(r.theta[0] for r in history if r.kind == "query")
-            assert safe.guard.name == ("guard" if guard == "shape" else "discrepancy")
-    assert all(reach["shape", seed] >= reach["total", seed] for seed in range(3))
-    assert np.mean([reach["shape", s] - reach["total", s] for s in range(3)]) > 0.01
+                unsafe[guard, seed] = unsafe.get((guard, seed), False) or bool(np.any(j_grid[state.safe.mask] >= limit))
+            queries = np.array([r.theta[0] for r in history if r.kind == "query"])
+            assert state.safe.guard.name == ("guard" if guard == "shape" else "discrepancy")
+            if guard == "shape":
+                assert not unsafe[guard, seed], "an unsafe theta is in the safe set"
+                assert np.all(queries > 0.0) and queries.max() >= 0.12
+    assert any(unsafe["total", seed] for seed in range(3))
 
 
 def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
@@ -341,12 +341,12 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
             rec = study.optimize(LTIPlant(num, den, 0.01, 0), progress=False)
             history = study.history()
         queries = np.array([r.theta[0] for r in history if r.kind == "query"])
-        assert len(queries) == 4 and queries[0] == 0.0
+        assert len(queries) == 4 and np.all(queries > 0.0)  # none at the seed, whose cost is known
         assert np.all(exact(ThesisIntegrator(), queries, problem.spec) < rec.cost_limit)
         assert strategy.veto_weight(history) is not None  # rejected either way
         assert rec.surrogate_name != "data"  # a rejected model never gives the model's own band
         reached[trust, acq] = (rec.safe_set.interval()[1], queries.max(), len(set(queries)))
-    assert reached["checks", "lcb"][0] < 0.461 and reached["checks", "lcb"][1] < 0.3
+    assert reached["checks", "lcb"][0] < 0.461 and reached["checks", "lcb"][1] < 0.4
     assert reached["weighed", "lcb"][0] >= 0.461 and reached["weighed", "lcb"][1] >= 0.4
     # with the knowledge gradient the set grows as far, and its four queries are four different thetas
     assert reached["weighed", "kg"][0] >= 0.461 and reached["weighed", "kg"][2] == 4
@@ -377,3 +377,34 @@ def test_the_first_query_is_where_the_sampled_models_at_their_worst_gain_cost_le
     np.testing.assert_array_equal(query.theta, state.safe.theta[np.argmin(np.where(state.safe.mask, mean, np.inf))])
     on_margin = strategy._theta_star(history, state)
     assert true_cost(fp.pair, fp.framed, on_margin)[0] > limit > true_cost(fp.pair, fp.framed, query.theta)[0]
+
+
+def test_no_query_is_spent_at_a_seed_whose_cost_is_known():
+    """Pair 25 of the random suite's tuning seeds: a plant of order 3-6 identified as ARX(1,1),
+    which misses its data by most of the output's sd. Judged at its worst gain, the model leaves
+    only the safe seed (theta = 0, the open loop) in the safe set; its cost there is the noise's,
+    which the identification measured, so the guard takes it as data instead of spending a query on
+    it. Without that known cost the first query goes to the seed and the next ones creep up from
+    it; with it every query is elsewhere, none is over the limit, and the last one goes further."""
+    from mixtune.evidence import ModelEvidence
+    from mixtune.experiments.suite import SuiteConfig, _strategy, framed_pair, pair_tasks, true_cost
+    from mixtune.experiments.sweep import run_streams
+    from mixtune.study import Study
+
+    fp = framed_pair(*pair_tasks(SuiteConfig(pairs=26, seed=0, n_mc=500))[25])
+    assert fp.pair.family == "under" and (fp.pair.na, fp.pair.nb) == (1, 1)
+    plant_ss, strategy_ss = run_streams(fp.streams, "auto")
+
+    def queries():
+        strategy = _strategy("auto", fp.problem, fp.framed["limit"], strategy_ss)
+        with Study.simulated(strategy) as study:
+            study.optimize(fp.pair.plant(np.random.default_rng(plant_ss)), progress=False)
+            return np.array([r.theta[0] for r in study.history() if r.kind == "query"])
+
+    known = queries()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ModelEvidence, "known_cost", lambda self, theta: None)
+        unknown = queries()
+    assert unknown[0] == 0.0 and np.all(known > 0.0)
+    assert known.max() > unknown.max()
+    assert np.all(true_cost(fp.pair, fp.framed, known) < fp.framed["limit"])
