@@ -232,7 +232,10 @@ class SafeSequential(Strategy):
     models, each at its worst over a gain error the size of the model's misfit
     (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`). The first query goes where those
     worst returns are smallest on average inside the safe set (:meth:`_first_query`), each later
-    one maximises the acquisition over it (:mod:`mixtune.acquisition`). ``theta*`` is the
+    one maximises the acquisition over it (:mod:`mixtune.acquisition`). A safe seed whose cost the
+    model knows without a query (the open loop: :meth:`~mixtune.evidence.ModelEvidence.known_cost`)
+    is data to the guard, the acquisition and the plant GP, and no query goes there while another
+    theta is safe. ``theta*`` is the
     minimiser of the selected surrogate's predicted plant cost over the safe set (:func:`mixtune.acquisition.theta_star`).
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
