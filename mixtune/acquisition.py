@@ -15,8 +15,9 @@ predicts ``log J_plant``) and a set of candidate thetas:
   share of uniform draws for exploration; or the knowledge gradient
   (:func:`knowledge_gradient`): the expected fall of the smallest predicted cost
   that one more query at a candidate buys.
-* :func:`choose` -- ``theta*``, the minimiser of the predicted plant cost over
-  the safe candidates.
+* :func:`choose` -- the candidate of the smallest predicted plant cost;
+  :func:`theta_star` -- the safe theta to deploy (past the queries, penalised by
+  the uncertainty extrapolating adds).
 """
 
 from __future__ import annotations
@@ -367,19 +368,49 @@ def refine_safely(surrogate, guard, safe: SafeSet, safety: Safety, returns_at=No
     return thetas[int(np.argmax(ok))].copy() if ok.any() else None
 
 
-def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacing: float | None = None) -> np.ndarray:
-    """``theta*``: the minimiser of the predicted plant cost over the safe set.
+#: In ``d = 1`` a ``theta*`` past the queries counts with its predicted ``log J`` plus this many
+#: times the sd it gained over the outermost query's (the upper end of a two-sided 95 % interval
+#: of what extrapolating added); between the queries, with its mean. Past the queries the
+#: surrogate extrapolates the model's shape, and on a biased model (ARX(2,2) on the prototype) its
+#: mean put theta* on the rise to the stability margin. A bound on the whole sd, everywhere, would
+#: pull theta* towards the queries themselves, where the sd is smallest.
+RECOMMEND_Z = 1.96
 
-    The best safe candidate (:func:`choose`) is refined: in ``d = 1`` by a bounded scalar
+
+def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacing: float | None = None) -> np.ndarray:
+    """``theta*``: the minimiser of the predicted plant cost over the safe set, a theta past the
+    queries (``d = 1``) penalised by the sd that extrapolating added (:data:`RECOMMEND_Z`).
+
+    The best safe candidate is refined: in ``d = 1`` by a bounded scalar
     minimisation between its neighbours (``spacing``: the candidates' spacing; a candidate grid
-    alone costs regret at a sharp optimum), in ``d > 1`` by gradients from the best safe
-    candidates (:func:`refine_safely`). A refined point is kept only if it predicts a lower cost
-    and passes both safety checks (:func:`check_points`, with the same sampled models:
+    alone costs regret at a sharp optimum), in ``d > 1`` by the mean's gradients from the best safe
+    candidates (:func:`refine_safely`). A refined point is kept only if it scores lower and it
+    passes both safety checks (:func:`check_points`, with the same sampled models:
     ``returns_at(theta)``) judged by the safe set's guard.
     """
     from scipy import optimize
 
-    th = choose(surrogate, safe.theta, safe.mask)
+    q = np.asarray(surrogate.data.q_theta, dtype=float)
+    edges = None
+    if q.shape[0] and q.shape[1] == 1:  # the queries' outermost thetas and the sd there
+        edges = np.array([q.min(), q.max()])
+        edge_sd = np.sqrt(np.maximum(surrogate.predict_log(edges[:, None])[1], 0.0))
+
+    def objective(t):
+        m, v = surrogate.predict_log(t)
+        if edges is None:
+            return m
+        x = np.asarray(t, dtype=float)[:, 0]
+        # past the queries, the sd the surrogate gained by extrapolating from the nearest one
+        ref = np.where(x < edges[0], edge_sd[0], edge_sd[1])
+        beyond = (x < edges[0]) | (x > edges[1])
+        return m + np.where(beyond, RECOMMEND_Z * np.maximum(np.sqrt(np.maximum(v, 0.0)) - ref, 0.0), 0.0)
+
+    cand = np.asarray(safe.theta, dtype=float)
+    bound = objective(cand)
+    if np.any(safe.mask):
+        bound = np.where(safe.mask, bound, np.inf)
+    th = cand[int(np.argmin(bound))]
     if surrogate.task is not None:
         return th
     box = surrogate.data.box
@@ -394,10 +425,10 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
                 lo = th[0]
             if above.size and not safe.mask[above[np.argmin(t[above])]]:
                 hi = th[0]
-        res = optimize.minimize_scalar(lambda t: surrogate.predict_log(np.array([[t]]))[0][0], bounds=(lo, hi),
+        res = optimize.minimize_scalar(lambda t: objective(np.array([[t]]))[0], bounds=(lo, hi),
                                        method="bounded", options={"xatol": 1e-4 * spacing})
         cand = np.array([res.x])
-        if surrogate.predict_log(cand[None, :])[0][0] >= surrogate.predict_log(th[None, :])[0][0]:
+        if objective(cand[None, :])[0] >= objective(th[None, :])[0]:
             return th
         if safe.plant is not None:
             return cand
@@ -405,6 +436,6 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
                           None if returns_at is None else returns_at(cand[None, :]))[0]
         return cand if ok[0] else th
     refined = refine_safely(surrogate, safe.guard, safe, safety, returns_at, kind="mean")
-    if refined is None or surrogate.predict_log(refined[None, :])[0][0] > surrogate.predict_log(th[None, :])[0][0]:
+    if refined is None or objective(refined[None, :])[0] > objective(th[None, :])[0]:
         return th
     return refined

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mixtune.acquisition import Safety, check_points, choose, propose, safe_set
+from mixtune.acquisition import RECOMMEND_Z, Safety, check_points, choose, propose, safe_set, theta_star
 from mixtune.errors import MixtuneError
 from mixtune.surrogates import SourceData, fit_surrogate
 
@@ -44,6 +44,32 @@ def test_acquisitions_pick_the_closed_form_optimum_of_a_toy_posterior():
     # restricted to a mask, the choice stays inside it
     mask = GRID[:, 0] < 0.2
     assert propose(s, GRID, mask, kind="lcb")[0] < 0.2
+
+
+def test_theta_star_past_the_queries_is_judged_by_the_upper_bound_of_its_predicted_cost():
+    """A model curve that falls all the way to the box's edge and one query at 0.1 that agrees
+    with it: the mean follows the curve to 0.5, where nothing was measured; past the query the
+    deployed theta is judged by the mean plus 1.96 times the sd it gained over the query's, which
+    is lowest between the query and the edge. With no query that is the mean's minimiser."""
+    falling = 2.0 - GRID[:, 0]
+    d = SourceData(BOX, GRID, falling, np.full(101, 1e-4), np.array([[0.1]]), np.array([2.0 - 0.1]),
+                   np.array([1e-3]))
+    s = fit_surrogate("discrepancy", d)
+    safety = Safety(safe_theta=(0.0,))
+    safe = safe_set(GRID, s, safety, limit=1e9)
+    m, v = s.predict_log(GRID)
+    assert np.argmin(m) == 100  # the mean alone would deploy the edge
+    sd = np.sqrt(v)
+    upper = m + RECOMMEND_Z * np.where(GRID[:, 0] > 0.1, np.maximum(sd - sd[20], 0.0), 0.0)
+    th = theta_star(s, safe, safety, spacing=0.005)[0]
+    assert 0.1 < th < 0.45 and abs(th - GRID[np.argmin(upper), 0]) <= 0.005
+    # inside a smaller safe set, the bound's minimiser there
+    small = safe_set(GRID, s, safety, limit=1e9)
+    small.mask[GRID[:, 0] > 0.15] = False
+    assert theta_star(s, small, safety, spacing=0.005)[0] <= 0.15 + 1e-9
+    bowl_s = fit_surrogate("discrepancy", SourceData(BOX, GRID, bowl(GRID), np.full(101, 1e-4), np.zeros((0, 1)),
+                                                     np.zeros(0), np.zeros(0)))
+    assert theta_star(bowl_s, safe_set(GRID, bowl_s, safety, limit=1e9), safety, spacing=0.005)[0] == pytest.approx(0.3, abs=1e-3)
 
 
 def test_the_model_density_proposal_draws_inversely_to_the_model_cost():

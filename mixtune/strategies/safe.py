@@ -235,8 +235,9 @@ class SafeSequential(Strategy):
     one maximises the acquisition over it (:mod:`mixtune.acquisition`). A safe seed whose cost the
     model knows without a query (the open loop: :meth:`~mixtune.evidence.ModelEvidence.known_cost`)
     is data to the guard, the acquisition and the plant GP, and no query goes there while another
-    theta is safe. ``theta*`` is the
-    minimiser of the selected surrogate's predicted plant cost over the safe set (:func:`mixtune.acquisition.theta_star`).
+    theta is safe. ``theta*`` is the minimiser of the selected surrogate's predicted plant cost over
+    the safe set, past the queries penalised by the sd that extrapolating adds
+    (:func:`mixtune.acquisition.theta_star`).
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
 
