@@ -368,18 +368,23 @@ def refine_safely(surrogate, guard, safe: SafeSet, safety: Safety, returns_at=No
     return thetas[int(np.argmax(ok))].copy() if ok.any() else None
 
 
-#: In ``d = 1`` a ``theta*`` past the queries counts with its predicted ``log J`` plus this many
-#: times the sd it gained over the outermost query's (the upper end of a two-sided 95 % interval
-#: of what extrapolating added); between the queries, with its mean. Past the queries the
-#: surrogate extrapolates the model's shape, and on a biased model (ARX(2,2) on the prototype) its
-#: mean put theta* on the rise to the stability margin. A bound on the whole sd, everywhere, would
-#: pull theta* towards the queries themselves, where the sd is smallest.
+#: In ``d = 1``, once the plant has contradicted the model, a ``theta*`` past the queries counts
+#: with its predicted ``log J`` plus this many times the sd it gained over the outermost query's
+#: (the upper end of a two-sided 95 % interval of what extrapolating added); between the queries,
+#: with its mean. Past the queries the surrogate extrapolates the model's shape, and on a biased
+#: model (ARX(2,2) on the prototype) its mean put theta* on the rise to the stability margin. A
+#: bound on the whole sd, everywhere, would pull theta* towards the queries themselves, where the
+#: sd is smallest.
 RECOMMEND_Z = 1.96
 
 
-def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacing: float | None = None) -> np.ndarray:
+def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacing: float | None = None,
+               extrapolated: bool = True) -> np.ndarray:
     """``theta*``: the minimiser of the predicted plant cost over the safe set, a theta past the
-    queries (``d = 1``) penalised by the sd that extrapolating added (:data:`RECOMMEND_Z`).
+    queries (``d = 1``) penalised by the sd that extrapolating added (:data:`RECOMMEND_Z`), unless
+    ``extrapolated`` is false (the strategies pass whether the plant has contradicted the model:
+    past the queries the surrogate's mean is the model's shape, and an uncontradicted model is
+    what the extrapolation rests on).
 
     The best safe candidate is refined: in ``d = 1`` by a bounded scalar
     minimisation between its neighbours (``spacing``: the candidates' spacing; a candidate grid
@@ -392,7 +397,7 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
 
     q = np.asarray(surrogate.data.q_theta, dtype=float)
     edges = None
-    if q.shape[0] and q.shape[1] == 1:  # the queries' outermost thetas and the sd there
+    if extrapolated and q.shape[0] and q.shape[1] == 1:  # the queries' outermost thetas and the sd there
         edges = np.array([q.min(), q.max()])
         edge_sd = np.sqrt(np.maximum(surrogate.predict_log(edges[:, None])[1], 0.0))
 

@@ -236,8 +236,8 @@ class SafeSequential(Strategy):
     model knows without a query (the open loop: :meth:`~mixtune.evidence.ModelEvidence.known_cost`)
     is data to the guard, the acquisition and the plant GP, and no query goes there while another
     theta is safe. ``theta*`` is the minimiser of the selected surrogate's predicted plant cost over
-    the safe set, past the queries penalised by the sd that extrapolating adds
-    (:func:`mixtune.acquisition.theta_star`).
+    the safe set, past the queries (once the plant has contradicted the model) penalised by the sd
+    that extrapolating adds (:func:`mixtune.acquisition.theta_star`).
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
 
@@ -578,8 +578,11 @@ class SafeSequential(Strategy):
         if ids not in self._memo.theta_stars:
             box = self.problem.box[0]
             spacing = (box[1] - box[0]) / max(self.options.n_candidates - 1, 1)
+            # past the queries the surrogates extrapolate the model's shape: a model the plant has
+            # contradicted is not taken at its word there
+            rejected = bool(state.source.n_queries) and self._model_rejected(history, state.source)
             self._memo.theta_stars[ids] = theta_star(state.surrogate, state.safe, self.safety,
-                                                     self._returns_at(history), spacing)
+                                                     self._returns_at(history), spacing, extrapolated=rejected)
         return self._memo.theta_stars[ids]
 
     # ------------------------------------------------------------------ recommend
