@@ -132,6 +132,12 @@ def cost_limit(safety: Safety, box, mb_theta, mb_mean, cost_at=None) -> float:
     return float(safety.limit_factor * mb_mean[i])
 
 
+def seed_index(candidates, safety: Safety, box) -> int:
+    """The candidate that stands for the declared safe theta: the nearest one."""
+    cand = np.asarray(candidates, dtype=float)
+    return int(np.argmin(np.linalg.norm(cand - safety.theta0(box), axis=1)))
+
+
 def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSet:
     """The safe candidates.
 
@@ -148,8 +154,7 @@ def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSe
         raise MixtuneError("the model-based cost must be evaluated at the candidate thetas of the safe set")
     mask, exceed, ucb = check_points(cand, guard, safety, limit, mb)
     unstable = np.full(n, np.nan) if mb is None else np.asarray(mb.unstable_fraction, dtype=float)
-    t0 = safety.theta0(guard.data.box)
-    seed = int(np.argmin(np.linalg.norm(cand - t0, axis=1)))
+    seed = seed_index(cand, safety, guard.data.box)
     mask[seed] = True  # the declared safe theta
     return SafeSet(theta=cand, mask=mask, limit=float(limit), exceed_fraction=exceed, unstable_fraction=unstable,
                    ucb=ucb, guard=guard, outside_fraction=None if mb is None else mb.outside_fraction, seed=seed)

@@ -387,8 +387,9 @@ class SafeSequential(Strategy):
         its cost without a query (:meth:`~mixtune.evidence.ModelEvidence.known_cost`), else ``None``."""
         if ev is None or not ev.identified:
             return None
-        t0 = self.safety.theta0(self.problem.box)
-        seed = np.asarray(cand[int(np.argmin(np.linalg.norm(cand - t0, axis=1)))], dtype=float)[None, :]
+        from ..acquisition import seed_index
+
+        seed = np.asarray(cand[seed_index(cand, self.safety, self.problem.box)], dtype=float)[None, :]
         found = ev.known_cost(seed)
         return None if found is None else (seed, *found)
 
