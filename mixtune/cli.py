@@ -277,18 +277,23 @@ def reproduce_mismatch(
     pairs: int = typer.Option(40, "--pairs", help="With --suite: the number of pairs (the families in turn); "
                               "--strategies there: a subset of auto, model-based, model-free, bo-plant, safeopt, "
                               "auto-weighed, auto-kg, auto-weighed-kg, auto-grown, auto-floored (default: the first six)."),
+    through_store: bool = typer.Option(False, "--through-store", help="Drive every study through a study file as "
+                                       "`mixtune study ask` / `tell` do, the store opened and the strategy built "
+                                       "again for every command (it reads what earlier tells kept); the same seed "
+                                       "gives the same theta* as in memory."),
 ):
     """Every strategy on a plant whose model is wrong: regret of theta*, unsafe queries (JSON + PNG)."""
     from .experiments.mismatch import CASES, STRATEGIES, MismatchConfig, run_mismatch
 
     if suite is not None:
-        return _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies)
+        return _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies, through_store)
     if case not in CASES:
         raise UserError(f"--case {case!r} is not a case; choose from {', '.join(CASES)}")
     _at_least(("--runs", runs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
     names = STRATEGIES if strategies is None else tuple(x.strip() for x in strategies.split(",") if x.strip())
     try:
-        config = MismatchConfig(case=case, runs=runs, seed=seed, n_mc=mc, strategies=names).check()
+        config = MismatchConfig(case=case, runs=runs, seed=seed, n_mc=mc, strategies=names,
+                                through_store=through_store).check()
     except MixtuneError as exc:
         raise UserError(f"--strategies: {exc}") from None
     res = run_mismatch(config, out, workers=workers, scheduler=scheduler)
@@ -301,7 +306,7 @@ def reproduce_mismatch(
                   highlight=False)
 
 
-def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies=None):
+def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies=None, through_store=False):
     from rich.table import Table
 
     from .experiments.suite import DEFAULT_STRATEGIES, SuiteConfig, run_suite
@@ -311,7 +316,7 @@ def _reproduce_suite(suite, pairs, seed, mc, workers, scheduler, out, strategies
     _at_least(("--pairs", pairs, 1), ("--mc", mc, 2), ("--workers", workers, 1))
     names = DEFAULT_STRATEGIES if strategies is None else tuple(x.strip() for x in strategies.split(",") if x.strip())
     try:
-        config = SuiteConfig(pairs=pairs, seed=seed, n_mc=mc, strategies=names).check()
+        config = SuiteConfig(pairs=pairs, seed=seed, n_mc=mc, strategies=names, through_store=through_store).check()
     except MixtuneError as exc:
         raise UserError(f"--strategies: {exc}") from None
     res = run_suite(config, out, workers=workers, scheduler=scheduler)
@@ -434,6 +439,10 @@ def reproduce_controllers(
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/controllers-TASK[-N]."),
+    through_store: bool = typer.Option(False, "--through-store", help="Drive every study through a study file as "
+                                       "`mixtune study ask` / `tell` do, the store opened and the strategy built "
+                                       "again for every command (it reads what earlier tells kept); the same seed "
+                                       "gives the same theta* as in memory."),
 ):
     """Vector theta (PI, PID, LQR weights): model-based only, BO on the plant only and auto (JSON + PNG)."""
     import numpy as np
@@ -443,7 +452,8 @@ def reproduce_controllers(
     if task not in TASKS:
         raise UserError(f"--task {task!r} is not a task; choose from {', '.join(TASKS)}")
     _at_least(("--runs", runs, 1), ("--mc", 2 if mc is None else mc, 2), ("--workers", workers, 1))
-    res = run_controllers(ControllersConfig(task=task, runs=runs, seed=seed, n_mc=mc), out, workers=workers,
+    res = run_controllers(ControllersConfig(task=task, runs=runs, seed=seed, n_mc=mc, through_store=through_store), out,
+                          workers=workers,
                           scheduler=scheduler)
     st = res["settings"]
     _print_regret_table(task, runs, res, str(np.round(res["theta_opt"], 4).tolist()))

@@ -168,6 +168,19 @@ def test_the_mismatch_experiment_writes_results_and_figures(tmp_path):
         MismatchConfig(strategies=("auto", "best")).check()
 
 
+def test_a_sweep_driven_through_a_study_file_gives_theta_star_of_one_in_memory_to_the_last_digit(tmp_path):
+    """Every ask and every tell on a store opened again, the strategy built again and reading what the
+    earlier tells kept: the queries, theta* and the band of the in-memory run."""
+    cfg = MismatchConfig(case="arx22", runs=1, n_mc=50, strategies=("auto", "safeopt"))
+    memory = run_mismatch(cfg, tmp_path / "memory")
+    stored = run_mismatch(replace(cfg, through_store=True), tmp_path / "stored")
+    assert stored["settings"]["through_store"] and not memory["settings"]["through_store"]
+    for name in cfg.strategies:
+        m, s = memory["strategies"][name], stored["strategies"][name]
+        assert len(m["queries"][0]) >= 2
+        assert (m["theta_star"], m["band"], m["queries"]) == (s["theta_star"], s["band"], s["queries"])
+
+
 def test_the_cli_refuses_an_unknown_case_in_one_line():
     r = subprocess.run([sys.executable, "-m", "mixtune", "reproduce", "mismatch", "--case", "nope"],
                        capture_output=True, text=True)

@@ -21,6 +21,7 @@ The true optimum is found on the true plant by a dense Sobol set and a local sea
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass, replace
@@ -37,7 +38,7 @@ from ..plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
 from ..policies import PI, PID, Policy
 from ..problem import TuningProblem
 from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeOptions, SafeSequential, Simc
-from ..study import Study
+from ..study.study import simulate
 from .mismatch import regret_summary
 from .sweep import run_sweep
 
@@ -216,6 +217,9 @@ class ControllersConfig:
     strategies: tuple | None = None
     #: cost limit of the safe queries (set by :func:`run_controllers`)
     limit: float | None = None
+    #: drive every study through a study file, the store opened and the strategy built again for every
+    #: ask and every tell, as ``mixtune study ask/tell`` do (:func:`~mixtune.study.study.simulate`)
+    through_store: bool = False
 
     def check(self) -> "ControllersConfig":
         if self.task not in TASKS:
@@ -257,10 +261,8 @@ def predicted_example(config, index: int = 0, n: int = 41) -> dict:
     seed_seq = np.random.SeedSequence([config.seed, list(TASKS).index(config.task)]).spawn(config.runs)[index]
     child = seed_seq.spawn(len(config.strategies))[list(config.strategies).index("auto")]
     plant_ss, strat_ss = child.spawn(2)
-    strategy = _strategy("auto", task.problem(config.n_mc), task, config.limit, strat_ss)
-    with Study.simulated(strategy) as study:
-        rec = study.optimize(task.plant(np.random.default_rng(plant_ss)), progress=False)
-        history = study.history()
+    rec, history = simulate(functools.partial(_strategy, "auto", task.problem(config.n_mc), task, config.limit, strat_ss),
+                            task.plant(np.random.default_rng(plant_ss)))
     lo, hi = np.array(task.box).T
     g1, g2 = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing="ij")
     pred = rec.surrogate.predict_log(np.column_stack([g1.ravel(), g2.ravel()]))[0]
@@ -278,9 +280,8 @@ def _one_run(item):
     out = {"theta_star": {}, "queries": {}, "band": {}}
     for name, child in zip(config.strategies, seed_seq.spawn(len(config.strategies))):
         plant_ss, strat_ss = child.spawn(2)
-        with Study.simulated(_strategy(name, problem, task, limit, strat_ss)) as study:
-            rec = study.optimize(task.plant(np.random.default_rng(plant_ss)), progress=False)
-            history = study.history()
+        rec, history = simulate(functools.partial(_strategy, name, problem, task, limit, strat_ss),
+                                task.plant(np.random.default_rng(plant_ss)), through_store=config.through_store)
         out["theta_star"][name] = np.asarray(rec.theta_star, dtype=float).tolist()
         out["band"][name] = [float(rec.band[0]), float(rec.band[1])]
         out["queries"][name] = [np.asarray(r.theta, dtype=float).tolist() for r in history if r.kind == "query"]
@@ -328,6 +329,7 @@ def _run(config, out, workers, scheduler):
                             "sigma2": None if isinstance(task, CartPoleTask) else NOISE, "box": [list(b) for b in task.box],
                             "true_cost_standard_error": task.true_cost_se,
                             "runs": config.runs, "seed": config.seed, "n_mc": config.n_mc, "cost_limit": limit,
+                            "through_store": config.through_store,
                             "model_based_points": 2 ** (4 + task.d), "workers": workers, "wall_time_s": wall},
                "theta_opt": theta_opt.tolist(), "j_opt": j_opt, "strategies": strategies, "auto_less_than_p": tests}
     if task.d == 2 and "auto" in config.strategies:

@@ -22,6 +22,7 @@ cost, and every query by whether its true cost exceeds the cost limit
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass, replace
@@ -35,7 +36,7 @@ from ..errors import MixtuneError
 from ..plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant, HammersteinPlant, LTIPlant, Saturation
 from ..problem import TuningProblem
 from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeOptions, SafeSequential
-from ..study import Study
+from ..study.study import simulate
 from ..sysid import ARX
 from .sweep import run_streams, run_sweep
 
@@ -123,6 +124,9 @@ class MismatchConfig:
     seed: int = 0
     n_mc: int = 1000
     strategies: tuple = STRATEGIES
+    #: drive every study through a study file, the store opened and the strategy built again for every
+    #: ask and every tell, as ``mixtune study ask/tell`` do (:func:`~mixtune.study.study.simulate`)
+    through_store: bool = False
 
     def check(self) -> "MismatchConfig":
         if self.case not in CASES:
@@ -218,10 +222,8 @@ def _one_run(task):
         # reproduces theirs in a run of all; a variant of auto runs on auto's (paired comparison)
         plant_ss, strat_ss = run_streams(children, name)
         plant = case.plant(np.random.default_rng(plant_ss))
-        strategy = _strategy(name, problem, limit, strat_ss, case.actuator)
-        with Study.simulated(strategy) as study:
-            rec = study.optimize(plant, progress=False)
-            history = study.history()
+        factory = functools.partial(_strategy, name, problem, limit, strat_ss, case.actuator)
+        rec, history = simulate(factory, plant, through_store=config.through_store)
         q = [float(r.theta[0]) for r in history if r.kind == "query"]
         out["theta_star"][name] = float(rec.theta_star[0])
         out["band"][name] = [float(rec.band[0]), float(rec.band[1])]
@@ -306,7 +308,8 @@ def _run(config, out, workers, scheduler):
         "settings": {"N_tot": problem.n_total, "L": problem.spec.L, "T": problem.spec.T, "sigma2": NOISE,
                      "runs": config.runs, "seed": config.seed, "n_mc": config.n_mc,
                      "model": f"ARX(na={case.na}, nb={case.nb}, nk=1), TC kernel", "input_std": case.input_std,
-                     "cost_limit": limit, "workers": workers, "wall_time_s": wall},
+                     "cost_limit": limit, "through_store": config.through_store, "workers": workers,
+                     "wall_time_s": wall},
         "theta_opt": theta_opt, "j_opt": j_opt,
         "true_cost": {"theta": true.grid.tolist(), "cost": np.asarray(true.values).tolist(),
                       "exact": true.exact, "max_standard_error": float(np.max(true.se))},

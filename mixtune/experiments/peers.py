@@ -23,6 +23,7 @@ coverage the share of runs whose true cost of ``theta*`` lies inside it.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass, field, replace
@@ -34,7 +35,7 @@ from ..acquisition import Safety
 from ..errors import MixtuneError
 from ..policies import PI
 from ..strategies import BOPlant, FixedSplit, RelayTuning, SafeOpt, SafeSequential, Simc
-from ..study import Study
+from ..study.study import simulate
 from .sweep import run_sweep
 
 __all__ = ["PEERS", "PeersConfig", "run_peers", "samples_to", "peer_task"]
@@ -167,10 +168,9 @@ def _one(item):
     plant_ss = np.random.SeedSequence([config.seed, n_tot, run, 0])
     strat_ss = np.random.SeedSequence([config.seed, n_tot, run, 1 + PEERS.index(name)])
     problem = task.problem(n_tot, config.n_mc)
-    strategy = _strategy(name, task, problem, config.limit, strat_ss)
-    with Study.simulated(strategy) as study:
-        rec = study.optimize(task.plant(np.random.default_rng(plant_ss)), progress=False)
-        queries = [np.asarray(r.theta, dtype=float).tolist() for r in study.history() if r.kind == "query"]
+    rec, history = simulate(functools.partial(_strategy, name, task, problem, config.limit, strat_ss),
+                            task.plant(np.random.default_rng(plant_ss)))
+    queries = [np.asarray(r.theta, dtype=float).tolist() for r in history if r.kind == "query"]
     return {"strategy": name, "n_tot": int(n_tot), "seed": int(run), "theta_star": np.asarray(rec.theta_star).tolist(),
             "band": [float(rec.band[0]), float(rec.band[1])], "queries": queries}
 

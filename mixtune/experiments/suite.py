@@ -28,6 +28,7 @@ largest standard error is reported). A pair is kept when tuning matters: ``J_opt
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -42,7 +43,7 @@ from ..plants import ColouredNoisePlant, Cubic, DeadZone, DriftingPlant, Hammers
 from ..policies import ThesisIntegrator
 from ..problem import TuningProblem
 from ..strategies import BOPlant, FixedSplit, SafeOpt, SafeOptions, SafeSequential
-from ..study import Study
+from ..study.study import simulate
 from ..sysid import ARX
 from .sweep import run_streams, run_sweep
 
@@ -81,6 +82,9 @@ class SuiteConfig:
     n_mc: int = 500
     families: tuple = tuple(FAMILIES)
     strategies: tuple = DEFAULT_STRATEGIES
+    #: every run through a study file, the store opened and the strategy built again for every ask and
+    #: every tell, as ``mixtune study ask/tell`` do
+    through_store: bool = False
 
     def check(self) -> "SuiteConfig":
         if self.pairs < 1:
@@ -236,6 +240,8 @@ class FramedPair:
     framed: dict
     problem: TuningProblem
     streams: dict  # strategy name -> SeedSequence
+    #: every run through a study file, as ``mixtune study ask/tell`` drive one (:func:`~mixtune.study.study.simulate`)
+    through_store: bool = False
 
     def header(self) -> dict:
         f = self.framed
@@ -248,10 +254,9 @@ class FramedPair:
         true cost and regret, the queries, how many were over the limit, the band."""
         pair, framed = self.pair, self.framed
         plant_ss, strat_ss = run_streams(self.streams, name)
-        strategy = _strategy(name, self.problem, framed["limit"], strat_ss, options)
-        with Study.simulated(strategy) as study:
-            rec = study.optimize(pair.plant(np.random.default_rng(plant_ss)), progress=False)
-            queries = [float(r.theta[0]) for r in study.history() if r.kind == "query"]
+        factory = functools.partial(_strategy, name, self.problem, framed["limit"], strat_ss, options)
+        rec, history = simulate(factory, pair.plant(np.random.default_rng(plant_ss)), through_store=self.through_store)
+        queries = [float(r.theta[0]) for r in history if r.kind == "query"]
         th = float(rec.theta_star[0])
         j = float(true_cost(pair, framed, [th])[0])
         over = int(np.sum(true_cost(pair, framed, queries) > framed["limit"])) if queries else 0
@@ -274,7 +279,7 @@ def framed_pair(config: "SuiteConfig", index: int, family: str, seed_seq) -> Fra
     problem = TuningProblem(bounds=(0.0, framed["theta_max"]), grid=np.linspace(0.0, framed["theta_max"], 6),
                             n_mc=config.n_mc, estimator=ARX(na=pair.na, nb=pair.nb, nk=pair.nk, kernel="tc"))
     streams = dict(zip(SUITE_STRATEGIES, run_ss.spawn(len(SUITE_STRATEGIES))))
-    return FramedPair(index, pair, framed, problem, streams)
+    return FramedPair(index, pair, framed, problem, streams, config.through_store)
 
 
 def pair_tasks(config) -> list[tuple]:
@@ -329,7 +334,7 @@ def run_suite(config: SuiteConfig, out_dir=None, *, workers: int = 1, scheduler:
                    "settings": {"pairs": config.pairs, "seed": config.seed, "n_mc": config.n_mc,
                                 "strategies": list(config.strategies), "N_tot": 200, "L": 50,
                                 "T": 10, "sigma2": NOISE, "limit_factor": LIMIT_FACTOR, "edge_factor": EDGE_FACTOR,
-                                "workers": workers, "wall_time_s": wall},
+                                "through_store": config.through_store, "workers": workers, "wall_time_s": wall},
                    "summary": summary, "pairs": pairs}
         out.write("results.json", json.dumps(results, indent=1))
         suite_figures(results, out)

@@ -14,12 +14,12 @@ import hashlib
 import io
 import json
 import random
+import tempfile
 import time
 import zipfile
 from dataclasses import replace
 from pathlib import Path
-
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -33,7 +33,7 @@ if TYPE_CHECKING:  # the strategies and plants import the numerical stack: not n
     from ..plants import Plant
     from ..strategies import Strategy
 
-__all__ = ["Study", "answer"]
+__all__ = ["Study", "answer", "simulate"]
 
 
 def _seed_to_json(seed):
@@ -134,12 +134,15 @@ class Study:
     {'n_tot': 200, 'used': 200, 'reserved': 0, 'left': 0}
     """
 
-    def __init__(self, store: Store, strategy: Strategy | None = None, config: StudyConfig | None = None, seed=None):
+    def __init__(self, store: Store, strategy: Strategy | None = None, config: StudyConfig | None = None, seed=None,
+                 *, factory: Callable[[], Strategy] | None = None):
         self.store = store
         self._strategy = strategy
         self.config = config
         self.seed = seed
-        if strategy is None and config is None:
+        #: builds the strategy when no config does (:func:`simulate` through a file store)
+        self._factory = factory
+        if strategy is None and config is None and factory is None:
             raise MixtuneError("a study needs a strategy or a config to build one")
 
     @property
@@ -147,14 +150,16 @@ class Study:
         """The sequential strategy, built from the config on first use (reading a study's kept
         answers needs none)."""
         if self._strategy is None:
-            self._strategy = self.config.strategy_object(self.seed)
+            self._strategy = self._factory() if self._factory is not None else self.config.strategy_object(self.seed)
             self._strategy.remember(self.store.answer(self._memo_key()))
             self._strategy.curve_source = self._stored_curves
         return self._strategy
 
     def _strategy_name(self) -> str:
         """The strategy's name, without building it for a study that only reads its kept answers."""
-        return self._strategy.name if self._strategy is not None else self.config.strategy.name
+        if self._strategy is None and self.config is not None:
+            return self.config.strategy.name
+        return self.strategy.name
 
     def _memo_key(self) -> str:
         return "memo:" + json.dumps({"seed": _seed_to_json(self.seed), "version": __version__})
@@ -176,7 +181,7 @@ class Study:
             return None  # damaged: computed again
 
     def _keep_memo(self) -> None:
-        if self._strategy is not None and self.config is not None and self.seed is not None:
+        if self._strategy is not None and (self.config is not None or self._factory is not None) and self.seed is not None:
             memo = self._strategy.memo()
             if memo != self.store.answer(self._memo_key()):
                 self.store.keep_answer(self._memo_key(), memo)
@@ -475,6 +480,54 @@ class Study:
         from .export import export_store
 
         return export_store(self.store, self.strategy.problem.spec, out_dir)
+
+
+def simulate(factory: Callable[[], Strategy], plant: Plant, *, through_store: bool = False,
+             folder=None) -> tuple[Recommendation | None, tuple[Record, ...]]:
+    """Drive ``plant`` with the strategy ``factory()`` builds until it is done: ``theta*`` and the history.
+
+    By default an in-memory study, whose strategy keeps what it derives in memory. ``through_store``: a
+    study file ``study.db`` in ``folder`` (an existing folder without one; default: a temporary folder,
+    removed after) driven as ``mixtune study ask`` and ``tell`` drive one, a process per command: every ask and every tell opens the store again and
+    builds the strategy again, which takes what earlier tells derived (the kept answers, fits and
+    model curves) from the store; ``theta*`` is the one a last ``best`` computes again from the store,
+    and a kept ``best`` answer that differs from it is a bug (``RuntimeError``). The same seed gives the
+    same ``theta*`` both ways (``reproduce mismatch --through-store`` shows it).
+    """
+    if not through_store:
+        with Study.simulated(factory()) as study:
+            return study.optimize(plant, progress=False), study.history()
+    if folder is None:
+        with tempfile.TemporaryDirectory(prefix="mixtune-") as tmp:
+            return simulate(factory, plant, through_store=True, folder=tmp)
+    from ..plants import BudgetedPlant
+
+    first = factory()
+    path = Path(folder) / "study.db"
+    Store.create(path, {"n_tot": first.problem.n_total, "stale_after_s": None}).close()
+    oracle = BudgetedPlant(plant, first.problem.n_total)
+
+    def opened() -> Study:
+        return Study(Store(path), config=None, seed=0, factory=factory)
+
+    while True:
+        with opened() as study:
+            try:
+                exp = study.ask()
+            except BudgetExhaustedError:
+                break
+        u, y = answer(exp, oracle, first.problem.policy)
+        with opened() as study:
+            study.tell(exp.id, u, y)
+    with opened() as study:
+        kept = study.best_dict()
+    with opened() as study:
+        rec = study.best()
+        history = study.history()
+    theta = None if rec is None else np.asarray(rec.theta_star).tolist()
+    if kept["theta_star"] != theta:
+        raise RuntimeError(f"the kept theta* {kept['theta_star']} is not the one computed again from the store, {theta}")
+    return rec, history
 
 
 def answer(exp: Experiment, plant: Plant, policy) -> tuple[np.ndarray, np.ndarray]:
