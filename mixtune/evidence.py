@@ -96,8 +96,8 @@ class ModelEvidence:
     #: for d > 1, the Sobol points each round of :meth:`_local_design` added (given: not searched again)
     local_points: tuple | None = None
     _misfit: float | None = field(default=None, repr=False)
-    #: the open loop's noise reference: its innovation and simulation-residual variances, parameters
-    _open_loop_noise: tuple | None = field(default=None, repr=False)
+    #: the flexible references fitted to the records, by delay (:meth:`reference`)
+    _references: dict = field(default_factory=dict, repr=False)
     _safety_curve: ModelBasedCost | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
     memo: dict = field(default_factory=dict, repr=False)
@@ -314,15 +314,8 @@ class ModelEvidence:
         if self.estimator is None:
             return 0.0
         if self._misfit is None:
-            est = self.estimator
-            params = {**NOISE_REFERENCE.get_params(), "nk": getattr(self.problem.estimator, "nk", 1)}
-            # the problem's own estimator is often the reference, fitted to the same inputs already
-            if type(est) is type(NOISE_REFERENCE) and est.get_params() == params:
-                ref = est
-            else:
-                ref = clone(NOISE_REFERENCE, **params).fit([self.received(r.u) for r in self.records],
-                                                           [r.y for r in self.records])
-            self._misfit = misfit_of(est, self.records, noise_variance=ref.noise_variance_)
+            ref = self.reference(getattr(self.problem.estimator, "nk", 1))
+            self._misfit = misfit_of(self.estimator, self.records, noise_variance=ref.noise_variance_)
         return self._misfit
 
     def known_cost(self, theta) -> tuple[float, float] | None:
@@ -351,11 +344,8 @@ class ModelEvidence:
         p, sigma2 = self.problem, float(self.estimator.output_noise_variance_)
         if sigma2 <= 0.0:
             return None
-        if self._open_loop_noise is None:
-            ref = clone(NOISE_REFERENCE, nk=0).fit([self.received(r.u) for r in self.records], [r.y for r in self.records])
-            self._open_loop_noise = (float(ref.noise_variance_), float(ref.output_noise_variance_),
-                                     ref.orders_.n_params)
-        *noise, n_params = self._open_loop_noise
+        ref = self.reference(0)
+        noise, n_params = (float(ref.noise_variance_), float(ref.output_noise_variance_)), ref.orders_.n_params
         total = float(returns.mean())
         free = float(model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
                                       actuator=self.actuator).returns[0, 0])
@@ -371,15 +361,30 @@ class ModelEvidence:
         var = share**2 * var_log_noise + float(np.log(max(costs) / min(costs))) ** 2
         return float(np.log(known)), float(var)
 
-    def residual_noise(self, rng, shape) -> np.ndarray:
+    def reference(self, nk: int = 0):
+        """A flexible model of the identification records, :data:`~mixtune.checks.NOISE_REFERENCE`
+        with delay ``nk``, fitted behind the actuator in use: the plant's noise (``nk = 0``: no
+        delay, so that a wrong one cannot bias it) and its closed loop's spread (``nk = 1``, the
+        least a loop can be simulated with) where the identified model misses its data."""
+        if nk not in self._references:
+            est = self.estimator
+            if type(est) is type(NOISE_REFERENCE) and est.get_params() == {**NOISE_REFERENCE.get_params(), "nk": nk}:
+                self._references[nk] = est  # the problem's own estimator is the reference, fitted to the same inputs
+            else:
+                self._references[nk] = clone(NOISE_REFERENCE, nk=nk).fit([self.received(r.u) for r in self.records],
+                                                                          [r.y for r in self.records])
+        return self._references[nk]
+
+    def residual_noise(self, rng, shape, estimator=None) -> np.ndarray:
         """Output noise shaped like the identification's simulation residual: an autoregressive
         process (Yule-Walker, order by AIC up to :data:`RESIDUAL_AR_ORDER`) fitted to the residual
         of every record, scaled to the larger of the model's two noise variances, drawn from its
-        stationary distribution; ``shape`` ends with the time axis."""
+        stationary distribution; ``shape`` ends with the time axis. ``estimator``: whose residual
+        (default: the identified model's)."""
         from scipy.linalg import solve_toeplitz
         from scipy.signal import lfilter
 
-        est = self.estimator
+        est = self.estimator if estimator is None else estimator
         res = [np.asarray(r.y, dtype=float) - est.simulate(self.received(r.u)) for r in self.records]
         res = [e - e.mean() for e in res if e.size > 1]
         n = sum(e.size for e in res)
@@ -403,16 +408,18 @@ class ModelEvidence:
         w = sd * rng.standard_normal(tuple(shape[:-1]) + (shape[-1] + burn,))
         return lfilter([1.0], den, w, axis=-1)[..., burn:]
 
-    def run_variance(self, q_theta, rng) -> np.ndarray:
+    def run_variance(self, q_theta, rng, reference: bool = False) -> np.ndarray:
         """Variance of one run's return at each theta: :data:`QUERY_VARIANCE_RUNS` runs of the
         identified (posterior mean) model through the same loop and cost, with output noise of the
         larger of its simulation residual and innovation variance, coloured as the residual is
-        (:meth:`residual_noise`)."""
+        (:meth:`residual_noise`). ``reference``: runs of the flexible :meth:`reference` instead,
+        for a model that misses its data (whose residual is model error, not noise)."""
         from .closed_loop import simulate
 
         p = self.problem
-        num, den = self.estimator.input_polynomials()
-        e = self.residual_noise(rng, (QUERY_VARIANCE_RUNS, q_theta.shape[0], p.spec.L))
+        est = self.reference(1) if reference else self.estimator
+        num, den = est.input_polynomials()
+        e = self.residual_noise(rng, (QUERY_VARIANCE_RUNS, q_theta.shape[0], p.spec.L), est)
         tr = simulate(num, den, p.policy, q_theta, p.spec.L, p.reference_signal(), noise=e, actuator=self.actuator)
         with np.errstate(over="ignore", invalid="ignore"):
             r = p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r))

@@ -132,3 +132,26 @@ def test_a_query_s_run_to_run_variance_follows_the_colour_of_the_identification_
                       noise=noise)
         true_var = problem.spec.returns(problem.spec.stage_costs(tr.y, tr.u, tr.r)).var(axis=0)
         np.testing.assert_allclose(ev.run_variance(theta, np.random.default_rng(3)), true_var, rtol=0.25)
+
+
+def test_a_model_that_misses_its_data_lends_its_run_to_run_variance_from_the_flexible_reference():
+    """ARX(2,2) of the prototype takes its model error for noise: its own runs scatter hundreds of
+    times more than the plant's. The flexible reference fitted to the same 200 samples gets the true
+    loop's run-to-run variance of the return (Monte Carlo of the true plant, 4000 runs) within a
+    factor of two, on every record tried."""
+    from mixtune.checks import MAX_MISFIT
+    from mixtune.closed_loop import simulate
+
+    problem = TuningProblem(n_mc=20, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    theta = np.array([[0.05], [0.13]])
+    plant = make_plant("prototype")
+    noise = np.sqrt(plant.noise_variance) * np.random.default_rng(2).standard_normal((4000, 2, problem.spec.L))
+    tr = simulate(plant.num, plant.den, problem.policy, theta, problem.spec.L, problem.reference_signal(), noise=noise)
+    true_var = problem.spec.returns(problem.spec.stage_costs(tr.y, tr.u, tr.r)).var(axis=0)
+    for seed in range(3):
+        ev = _evidence(problem, _records(n=200, seed=seed))
+        assert ev.misfit > MAX_MISFIT
+        assert np.all(ev.run_variance(theta, np.random.default_rng(3)) > 100 * true_var)
+        ratio = ev.run_variance(theta, np.random.default_rng(3), reference=True) / true_var
+        assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    assert ev.reference(1) is ev.reference(1) and ev.reference(0) is not ev.reference(1)

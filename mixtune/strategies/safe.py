@@ -411,18 +411,22 @@ class SafeSequential(Strategy):
         error, not noise), the spread of one noisy run's return under it
         (:meth:`~mixtune.evidence.ModelEvidence.run_variance`, the residual's colour included)
         is that run-to-run scatter: ``QueryVariance.RUN`` takes it, ``MODEL`` floors (5.36) by
-        it. With a simulator, (5.36) is floored by the spread of the simulator's episodes at
-        that theta (one run's windows share its initial state; the episodes show the scatter from
+        it. For a model that misses its data (misfit > :data:`MAX_MISFIT`) the runs are the flexible
+        reference's fitted to the same records (:attr:`~mixtune.evidence.ModelEvidence.reference`):
+        (5.36) takes the ``L - T + 1`` overlapping windows of a run that has settled for
+        independent ones, and falls far below the scatter from one run to the next. With a
+        simulator, (5.36) is floored by the spread of the simulator's episodes at that theta (one run's windows share its initial state; the episodes show the scatter from
         one run to the next, with the parameter uncertainty on top: a conservative floor)."""
         var = np.array([e.var_mean for e in mf], dtype=float)
         if ev is None or not mf:
             return var
         if ev.identified:
-            if self.options.query_variance == QueryVariance.OWN or misfit > MAX_MISFIT:
+            if self.options.query_variance == QueryVariance.OWN:
                 return var
             # each query's runs drawn from its own stream: its variance does not depend on the queries
             # after it, so a history's prefix sees the same data as its own state did
-            run = np.concatenate([ev.run_variance(q_theta[i : i + 1], self._rng(Stream.QUERY_VARIANCE, i))
+            run = np.concatenate([ev.run_variance(q_theta[i : i + 1], self._rng(Stream.QUERY_VARIANCE, i),
+                                                  reference=misfit > MAX_MISFIT)
                                   for i in range(q_theta.shape[0])])
             return run if self.options.query_variance == QueryVariance.RUN else np.maximum(var, run)
         return np.maximum(var, ev.cost_at(q_theta).returns.var(axis=0, ddof=1))

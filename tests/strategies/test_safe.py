@@ -250,7 +250,8 @@ def test_a_query_s_variance_is_the_plant_s_run_to_run_spread():
     loop rings and the transient's scatter makes it about eight times too large. The default
     (query_variance='run') is the spread of noisy runs of the identified model, which matches the
     plant's own spread at both; 'model' floors (5.36) by it and 'own' keeps (5.36). A model that
-    misses its own data (ARX(2,2)) gets (5.36): its residual is model error, not noise."""
+    misses its own data (ARX(2,2)), whose residual is model error, not noise, gets the spread of
+    the flexible reference fitted to the same record."""
     from mixtune.estimate import model_free_estimate
     from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
     from mixtune.sysid import ARX
@@ -282,7 +283,9 @@ def test_a_query_s_variance_is_the_plant_s_run_to_run_spread():
     a = SafeSequential(biased, seed=0).state(history).source
     b = SafeSequential(biased, options=SafeOptions(query_variance="own"), seed=0).state(history).source
     assert a.misfit > 0.2
-    np.testing.assert_array_equal(a.q_var, b.q_var)
+    # the flexible reference's runs: here it is the default model itself, fitted to the same record
+    np.testing.assert_allclose(a.q_var, run.q_var, rtol=1e-12)
+    assert own.q_var[0] < 0.6 * a.q_var[0] and b.q_var[0] < 0.6 * a.q_var[0]
     with pytest.raises(MixtuneError, match="query_variance='simulated' must be one of 'run', 'model', 'own'"):
         SafeOptions(query_variance="simulated")
 
