@@ -405,17 +405,18 @@ class SafeSequential(Strategy):
         """The variance of each query's return.
 
         A query's own estimate (5.36) reads the scatter of its window sums, which holds the
-        step response's transient as well as the noise: a run that settles scatters far more
+        step response's transient as well as the noise: a run still settling scatters far more
         from one window to the next than from one run to the next. When the identified model
         reproduces its own data (misfit <= :data:`MAX_MISFIT`: a biased model's residual is model
         error, not noise), the spread of one noisy run's return under it
         (:meth:`~mixtune.evidence.ModelEvidence.run_variance`, the residual's colour included)
         is that run-to-run scatter: ``QueryVariance.RUN`` takes it, ``MODEL`` floors (5.36) by
         it. For a model that misses its data (misfit > :data:`MAX_MISFIT`) the runs are the flexible
-        reference's fitted to the same records (:attr:`~mixtune.evidence.ModelEvidence.reference`):
+        reference's fitted to the same records (:meth:`~mixtune.evidence.ModelEvidence.reference`):
         (5.36) takes the ``L - T + 1`` overlapping windows of a run that has settled for
         independent ones, and falls far below the scatter from one run to the next. With a
-        simulator, (5.36) is floored by the spread of the simulator's episodes at that theta (one run's windows share its initial state; the episodes show the scatter from
+        simulator, (5.36) is floored by the spread of the simulator's episodes at that theta
+        (one run's windows share its initial state; the episodes show the scatter from
         one run to the next, with the parameter uncertainty on top: a conservative floor)."""
         var = np.array([e.var_mean for e in mf], dtype=float)
         if ev is None or not mf:
