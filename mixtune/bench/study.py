@@ -8,12 +8,15 @@ is the store's overhead.
 
 Through the CLI (:func:`cli`), as the engineer drives it: every command a new process, on the
 template's 1-D study and on a 2-D PI study; the peer of ``status`` and ``best`` is the same
-command computing its answer again (the store's kept answers removed first).
+command computing its answer again (the store's kept answers removed first). The processes run as
+an installed Python runs them, with its bytecode cache (``PYTHONDONTWRITEBYTECODE`` unset): a
+sandbox that sets it compiles mixtune's sources again in every command.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import subprocess
 import sys
@@ -87,8 +90,9 @@ def run(full: bool = False) -> list[Figure]:
 
 
 def _mt(*args) -> tuple[subprocess.CompletedProcess, float]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "mixtune", *map(str, args)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "mixtune", *map(str, args)], capture_output=True, text=True, env=env)
     return r, time.perf_counter() - t0
 
 
