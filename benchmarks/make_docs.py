@@ -101,7 +101,11 @@ def variants_section() -> list[str]:
            f"{','.join(names)}`: the seeds the decisions were tuned on, each variant on `auto`'s random streams; "
            f"N_MC = {st['n_mc']}, {st['wall_time_s']:.0f} s on {st['workers']} workers. "
            + ("`kg`: queries by the knowledge gradient (`acquisition = \"kg\"`); " if any("kg" in n for n in names) else "")
-           + "`weighed`: `trust = \"weighed\"`, `confirm = \"tested\"`. Regret median / p90 (queries over "
+           + "`weighed`: `trust = \"weighed\"`, `confirm = \"tested\"`. "
+           + ("`guarded`: `trust = \"guarded\"`, `confirm = \"tested\"` (the sampled models' veto weighed as in "
+              "`weighed`, the guard's by its Bayes factor against the plant GP on the queries, capped at 1). "
+              if any("guarded" in n for n in names) else "")
+           + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():
         out.append(f"| {fam} ({sm[names[0]]['n']}) | " + " | ".join(

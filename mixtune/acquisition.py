@@ -160,7 +160,8 @@ def safe_set(candidates, guard, safety: Safety, limit: float, mb=None) -> SafeSe
                    ucb=ucb, guard=guard, outside_fraction=None if mb is None else mb.outside_fraction, seed=seed)
 
 
-def grow_from_plant(safe: SafeSet, plant_sets, weight: float, alpha: float, beta: float) -> SafeSet:
+def grow_from_plant(safe: SafeSet, plant_sets, weight: float, alpha: float, beta: float,
+                    guard_weight: float | None = None) -> SafeSet:
     """The safe set of a model the plant has contradicted, weighing the model's safety checks
     against the plant GP's by ``weight`` (:func:`mixtune.checks.veto_weight`).
 
@@ -171,14 +172,17 @@ def grow_from_plant(safe: SafeSet, plant_sets, weight: float, alpha: float, beta
     (``plant_sets``, :class:`~mixtune.strategies.safeopt.SafeOptSets` on the same candidates)
     over ``Phi(-beta)``. A candidate is safe when ``weight x model's + (1 - weight) x plant's
     <= 1``: with ``weight = 1`` this is :func:`safe_set`'s rule, with ``weight = 0`` SafeOpt's.
-    The declared safe theta stays safe.
+    With ``guard_weight`` the guard's risk is weighed on its own: a candidate is safe when also
+    ``guard_weight x guard's + (1 - guard_weight) x plant's <= 1`` (and the sampled models' alone
+    are weighed by ``weight``). The declared safe theta stays safe.
     """
     from scipy.stats import norm
 
     if plant_sets.theta.shape != safe.theta.shape or not np.allclose(plant_sets.theta, safe.theta):
         raise MixtuneError("the plant GP's sets must be computed on the safe set's candidates")
-    if not 0.0 <= weight <= 1.0:
-        raise MixtuneError(f"the veto weight {weight} must lie in [0, 1]")
+    for w in (weight, 0.0 if guard_weight is None else guard_weight):
+        if not 0.0 <= w <= 1.0:
+            raise MixtuneError(f"the veto weight {w} must lie in [0, 1]")
     if not np.isfinite(beta):  # the plant check is off: the model decides alone
         return safe
     log_h, tail = float(np.log(safe.limit)), float(norm.sf(beta))
@@ -195,12 +199,15 @@ def grow_from_plant(safe: SafeSet, plant_sets, weight: float, alpha: float, beta
     with np.errstate(divide="ignore", invalid="ignore"):
         r_frac = frac / alpha if alpha > 0 else np.where(frac > 0, np.inf, 0.0)
     m, v = safe.guard.predict_log(safe.theta)
-    r_model = np.maximum(r_frac, over(m, np.sqrt(np.maximum(v, 0.0))) / tail)
+    r_guard = over(m, np.sqrt(np.maximum(v, 0.0))) / tail
+    r_model = np.maximum(r_frac, r_guard) if guard_weight is None else r_frac
     pm = 0.5 * (plant_sets.upper + plant_sets.lower)
     ps = (plant_sets.upper - plant_sets.lower) / (2.0 * beta) if beta > 0 else np.zeros_like(pm)
     r_plant = over(pm, ps) / tail
     with np.errstate(invalid="ignore"):
         mask = weight * r_model + (1.0 - weight) * r_plant <= 1.0
+        if guard_weight is not None:
+            mask &= guard_weight * r_guard + (1.0 - guard_weight) * r_plant <= 1.0
     if safe.seed is not None:
         mask[safe.seed] = True
     return replace(safe, mask=mask, veto_weight=float(weight), plant=plant_sets)

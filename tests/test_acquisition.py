@@ -151,6 +151,16 @@ def test_a_rejected_model_s_safe_set_is_weighed_against_the_plant_gp_s():
         assert got.veto_weight == w and got.plant is sets
         masks.append(got.mask)
     assert masks[1][60] and not masks[-1][60]  # a small weight lets the plant's evidence through
+    # the guard weighed on its own: the sampled models by w, the guard by gw, each against the plant
+    r_guard = stats.norm.sf((np.log(limit) - m) / np.sqrt(v)) / tail
+    for w, gw in ((0.0, 1.0), (0.1, 1.0), (1.0, 1.0), (0.0, 0.3), (0.1, 0.0)):
+        got = grow_from_plant(model, sets, w, alpha, beta, guard_weight=gw)
+        want = (w * exceed / alpha + (1 - w) * r_plant <= 1) & (gw * r_guard + (1 - gw) * r_plant <= 1)
+        want[model.seed] = True
+        np.testing.assert_array_equal(got.mask, want)
+    far = (r_guard > 1) & sets.safe  # where the plant GP alone would go but a whole guard would not
+    assert far.any() and not grow_from_plant(model, sets, 0.0, alpha, beta, guard_weight=1.0).mask[far].any()
+    np.testing.assert_array_equal(grow_from_plant(model, sets, 0.0, alpha, beta, guard_weight=0.0).mask, w0)
     with pytest.raises(MixtuneError, match="veto weight"):
         grow_from_plant(model, sets, 1.5, alpha, beta)
 

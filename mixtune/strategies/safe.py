@@ -15,7 +15,7 @@ from ..evidence import SAME_COST
 from ..problem import TuningProblem
 from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
 
-__all__ = ["SafeSequential", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance", "Trust", "Confirm",
+__all__ = ["SafeSequential", "guard_weight", "SafeOptions", "SafeState", "Split", "Guard", "CheckNoise", "QueryVariance", "Trust", "Confirm",
            "Selection", "AUTO_SPLIT", "SUGGESTIVE_EVIDENCE", "default_n_mb"]
 
 #: Identification share of the ``auto`` strategy: ``N_mb`` is ``AUTO_SPLIT * N_tot`` rounded
@@ -79,6 +79,10 @@ class Trust(StrEnum):
     #: its veto weighed by the evidence against it (:func:`~mixtune.checks.veto_weight`) against
     #: the plant GP's own safe set (:func:`~mixtune.acquisition.grow_from_plant`)
     WEIGHED = "weighed"
+    #: as ``WEIGHED`` for the sampled models' veto; the guard (the model's shape, corrected by the
+    #: queries) keeps its veto in proportion to how well it predicted each query before it was run,
+    #: against the plant GP (:func:`guard_weight`)
+    GUARDED = "guarded"
 
 
 class Confirm(StrEnum):
@@ -195,6 +199,55 @@ class _Memo:
     theta_stars: dict = field(default_factory=dict)
     checks: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
+
+
+def guard_weight(box, src, log_limit: float, fits=None, name: str = "guard", n_seed: int = 0) -> float:
+    """How much of its veto over the safe set the guard keeps once the plant has contradicted the
+    model: the Bayes factor of the guard (surrogate ``name`` on ``src``) against the plant GP
+    (:func:`~mixtune.strategies.safeopt.plant_gp`, prior mean ``log_limit``) on the queries, each
+    predicted from the points before it, capped at 1. ``n_seed``: points in front of the queries
+    whose cost is known without a query (:meth:`SourceData.with_point`); they are predicted by
+    neither side. ``fits``: the guard's fits by the number of queries before the predicted one.
+
+    The guard is the model's shape fitted to the queries; the plant GP knows nothing of the model.
+    Where the model's shape is right the guard predicts each new query at least as well and keeps
+    its whole veto; where it is wrong the plant GP's predictions win and the veto falls with the
+    evidence against the guard. No constant is chosen: the cap at 1 leaves the guard its veto
+    until the plant's answers speak against it.
+    """
+    from scipy.stats import norm
+
+    from ..surrogates import fit_surrogate
+    from .safeopt import plant_gp
+
+    fits = {} if fits is None else fits
+    log_bf = 0.0
+    for j in range(max(1, n_seed), src.n_queries):  # the plant GP needs one point to predict from
+        i = j - n_seed
+        if i not in fits:
+            fits[i] = fit_surrogate(name, src.first(j))
+        x = src.q_theta[j : j + 1]
+        m, v = fits[i].predict_log(x)
+        pm, pv = plant_gp(box, src.q_theta[:j], src.q_log[:j], src.q_var[:j], log_limit).predict_log(x)
+        y, s2 = float(src.q_log[j]), float(src.q_var[j])
+        log_bf += float(norm.logpdf(y, m[0], np.sqrt(v[0] + s2)) - norm.logpdf(y, pm[0], np.sqrt(pv[0] + s2)))
+    return float(np.exp(min(log_bf, 0.0)))
+
+
+class _NamedFits:
+    """One surrogate's fits of a :class:`_PrefixFits` by the number of queries alone."""
+
+    def __init__(self, fits, name: str):
+        self.fits, self.name = fits, name
+
+    def __contains__(self, n):
+        return (self.name, n) in self.fits
+
+    def __getitem__(self, n):
+        return self.fits[(self.name, n)]
+
+    def __setitem__(self, n, v):
+        self.fits[(self.name, n)] = v
 
 
 class _PrefixFits:
@@ -361,17 +414,20 @@ class SafeSequential(Strategy):
                            None if mb is None else mb.mean, None if ev is None else ev.cost_at)
         safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else ev.safety_curve)
         weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
-        if weight is not None and weight < 1 and opts.trust == Trust.WEIGHED:
-            safe = self._grow_from_plant(safe, guard_src, weight)
+        if weight is not None and weight < 1 and opts.trust in (Trust.WEIGHED, Trust.GUARDED):
+            gw = guard_weight(self.problem.box, guard_src, float(np.log(limit)), _NamedFits(fits, keys[-1][0]),
+                              names[-1], n_seed=0 if known is None else 1) if opts.trust == Trust.GUARDED else None
+            safe = self._grow_from_plant(safe, guard_src, weight, guard_weight=gw)
         state = SafeState(data, surrogate, scores, safe, guard, src, known)
         self._memo.states = {h.ids: state}
         self._memo.theta_stars = {}
         return state
 
-    def _grow_from_plant(self, safe, src, weight: float):
+    def _grow_from_plant(self, safe, src, weight: float, guard_weight: float | None = None):
         """The safe set once the plant has contradicted the model: the model's checks and the
         plant GP's (:func:`~mixtune.strategies.safeopt.plant_gp`, prior mean at the cost limit),
-        weighed by ``weight`` (:func:`mixtune.acquisition.grow_from_plant`)."""
+        weighed by ``weight`` (:func:`mixtune.acquisition.grow_from_plant`; ``guard_weight``: the
+        guard's veto weighed on its own)."""
         from ..acquisition import grow_from_plant
         from .safeopt import plant_gp, safeopt_sets
 
@@ -379,7 +435,7 @@ class SafeSequential(Strategy):
         # no seed is declared safe to the plant GP: the model's set holds it, and SafeOpt's
         # choice would spend a query on a seed it knows nothing of
         sets = safeopt_sets(gp, safe.theta, safe.limit, self.safety.beta)
-        return grow_from_plant(safe, sets, weight, self.safety.alpha, self.safety.beta)
+        return grow_from_plant(safe, sets, weight, self.safety.alpha, self.safety.beta, guard_weight=guard_weight)
 
     def _known_seed(self, ev, cand) -> tuple | None:
         """``(theta, log J, variance)`` of the safe seed (the candidate nearest the declared safe

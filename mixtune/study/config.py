@@ -119,7 +119,7 @@ class AutoStrategy(_StrategyBase):
     surrogates: list[Literal["data", "discrepancy", "cokriging", "two-task"]] | None = Field(default=None, min_length=1)
     model_check: Literal["outputs", "costs"] = "outputs"
     check_level: float = Field(default=0.05, gt=0, lt=1)
-    trust: Literal["checks", "weighed"] = "checks"
+    trust: Literal["checks", "weighed", "guarded"] = "checks"
     confirm: Literal["queries", "tested"] = "queries"
 
     def build(self, problem, safety, seed, find_limits: bool = True):
@@ -625,7 +625,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # check_level = 0.05   # auto: the level at which the queries reject the model
 # trust = "checks"     # auto: a rejected model keeps its whole veto over the safe set ("checks"),
                        # or its veto is weighed by the evidence against it, and the safe set grows
-                       # from the plant's own answers ("weighed")
+                       # from the plant's own answers ("weighed"); "guarded": the same for the
+                       # sampled models, while the guard (the model's shape fitted to the queries)
+                       # loses its veto only as the plant GP predicts the queries better than it
 # confirm = "queries"  # auto: the rest of the budget identifies when no query rejects the model
                        # ("queries"), or only when one of them could have: where the sampled
                        # models differ, not at the open loop ("tested")

@@ -411,3 +411,34 @@ def test_no_query_is_spent_at_a_seed_whose_cost_is_known():
     assert unknown[0] == 0.0 and np.all(known > 0.0)
     assert known.max() > unknown.max()
     assert np.all(true_cost(fp.pair, fp.framed, known) < fp.framed["limit"])
+
+
+def test_the_guard_keeps_its_veto_while_it_predicts_the_queries_and_loses_it_as_the_plant_gp_does_better():
+    """``guard_weight``: the guard's Bayes factor against the plant GP, capped at 1. A plant that
+    is the model keeps the guard's whole veto; a plant flat at the plant GP's prior mean, where the
+    model's curve is a parabola, takes it away, query by query."""
+    from mixtune.strategies.safe import guard_weight
+    from mixtune.surrogates import SourceData
+
+    box, grid = np.array([[0.0, 0.5]]), np.linspace(0.0, 0.5, 101)[:, None]
+
+    def curve(t):
+        return 1.0 + 40.0 * (np.asarray(t)[:, 0] - 0.2) ** 2
+
+    qt = np.array([[0.05], [0.12], [0.2], [0.28]])
+    noise = 0.02 * np.random.default_rng(0).standard_normal(4)
+
+    def source(q_log):
+        return SourceData(box, grid, curve(grid), np.full(101, 1e-4), qt, q_log, np.full(4, 0.02**2), 0.0)
+
+    same, flat = source(curve(qt) + noise), source(2.0 + noise)
+    assert [guard_weight(box, same.first(n), 2.0) for n in (1, 2, 3, 4)] == [1.0] * 4
+    w = [guard_weight(box, flat.first(n), 2.0) for n in (1, 2, 3, 4)]
+    assert w[0] == 1.0  # one query: nothing predicted yet
+    assert 1.0 > w[1] > w[2] > w[3] and w[3] < 0.01
+    # with a known seed in front, it is data to both sides and predicted by neither
+    seeded = flat.first(3).with_point([[0.0]], 2.0, 1e-4)
+    fits = {}
+    ws = guard_weight(box, seeded, 2.0, fits, n_seed=1)
+    assert ws < w[2] and set(fits) == {0, 1, 2}  # one more prediction: the first query's, from the seed
+    assert guard_weight(box, seeded, 2.0, fits, n_seed=1) == ws
