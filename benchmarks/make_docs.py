@@ -122,24 +122,34 @@ def variants_section() -> list[str]:
 
 
 def weighed_section() -> list[str]:
-    """``auto`` with ``trust = "weighed"`` on the named cases, on ``auto``'s random streams."""
-    rows = []
+    """``auto`` with ``trust = "weighed"`` and ``"guarded"`` on the named cases, on ``auto``'s random streams."""
+    variants = ("weighed", "guarded")
+    rows, shown = [], set()
     for case in CASES:
-        base, d = _load(RESULTS / f"mismatch-{case}"), _load(RESULTS / f"mismatch-{case}-weighed")
-        if base is None or d is None or "auto-weighed" not in d["strategies"]:
+        base = _load(RESULTS / f"mismatch-{case}")
+        if base is None:
             continue
-        a, w = base["strategies"]["auto"], d["strategies"]["auto-weighed"]
-        same = sum(x == y for x, y in zip(a["theta_star"], w["theta_star"]))
-        rows.append(f"| {case} | {pct(a['summary']['median'], 3)} / {pct(a['summary']['p90'], 3)} "
-                    f"({a['unsafe_queries']}, {coverage(a)}) | {pct(w['summary']['median'], 3)} / "
-                    f"{pct(w['summary']['p90'], 3)} ({w['unsafe_queries']}, {coverage(w)}) | {same} of {len(w['theta_star'])} |")
-    if not rows:
+        a = base["strategies"]["auto"]
+        cells = [f"{pct(a['summary']['median'], 3)} / {pct(a['summary']['p90'], 3)} ({a['unsafe_queries']}, {coverage(a)})"]
+        for v in variants:
+            d = _load(RESULTS / f"mismatch-{case}-{v}")
+            w = None if d is None else d["strategies"].get(f"auto-{v}")
+            if w is None:
+                cells.append("")
+                continue
+            shown.add(v)
+            same = sum(x == y for x, y in zip(a["theta_star"], w["theta_star"]))
+            cells.append(f"{pct(w['summary']['median'], 3)} / {pct(w['summary']['p90'], 3)} "
+                         f"({w['unsafe_queries']}, {coverage(w)}; {same} of {len(w['theta_star'])} the same)")
+        rows.append(f"| {case} | " + " | ".join(cells) + " |")
+    if not shown:
         return []
-    return ["## A rejected model's veto weighed by the evidence: `trust = \"weighed\"`", "",
-            "`mixtune reproduce mismatch --case CASE --strategies auto-weighed`, on `auto`'s random streams, so each run "
-            "is paired with `auto`'s run in the case's table above (`auto-weighed`: `trust = \"weighed\"` and "
-            "`confirm = \"tested\"`). Regret median / p90 (queries over the cost limit, "
-            "band coverage):", "", "| case | auto | auto-weighed | runs with the same theta* |", "|---|---|---|---|"] + rows + [""]
+    return ["## A rejected model's veto weighed by the evidence: `trust = \"weighed\"` and `\"guarded\"`", "",
+            "`mixtune reproduce mismatch --case CASE --strategies auto-weighed,auto-guarded`, on `auto`'s random streams, "
+            "so each run is paired with `auto`'s run in the case's table above (both with `confirm = \"tested\"`; "
+            "`guarded` weighs the sampled models' veto as `weighed` does and the guard's by its Bayes factor against "
+            "the plant GP). Regret median / p90 (queries over the cost limit, band coverage; runs whose theta* is "
+            "`auto`'s):", "", "| case | auto | auto-weighed | auto-guarded |", "|---|---|---|---|"] + rows + [""]
 
 
 def sensitivity_section() -> list[str]:
