@@ -79,12 +79,14 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    if "auto-weighed" in names:
+    for variant in ("weighed", "guarded"):
+        if f"auto-{variant}" not in names:
+            continue
         a = [p["strategies"]["auto"]["regret"] for p in pairs]
-        w = [p["strategies"]["auto-weighed"]["regret"] for p in pairs]
-        out += ["", "`auto-weighed` is `auto` with `trust = \"weighed\"` and `confirm = \"tested\"` on the same random streams, so the two are "
-                f"compared pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} pairs, worse on "
-                f"{sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
+        w = [p["strategies"][f"auto-{variant}"]["regret"] for p in pairs]
+        out += ["", f"`auto-{variant}` is `auto` with `trust = \"{variant}\"` and `confirm = \"tested\"` on the same random "
+                f"streams, so the two are compared pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
+                f"pairs, worse on {sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
     out += [""] + _figures(RESULTS / "mismatch-suite") + [""]
     return out
 
