@@ -267,7 +267,7 @@ def reproduce_mismatch(
     runs: int = typer.Option(200, "--runs", help="Independent repetitions."),
     seed: int = typer.Option(0, "--seed", help="Seed of the whole sweep."),
     mc: int = typer.Option(1000, "--mc", help="Number N_MC of sampled models per run."),
-    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density, auto-total, auto-cost, safeopt; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check, auto-adaptive, auto-sim, auto-own, auto-linear (no search for actuator limits), auto-weighed (a rejected model's veto weighed against the plant GP, and only a query that could contradict the model confirms it), auto-grown (the weighed veto alone), auto-floored (each query's variance (5.36) floored by the model's run-to-run spread instead of replaced by it), auto-kg (queries by the knowledge gradient), auto-weighed-kg (weighed and kg), on auto's random streams; with --case saturation model-based-limits, model-based-dense-limits, auto-limits: told the actuator limits)."),
+    strategies: Optional[str] = typer.Option(None, "--strategies", help="Comma-separated subset (default: all of model-based, model-based-dense, model-free, bo-plant, mixed-1..3, auto, auto-fixed, auto-density, auto-total, auto-cost, safeopt; also auto-logei, auto-n100, auto-n150, auto-n100-logei, auto-check, auto-adaptive, auto-sim, auto-own, auto-linear (no search for actuator limits), auto-weighed (a rejected model's veto weighed against the plant GP, and only a query that could contradict the model confirms it), auto-grown (the weighed veto alone), auto-guarded (as auto-weighed, the guard's veto weighed by its Bayes factor against the plant GP), auto-floored (each query's variance (5.36) floored by the model's run-to-run spread instead of replaced by it), auto-kg (queries by the knowledge gradient), auto-weighed-kg (weighed and kg), on auto's random streams; with --case saturation model-based-limits, model-based-dense-limits, auto-limits: told the actuator limits)."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/mismatch-CASE[-N]."),
@@ -276,7 +276,7 @@ def reproduce_mismatch(
                                         "actuator, drift), auto against each pure strategy pair by pair."),
     pairs: int = typer.Option(40, "--pairs", help="With --suite: the number of pairs (the families in turn); "
                               "--strategies there: a subset of auto, model-based, model-free, bo-plant, safeopt, "
-                              "auto-weighed, auto-kg, auto-weighed-kg, auto-grown, auto-floored (default: the first six)."),
+                              "auto-weighed, auto-kg, auto-weighed-kg, auto-grown, auto-floored, auto-guarded (default: the first six)."),
     through_store: bool = typer.Option(False, "--through-store", help="Drive every study through a study file as "
                                        "`mixtune study ask` / `tell` do, the store opened and the strategy built "
                                        "again for every command (it reads what earlier tells kept); the same seed "

@@ -493,10 +493,15 @@ def simulate(factory: Callable[[], Strategy], plant: Plant, *, through_store: bo
     model curves) from the store; ``theta*`` is the one a last ``best`` computes again from the store,
     and a kept ``best`` answer that differs from it is a bug (``RuntimeError``). The same seed gives the
     same ``theta*`` both ways (``reproduce mismatch --through-store`` shows it).
+
+    A simulated plant's record that the strategy cannot use is a bug, not a lab's bad day: where a
+    study would keep it as rejected and go on, this raises ``RuntimeError`` with the reason.
     """
     if not through_store:
         with Study.simulated(factory()) as study:
-            return study.optimize(plant, progress=False), study.history()
+            rec = study.optimize(plant, progress=False)
+            _no_rejection(study)
+            return rec, study.history()
     if folder is None:
         with tempfile.TemporaryDirectory(prefix="mixtune-") as tmp:
             return simulate(factory, plant, through_store=True, folder=tmp)
@@ -524,10 +529,18 @@ def simulate(factory: Callable[[], Strategy], plant: Plant, *, through_store: bo
     with opened() as study:
         rec = study.best()
         history = study.history()
+        _no_rejection(study)
     theta = None if rec is None else np.asarray(rec.theta_star).tolist()
     if kept["theta_star"] != theta:
         raise RuntimeError(f"the kept theta* {kept['theta_star']} is not the one computed again from the store, {theta}")
     return rec, history
+
+
+def _no_rejection(study: Study) -> None:
+    rejected = study.store.rejections()
+    if rejected:
+        i, why = next(iter(rejected.items()))
+        raise RuntimeError(f"the strategy rejected simulated record {i} ({len(rejected)} in all): {why}")
 
 
 def answer(exp: Experiment, plant: Plant, policy) -> tuple[np.ndarray, np.ndarray]:

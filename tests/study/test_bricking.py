@@ -161,3 +161,30 @@ def test_a_hand_edited_store_or_an_id_beyond_sqlite_is_one_line(tmp_path, small_
         Store(path).meta()
     r = mt("study", "status", path)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "edited by hand" in r.stderr
+
+
+def test_a_simulated_study_fails_on_a_record_its_strategy_cannot_use(tmp_path, mixed2_config):
+    """A lab's study keeps such a record as rejected and goes on; a sweep's simulated plant that
+    produces one shows a bug, and is not quietly measured without it."""
+    from mixtune.study.study import simulate
+
+    plant = make_plant("prototype", random_state=0)
+
+    class FortyTwo:  # the prototype, whose queries all start at 42
+        def identify(self, u):
+            return plant.identify(u)
+
+        def run(self, policy, theta, L, reference=1.0):
+            tr = plant.run(policy, theta, L, reference)
+            tr.y[0] = 42.0
+            return tr
+
+    problem = mixed2_config.problem()
+    # in memory the tells do not recommend: the last best() meets both records, and fails
+    with pytest.raises((RuntimeError, MixtuneError), match="cannot use this record"):
+        simulate(lambda: _Picky(problem, 2, seed=0), FortyTwo())
+    # through a study file each tell recommends, rejects its record and goes on, as a lab's study does
+    with pytest.raises(RuntimeError, match="rejected simulated record 2 \\(2 in all\\): the strategy cannot use"):
+        simulate(lambda: _Picky(problem, 2, seed=0), FortyTwo(), through_store=True, folder=tmp_path)
+    rec, history = simulate(lambda: _Picky(problem, 2, seed=0), plant)  # nothing to reject: as before
+    assert rec is not None and [r.kind for r in history] == ["identify", "query", "query"]
