@@ -130,6 +130,10 @@ class SafeOptions:
         The level at which the queries reject the model (:attr:`ModelChecks.rejected`).
     find_limits : bool
         Search for actuator limits when the linear model misses its identification data.
+    reference_veto : bool
+        For a model that misses its identification data, also refuse a candidate whose noise-free
+        return under the flexible reference fitted to the same records
+        (:meth:`~mixtune.evidence.ModelEvidence.reference`) is over the cost limit.
     """
 
     surrogates: tuple = ("data", "discrepancy", "cokriging")
@@ -145,6 +149,7 @@ class SafeOptions:
     confirm: Confirm = Confirm.QUERIES
     check_level: float = 0.05
     find_limits: bool = True
+    reference_veto: bool = False
 
     def __post_init__(self):
         from ..acquisition import ACQUISITIONS
@@ -168,6 +173,7 @@ class SafeOptions:
         if self.acquisition not in ACQUISITIONS:
             raise MixtuneError(f"unknown acquisition {self.acquisition!r}; choose from {', '.join(ACQUISITIONS)}")
         object.__setattr__(self, "find_limits", bool(self.find_limits))
+        object.__setattr__(self, "reference_veto", bool(self.reference_veto))
         object.__setattr__(self, "n_candidates", int(self.n_candidates))
 
 
@@ -413,6 +419,8 @@ class SafeSequential(Strategy):
         limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean, None if ev is None else ev.cost_at)
         safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else ev.safety_curve)
+        if opts.reference_veto and ev is not None and ev.identified and misfit > MAX_MISFIT:
+            safe = self._reference_veto(safe, ev, limit)
         weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
         if weight is not None and weight < 1 and opts.trust in (Trust.WEIGHED, Trust.GUARDED):
             gw = guard_weight(self.problem.box, guard_src, float(np.log(limit)), _NamedFits(fits, keys[-1][0]),
@@ -436,6 +444,25 @@ class SafeSequential(Strategy):
         # choice would spend a query on a seed it knows nothing of
         sets = safeopt_sets(gp, safe.theta, safe.limit, self.safety.beta)
         return grow_from_plant(safe, sets, weight, self.safety.alpha, self.safety.beta, guard_weight=guard_weight)
+
+    def _reference_veto(self, safe, ev, limit: float):
+        """``safe`` less the candidates whose noise-free return under the flexible reference of the
+        identification records (delay 1, behind the actuator in use) is over ``limit``: a model that
+        misses its data may put its optimum where a model that fits the data sees the loop ruined.
+        Noise only adds to a return, so this vetoes nothing the reference sees as safe. The seed stays."""
+        from dataclasses import replace
+
+        from ..closed_loop import simulate
+
+        p = self.problem
+        num, den = ev.reference(1).input_polynomials()
+        tr = simulate(num, den, p.policy, safe.theta, p.spec.L, p.reference_signal(), actuator=ev.actuator)
+        with np.errstate(over="ignore", invalid="ignore"):
+            r = np.ravel(p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r)))
+        mask = np.asarray(safe.mask, dtype=bool) & (np.nan_to_num(r, nan=np.inf) <= limit)
+        if safe.seed is not None:
+            mask[safe.seed] = True
+        return replace(safe, mask=mask)
 
     def _known_seed(self, ev, cand) -> tuple | None:
         """``(theta, log J, variance)`` of the safe seed (the candidate nearest the declared safe

@@ -442,3 +442,38 @@ def test_the_guard_keeps_its_veto_while_it_predicts_the_queries_and_loses_it_as_
     ws = guard_weight(box, seeded, 2.0, fits, n_seed=1)
     assert ws < w[2] and set(fits) == {0, 1, 2}  # one more prediction: the first query's, from the seed
     assert guard_weight(box, seeded, 2.0, fits, n_seed=1) == ws
+
+
+def test_a_misfitting_model_s_safe_set_is_vetoed_where_the_flexible_reference_sees_the_loop_ruined():
+    """ARX(1,1) misses the prototype's data and, with a loose limit, calls the whole box safe; the
+    flexible reference fitted to the same record sees the loop's return over the limit past about
+    0.3, as the plant's own is. ``reference_veto`` removes exactly those candidates (the reference's
+    noise-free return, computed here in closed form), keeps the seed, and leaves a model that fits
+    its data alone."""
+    from mixtune.checks import MAX_MISFIT
+    from mixtune.plants import LTIPlant
+    from mixtune.sysid import ARX
+
+    true = make_plant("prototype", random_state=0)
+    for est, vetoed in ((ARX(na=1, nb=1, nk=1, kernel="tc"), True), (ARX(na=10, nb=10, kernel="tc"), False)):
+        problem = TuningProblem(n_mc=100, estimator=est)
+        limit = 30 * float(true.expected_return(problem.policy, [0.0], problem.spec)[0])
+        safety = Safety(safe_theta=(0.0,), limit=limit)
+        plain, ref = (SafeSequential(problem, options=SafeOptions(reference_veto=v), safety=safety, seed=0)
+                      for v in (False, True))
+        exp = plain.propose((), 0, problem.n_total)
+        history = (Record(1, "identify", exp.n_samples, exp.u, true.identify(exp.u)),)
+        p_safe, r_safe = plain.state(history).safe, ref.state(history).safe
+        ev = ref.model_evidence(history)
+        assert (ev.misfit > MAX_MISFIT) == vetoed
+        if not vetoed:
+            np.testing.assert_array_equal(r_safe.mask, p_safe.mask)
+            continue
+        num, den = ev.reference(1).input_polynomials()
+        j_ref = LTIPlant(num, den, 0.0).expected_return(problem.policy, p_safe.theta[:, 0], problem.spec)
+        want = p_safe.mask & (j_ref <= limit)
+        want[p_safe.seed] = True
+        np.testing.assert_array_equal(r_safe.mask, want)
+        j_true = true.expected_return(problem.policy, p_safe.theta[:, 0], problem.spec)
+        assert p_safe.mask.all() and np.any(j_true > limit)  # the misfitting model's set holds ruinous thetas
+        assert np.all(j_true[r_safe.mask] <= limit) and r_safe.mask.sum() < p_safe.mask.sum()
