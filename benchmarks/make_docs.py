@@ -79,12 +79,14 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    for variant in ("weighed", "guarded"):
+    options = {"weighed": '`trust = "weighed"` and `confirm = "tested"`', "guarded": '`trust = "guarded"` and `confirm = "tested"`',
+               "reference": "`reference_veto = True`"}
+    for variant, what in options.items():
         if f"auto-{variant}" not in names:
             continue
         a = [p["strategies"]["auto"]["regret"] for p in pairs]
         w = [p["strategies"][f"auto-{variant}"]["regret"] for p in pairs]
-        out += ["", f"`auto-{variant}` is `auto` with `trust = \"{variant}\"` and `confirm = \"tested\"` on the same random "
+        out += ["", f"`auto-{variant}` is `auto` with {what} on the same random "
                 f"streams, so the two are compared pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
                 f"pairs, worse on {sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
     out += [""] + _figures(RESULTS / "mismatch-suite") + [""]
@@ -107,6 +109,8 @@ def variants_section() -> list[str]:
            + ("`guarded`: `trust = \"guarded\"`, `confirm = \"tested\"` (the sampled models' veto weighed as in "
               "`weighed`, the guard's by its Bayes factor against the plant GP on the queries, capped at 1). "
               if any("guarded" in n for n in names) else "")
+           + ("`reference`: `reference_veto = True` (a misfitting model's safe set also vetoed where the flexible "
+              "reference of the same records sees the return over the limit). " if any("reference" in n for n in names) else "")
            + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():
