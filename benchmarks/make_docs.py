@@ -79,8 +79,9 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    options = {"weighed": '`trust = "weighed"` and `confirm = "tested"`', "guarded": '`trust = "guarded"` and `confirm = "tested"`',
-               "reference": "`reference_veto = True`"}
+    options = {"weighed": '`trust = "weighed"` and `confirm = "tested"` (without `reference_veto`)',
+               "guarded": '`trust = "guarded"` and `confirm = "tested"` (without `reference_veto`)',
+               "noreference": "`reference_veto = False`"}
     for variant, what in options.items():
         if f"auto-{variant}" not in names:
             continue
@@ -109,8 +110,9 @@ def variants_section() -> list[str]:
            + ("`guarded`: `trust = \"guarded\"`, `confirm = \"tested\"` (the sampled models' veto weighed as in "
               "`weighed`, the guard's by its Bayes factor against the plant GP on the queries, capped at 1). "
               if any("guarded" in n for n in names) else "")
-           + ("`reference`: `reference_veto = True` (a misfitting model's safe set also vetoed where the flexible "
-              "reference of the same records sees the return over the limit). " if any("reference" in n for n in names) else "")
+           + ("`noreference`: `reference_veto = False` (a misfitting model's safe set not vetoed where the flexible "
+              "reference of the same records sees the return over the limit; `weighed` and `guarded` ran without that "
+              "veto too). " if any("noreference" in n for n in names) else "")
            + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():

@@ -83,7 +83,7 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
               "auto-fixed", "auto-density", "auto-total", "auto-cost", "safeopt")
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
-            "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg", "auto-grown", "auto-floored", "auto-guarded", "auto-reference")
+            "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg", "auto-grown", "auto-floored", "auto-guarded", "auto-noreference")
 #: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 #: the order that gives each strategy its random streams (a variant added later goes last, so that
@@ -107,8 +107,8 @@ AUTO_VARIANTS = {
     "auto-weighed": (None, {"trust": "weighed", "confirm": "tested"}),
     # as auto-weighed, the guard (the model's shape corrected by the queries) keeping its whole veto
     "auto-guarded": (None, {"trust": "guarded", "confirm": "tested"}),
-    # a misfitting model's safe set also vetoed by the flexible reference of the same records
-    "auto-reference": (None, {"reference_veto": True}),
+    # no veto of a misfitting model's safe set by the flexible reference of the same records
+    "auto-noreference": (None, {"reference_veto": False}),
     "auto-grown": (None, {"trust": "weighed"}),  # the weighed veto alone
     # each query's variance (5.36) floored by the identified model's run-to-run spread, not replaced by it
     "auto-floored": (None, {"query_variance": "model"}),

@@ -149,7 +149,7 @@ class SafeOptions:
     confirm: Confirm = Confirm.QUERIES
     check_level: float = 0.05
     find_limits: bool = True
-    reference_veto: bool = False
+    reference_veto: bool = True
 
     def __post_init__(self):
         from ..acquisition import ACQUISITIONS
@@ -299,6 +299,10 @@ class SafeSequential(Strategy):
     that extrapolating adds (:func:`mixtune.acquisition.theta_star`).
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
+
+    A model that misses its own identification data can put its optimum where the loop is ruined:
+    with ``reference_veto`` no theta is safe where the flexible reference fitted to the same
+    records sees the loop's return over the cost limit (:meth:`_reference_veto`).
 
     With ``find_limits``, no declared actuator and a linear model that misses its own
     identification data, actuator limits are searched for by the marginal likelihood and,
