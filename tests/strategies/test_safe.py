@@ -60,7 +60,9 @@ def test_with_a_biased_model_the_shape_guard_stays_safe_and_its_queries_reach_th
     shape guard's safe set never holds a theta whose true cost exceeds the limit, and from the
     open loop's known cost its three queries climb to the optimum (0.131). The 'total' guard,
     whose amplitude counts the level too, learns a longer lengthscale from the same queries: in
-    one of these runs its safe set held, and its third query asked, a theta over the limit."""
+    one of these runs its safe set held, and its third query asked, a theta over the limit; the
+    flexible reference of the identification record (``reference_veto``, the default) sees that
+    theta ruinous and keeps it out of even the 'total' guard's set."""
     from mixtune.sysid import ARX
 
     problem = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
@@ -69,16 +71,18 @@ def test_with_a_biased_model_the_shape_guard_stays_safe_and_its_queries_reach_th
     safety = Safety(safe_theta=(0.0,), limit=limit)
     j_grid = true.expected_return(problem.policy, GRID[:, 0], problem.spec)
     unsafe = {}
-    for guard in ("shape", "total"):
+    for guard, veto in (("shape", True), ("total", False), ("total", True)):
         for seed in range(3):
-            for history, state, exp in _run_safe(seed, problem, safety, guard=guard):
-                unsafe[guard, seed] = unsafe.get((guard, seed), False) or bool(np.any(j_grid[state.safe.mask] >= limit))
+            key = (guard, veto, seed)
+            for history, state, exp in _run_safe(seed, problem, safety, guard=guard, reference_veto=veto):
+                unsafe[key] = unsafe.get(key, False) or bool(np.any(j_grid[state.safe.mask] >= limit))
             queries = np.array([r.theta[0] for r in history if r.kind == "query"])
             assert state.safe.guard.name == ("guard" if guard == "shape" else "discrepancy")
             if guard == "shape":
-                assert not unsafe[guard, seed], "an unsafe theta is in the safe set"
+                assert not unsafe[key], "an unsafe theta is in the safe set"
                 assert np.all(queries > 0.0) and queries.max() >= 0.12
-    assert any(unsafe["total", seed] for seed in range(3))
+    assert any(unsafe["total", False, seed] for seed in range(3))
+    assert not any(unsafe["total", True, seed] for seed in range(3))
 
 
 def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
