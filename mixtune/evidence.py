@@ -414,13 +414,21 @@ class ModelEvidence:
         larger of its simulation residual and innovation variance, coloured as the residual is
         (:meth:`residual_noise`). ``reference``: runs of the flexible :meth:`reference` instead,
         for a model that misses its data (whose residual is model error, not noise)."""
+        est = self.reference(1) if reference else self.estimator
+        e = self.residual_noise(rng, (QUERY_VARIANCE_RUNS, q_theta.shape[0], self.problem.spec.L), est)
+        return np.nan_to_num(self._returns(est, q_theta, e).var(axis=0, ddof=1), nan=0.0, posinf=0.0)
+
+    def reference_return(self, theta) -> np.ndarray:
+        """The noise-free return at each theta (``n x d``) of the flexible :meth:`reference` with
+        delay 1, behind the actuator in use (NaN or inf where its loop blows up)."""
+        return np.ravel(self._returns(self.reference(1), theta))
+
+    def _returns(self, est, theta, noise=None) -> np.ndarray:
+        """Returns of ``est``'s (posterior mean) loop at ``theta`` under output ``noise``."""
         from .closed_loop import simulate
 
         p = self.problem
-        est = self.reference(1) if reference else self.estimator
         num, den = est.input_polynomials()
-        e = self.residual_noise(rng, (QUERY_VARIANCE_RUNS, q_theta.shape[0], p.spec.L), est)
-        tr = simulate(num, den, p.policy, q_theta, p.spec.L, p.reference_signal(), noise=e, actuator=self.actuator)
+        tr = simulate(num, den, p.policy, theta, p.spec.L, p.reference_signal(), noise=noise, actuator=self.actuator)
         with np.errstate(over="ignore", invalid="ignore"):
-            r = p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r))
-        return np.nan_to_num(r.var(axis=0, ddof=1), nan=0.0, posinf=0.0)
+            return p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r))

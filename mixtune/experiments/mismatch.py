@@ -105,7 +105,7 @@ AUTO_VARIANTS = {
     "auto-check": (None, {"selection": "check"}),
     # a rejected model's veto weighed against the plant GP, and only a query that tested the model confirms it
     "auto-weighed": (None, {"trust": "weighed", "confirm": "tested"}),
-    # as auto-weighed, the guard (the model's shape corrected by the queries) keeping its whole veto
+    # as auto-weighed, the guard's veto weighed by its Bayes factor against the plant GP on the queries
     "auto-guarded": (None, {"trust": "guarded", "confirm": "tested"}),
     # no veto of a misfitting model's safe set by the flexible reference of the same records
     "auto-noreference": (None, {"reference_veto": False}),

@@ -456,13 +456,7 @@ class SafeSequential(Strategy):
         Noise only adds to a return, so this vetoes nothing the reference sees as safe. The seed stays."""
         from dataclasses import replace
 
-        from ..closed_loop import simulate
-
-        p = self.problem
-        num, den = ev.reference(1).input_polynomials()
-        tr = simulate(num, den, p.policy, safe.theta, p.spec.L, p.reference_signal(), actuator=ev.actuator)
-        with np.errstate(over="ignore", invalid="ignore"):
-            r = np.ravel(p.spec.returns(p.spec.stage_costs(tr.y, tr.u, tr.r)))
+        r = ev.reference_return(safe.theta)
         mask = np.asarray(safe.mask, dtype=bool) & (np.nan_to_num(r, nan=np.inf) <= limit)
         if safe.seed is not None:
             mask[safe.seed] = True
