@@ -153,6 +153,9 @@ class Recommendation:
     model_checks: object | None = None
     #: actuator limits found by the strategy, ``[low, high]`` (an open side is ``None``)
     input_limits: list | None = None
+    #: when the flexible reference replaced a declared model that missed its identification data
+    #: (``reference_model``): ``{"declared_misfit": m, "model": what replaced it}``
+    model_replaced: dict | None = None
     #: why a hyperparameter fit behind the recommendation did not converge, if it did not
     fit_warning: str | None = None
 
@@ -168,6 +171,8 @@ class Recommendation:
             out["model_checks"] = self.model_checks.to_dict()
         if self.input_limits is not None:
             out["input_limits"] = self.input_limits
+        if self.model_replaced is not None:
+            out["model_replaced"] = self.model_replaced
         if self.fit_warning is not None:
             out["fit_warning"] = self.fit_warning
         return out

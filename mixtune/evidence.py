@@ -101,24 +101,51 @@ class ModelEvidence:
     _safety_curve: ModelBasedCost | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
     memo: dict = field(default_factory=dict, repr=False)
+    #: the declared model's :attr:`misfit` when the flexible reference replaced it
+    #: (:meth:`_replace_misfitting`), else ``None``
+    replaced: float | None = None
 
     # ------------------------------------------------------------------ builders
     @classmethod
     def identify(cls, problem: TuningProblem, records, grid, models_rng, noise_rng,
-                 find_limits: bool = False, local_points=None, curves=None) -> "ModelEvidence":
+                 find_limits: bool = False, local_points=None, curves=None,
+                 reference_model: bool = False) -> "ModelEvidence":
         """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
-        if ``find_limits`` (see :meth:`_with_actuator`), draw ``n_mc`` models with ``models_rng``
-        and evaluate the model-based cost on ``grid`` (for d > 1 with ``local_points``, the points
-        an earlier :meth:`_local_design` of the same records found, instead of searching again;
-        with ``curves``, what :meth:`kept_curves` of the same records and streams gave, instead of
+        if ``find_limits`` (see :meth:`_with_actuator`), with ``reference_model`` replace a model
+        that still misses its data by the flexible reference when that one reproduces them
+        (:meth:`_replace_misfitting`), draw ``n_mc`` models with ``models_rng`` and evaluate the
+        model-based cost on ``grid`` (for d > 1 with ``local_points``, the points an earlier
+        :meth:`_local_design` of the same records found, instead of searching again; with
+        ``curves``, what :meth:`kept_curves` of the same records and streams gave, instead of
         simulating the sampled models again)."""
         records = tuple(records)
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
         actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
-        samples = est.sample(problem.n_mc, random_state=models_rng)
-        noise_seed = int(noise_rng.integers(2**63))
-        ev = cls(problem, records, est, actuator, search, samples, noise_seed, None, local_points=local_points)
+        ev = cls(problem, records, est, actuator, search, None, None, None, local_points=local_points)
+        if reference_model:
+            ev._replace_misfitting()
+        ev.samples = ev.estimator.sample(problem.n_mc, random_state=models_rng)
+        ev.noise_seed = int(noise_rng.integers(2**63))
         return ev._evaluated(grid, curves)
+
+    def _replace_misfitting(self) -> None:
+        """When the model misses its identification data (:attr:`misfit` over
+        :data:`~mixtune.checks.MAX_MISFIT`) and the flexible :meth:`reference` with delay 1, fitted
+        to the same records behind the same actuator, reproduces them (its own misfit at most
+        that), take the reference as the model; :attr:`replaced` keeps the declared model's misfit.
+
+        A structure too small for the plant (ARX(2,2) for a fourth-order plant) or a delay longer
+        than the plant's leaves a residual that no posterior sample of that structure can
+        explain: its sampled models scatter around the wrong curve, and the checks reject it
+        before any query. The reference (:data:`~mixtune.checks.NOISE_REFERENCE`: ARX(10, 10)
+        with TC kernels, delay 1, the least a loop can be simulated with) covers both; where it
+        misses too (a nonlinearity no linear model reproduces) the declared model stays."""
+        if self.estimator is None or self.misfit <= MAX_MISFIT:
+            return
+        ref = self.reference(1)
+        if ref is self.estimator or misfit_of(ref, self.records, noise_variance=ref.noise_variance_) > MAX_MISFIT:
+            return
+        self.replaced, self.estimator, self._misfit = self.misfit, ref, None
 
     @classmethod
     def from_simulator(cls, problem: TuningProblem, grid, seed_rng, local_points=None, curves=None) -> "ModelEvidence":
@@ -153,8 +180,21 @@ class ModelEvidence:
             out["safety"] = self._safety_curve
         return out
 
+    def replacement_name(self) -> str:
+        """What replaced the declared model (:meth:`_replace_misfitting`), in words."""
+        p = self.reference(1).get_params()
+        return f"ARX({p['na']},{p['nb']}) {str(p['kernel']).upper()}, delay {p['nk']}"
+
+    def kept_model(self) -> dict[str, np.ndarray]:
+        """Which model the kept curves are of, as arrays (``replaced``: 1 when the reference replaced
+        the declared model): :meth:`_take` refuses curves of the other one."""
+        return {"replaced": np.array([float(self.replaced is not None)])}
+
     def _take(self, curves: dict, grid) -> bool:
         """Use kept ``curves`` when they were computed on this grid (and, for d > 1, these local points)."""
+        model = curves.get("model") or {}
+        if bool(np.asarray(model.get("replaced", [0.0])).ravel()[:1].sum()) != (self.replaced is not None):
+            return False  # kept before the model was replaced (or the other way round): computed again
         curve = curves.get("curve")
         theta = [np.asarray(grid, dtype=float)]
         if self.problem.box.shape[0] > 1:
@@ -314,7 +354,7 @@ class ModelEvidence:
         if self.estimator is None:
             return 0.0
         if self._misfit is None:
-            ref = self.reference(getattr(self.problem.estimator, "nk", 1))
+            ref = self.reference(getattr(self.estimator, "nk", 1))
             self._misfit = misfit_of(self.estimator, self.records, noise_variance=ref.noise_variance_)
         return self._misfit
 

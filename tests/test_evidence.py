@@ -155,3 +155,57 @@ def test_a_model_that_misses_its_data_lends_its_run_to_run_variance_from_the_fle
         ratio = ev.run_variance(theta, np.random.default_rng(3), reference=True) / true_var
         assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
     assert ev.reference(1) is ev.reference(1) and ev.reference(0) is not ev.reference(1)
+
+
+def test_a_model_that_misses_its_data_is_replaced_by_the_flexible_reference_that_reproduces_them():
+    """ARX(2,2) misses the prototype's data by more than half the output's sd; with
+    ``reference_model`` the evidence is, to the last digit, the one an ARX(10,10) TC with delay 1
+    declared as the problem's model gives on the same records and streams (the same sampled
+    models, the same curve), and it says what it replaced. A model that reproduces its data, or one
+    whose data no linear model reproduces (the saturated prototype's, the actuator search off),
+    is kept."""
+    from mixtune.checks import MAX_MISFIT
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, HammersteinPlant, Saturation
+
+    records = _records(n=200)
+    biased = TuningProblem(n_mc=50, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    ev = ModelEvidence.identify(biased, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                reference_model=True)
+    direct = _evidence(TuningProblem(n_mc=50, estimator=ARX(na=10, nb=10, nk=1, kernel="tc")), records)
+    assert ev.replaced > 0.5 and ev.misfit == direct.misfit < MAX_MISFIT
+    np.testing.assert_array_equal(ev.samples.parameters, direct.samples.parameters)
+    np.testing.assert_array_equal(ev.curve.returns, direct.curve.returns)
+    assert ev.replacement_name() == "ARX(10,10) TC, delay 1"
+    assert _evidence(biased, records).replaced is None  # without reference_model: kept
+    right = TuningProblem(n_mc=50, estimator=ARX(na=10, nb=10, nk=3, kernel="tc"))  # the prototype's delay
+    kept = ModelEvidence.identify(right, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                  reference_model=True)
+    assert kept.replaced is None and kept.estimator.get_params()["nk"] == 3
+    rng = np.random.default_rng(3)
+    u = 2.0 * rng.standard_normal(200)
+    clipped = HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Saturation(-0.3, 0.3), 0.01, rng)
+    sat = (Record(1, Kind.IDENTIFY, 200, u, clipped.identify(u)),)
+    linear = ModelEvidence.identify(biased, sat, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                    reference_model=True)
+    assert linear.misfit > MAX_MISFIT and linear.replaced is None and linear.estimator.get_params()["na"] == 2
+
+
+def test_curves_kept_of_the_declared_model_are_not_taken_for_the_reference_in_its_place():
+    """A study keeps each identification's curves (:meth:`ModelEvidence.kept_curves`) with which
+    model they are of (:meth:`~ModelEvidence.kept_model`): a replaced model's evidence refuses the
+    declared model's curves and computes its own, and takes its own."""
+    records = _records(n=200)
+    biased = TuningProblem(n_mc=50, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+
+    def built(reference_model, curves=None):
+        return ModelEvidence.identify(biased, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                      reference_model=reference_model, curves=curves)
+
+    declared, replaced = built(False), built(True)
+    stale = {"model": declared.kept_model(), **declared.kept_curves()}
+    assert not np.array_equal(stale["curve"].returns, replaced.curve.returns)
+    np.testing.assert_array_equal(built(True, stale).curve.returns, replaced.curve.returns)
+    own = {"model": replaced.kept_model(), **replaced.kept_curves()}
+    assert built(True, own).curve is own["curve"]
+    # curves kept without the marker are the declared model's
+    assert built(True, declared.kept_curves()).curve is not declared.curve

@@ -166,6 +166,9 @@ class Strategy:
 
     #: whether :meth:`model_evidence` looks for actuator limits the problem does not declare
     find_limits = False
+    #: whether :meth:`model_evidence` replaces a model that misses its identification data by the
+    #: flexible reference when that one reproduces them (:meth:`ModelEvidence._replace_misfitting`)
+    reference_model = False
 
     def model_evidence(self, history) -> ModelEvidence | None:
         """The model-based evidence of the history's identification records (or of the
@@ -187,7 +190,7 @@ class Strategy:
             else:
                 ev = ModelEvidence.identify(p, ident, self.mb_grid, self._rng(Stream.MODELS, len(ident)),
                                             self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits,
-                                            local_points=known, curves=curves)
+                                            local_points=known, curves=curves, reference_model=self.reference_model)
             self._models[key] = ev
         return self._models[key]
 
@@ -209,6 +212,7 @@ class Strategy:
         for key, ev in self._models.items():
             if ev.curve is not None:
                 out[key] = {f"{name}.{k}": v for name, cost in ev.kept_curves().items() for k, v in cost.arrays().items()}
+                out[key].update({f"model.{k}": v for k, v in ev.kept_model().items()})
         return out
 
     def _kept_curves(self, key: tuple[int, ...]) -> dict | None:
@@ -220,8 +224,9 @@ class Strategy:
         for name, v in arrays.items():
             part, _, field = str(name).partition(".")
             parts.setdefault(part, {})[field] = v
+        model = parts.pop("model", {})
         try:
-            return {name: ModelBasedCost.from_arrays(d) for name, d in parts.items()}
+            return {"model": model, **{name: ModelBasedCost.from_arrays(d) for name, d in parts.items()}}
         except MixtuneError:
             return None  # damaged: computed again
 

@@ -134,6 +134,9 @@ class SafeOptions:
         For a model that misses its identification data, also refuse a candidate whose noise-free
         return under the flexible reference fitted to the same records
         (:meth:`~mixtune.evidence.ModelEvidence.reference`) is over the cost limit.
+    reference_model : bool
+        Replace a model that misses its identification data by that flexible reference when the
+        reference reproduces them (:meth:`~mixtune.evidence.ModelEvidence._replace_misfitting`).
     """
 
     surrogates: tuple = ("data", "discrepancy", "cokriging")
@@ -150,6 +153,7 @@ class SafeOptions:
     check_level: float = 0.05
     find_limits: bool = True
     reference_veto: bool = True
+    reference_model: bool = True
 
     def __post_init__(self):
         from ..acquisition import ACQUISITIONS
@@ -174,6 +178,7 @@ class SafeOptions:
             raise MixtuneError(f"unknown acquisition {self.acquisition!r}; choose from {', '.join(ACQUISITIONS)}")
         object.__setattr__(self, "find_limits", bool(self.find_limits))
         object.__setattr__(self, "reference_veto", bool(self.reference_veto))
+        object.__setattr__(self, "reference_model", bool(self.reference_model))
         object.__setattr__(self, "n_candidates", int(self.n_candidates))
 
 
@@ -300,8 +305,10 @@ class SafeSequential(Strategy):
     Once the plant contradicts the model it stays contradicted, and ``theta*`` is never taken
     from a surrogate that treats the model's curve as plant data.
 
-    A model that misses its own identification data can put its optimum where the loop is ruined:
-    with ``reference_veto`` no theta is safe where the flexible reference fitted to the same
+    A model that misses its own identification data can put its optimum where the loop is ruined.
+    With ``reference_model`` a flexible reference fitted to the same records replaces it when
+    that one reproduces them (:meth:`~mixtune.evidence.ModelEvidence._replace_misfitting`); where
+    it does not (a nonlinearity), with ``reference_veto`` no theta is safe where the flexible reference fitted to the same
     records sees the loop's return over the cost limit (:meth:`_reference_veto`).
 
     With ``find_limits``, no declared actuator and a linear model that misses its own
@@ -342,6 +349,7 @@ class SafeSequential(Strategy):
         self.safety = Safety() if safety is None else safety
         self.safety.theta0(problem.box)  # validate now, not at the first query
         self.find_limits = self.options.find_limits
+        self.reference_model = self.options.reference_model
         self._name = name
         self._memo = _Memo()
 
@@ -704,4 +712,6 @@ class SafeSequential(Strategy):
             surrogate=sur, evidence=state.evidence, surrogate_name=sur.name,
             scores={k: float(x) for k, x in state.scores.items()}, trust=dict(sur.params),
             cost_limit=state.safe.limit, safe_set=state.safe, model_checks=self.model_checks(history),
-            input_limits=found, fit_warning=getattr(sur, "fit_warning_", None))
+            input_limits=found, fit_warning=getattr(sur, "fit_warning_", None),
+            model_replaced=None if ev is None or ev.replaced is None else
+            {"declared_misfit": float(ev.replaced), "model": ev.replacement_name()})

@@ -122,6 +122,7 @@ class AutoStrategy(_StrategyBase):
     trust: Literal["checks", "weighed", "guarded"] = "checks"
     confirm: Literal["queries", "tested"] = "queries"
     reference_veto: bool = True
+    reference_model: bool = True
 
     def build(self, problem, safety, seed, find_limits: bool = True):
         from ..strategies import SafeOptions, SafeSequential, default_n_mb
@@ -129,7 +130,8 @@ class AutoStrategy(_StrategyBase):
         extra = {} if self.surrogates is None else {"surrogates": tuple(self.surrogates)}
         options = SafeOptions(acquisition=self.acquisition, check_level=self.check_level, trust=self.trust,
                               confirm=self.confirm, check="trajectory" if self.model_check == "outputs" else "cost",
-                              find_limits=find_limits, reference_veto=self.reference_veto, **extra)
+                              find_limits=find_limits, reference_veto=self.reference_veto,
+                              reference_model=self.reference_model, **extra)
         n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
         return SafeSequential(problem, n_mb=n_mb, options=options, safety=safety, seed=seed)
 
@@ -632,6 +634,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # confirm = "queries"  # auto: the rest of the budget identifies when no query rejects the model
                        # ("queries"), or only when one of them could have: where the sampled
                        # models differ, not at the open loop ("tested")
+# reference_model = true  # auto: a model that misses its own data is replaced by a flexible one
+                          # (ARX(10,10) TC, delay 1) fitted to the same records, when that one
+                          # reproduces them; false: keep the [model] as declared
 # reference_veto = true  # auto: a model that misses its own data keeps no theta in the safe set
                          # where a flexible model fitted to the same records sees the loop's
                          # return over the cost limit

@@ -58,6 +58,10 @@ def study_figure(study: Study, path) -> Path:
         title += "\n" + rec.model_checks.line()
     if rec.input_limits:
         title += "; " + limits_line(rec.input_limits)
+    if rec.model_replaced:
+        title += f"; the declared model missed its data by {rec.model_replaced['declared_misfit']:.2g} of the output's sd: " \
+                 f"{rec.model_replaced['model']} in its place"
+
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()

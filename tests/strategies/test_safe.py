@@ -62,7 +62,8 @@ def test_with_a_biased_model_the_shape_guard_stays_safe_and_its_queries_reach_th
     whose amplitude counts the level too, learns a longer lengthscale from the same queries: in
     one of these runs its safe set held, and its third query asked, a theta over the limit; the
     flexible reference of the identification record (``reference_veto``, the default) sees that
-    theta ruinous and keeps it out of even the 'total' guard's set."""
+    theta ruinous and keeps it out of even the 'total' guard's set. The declared model is kept
+    (``reference_model=False``): these are the defences for a model the reference cannot replace."""
     from mixtune.sysid import ARX
 
     problem = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
@@ -74,7 +75,8 @@ def test_with_a_biased_model_the_shape_guard_stays_safe_and_its_queries_reach_th
     for guard, veto in (("shape", True), ("total", False), ("total", True)):
         for seed in range(3):
             key = (guard, veto, seed)
-            for history, state, exp in _run_safe(seed, problem, safety, guard=guard, reference_veto=veto):
+            for history, state, exp in _run_safe(seed, problem, safety, guard=guard, reference_veto=veto,
+                                                     reference_model=False):
                 unsafe[key] = unsafe.get(key, False) or bool(np.any(j_grid[state.safe.mask] >= limit))
             queries = np.array([r.theta[0] for r in history if r.kind == "query"])
             assert state.safe.guard.name == ("guard" if guard == "shape" else "discrepancy")
@@ -87,7 +89,9 @@ def test_with_a_biased_model_the_shape_guard_stays_safe_and_its_queries_reach_th
 
 def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
     """A right model (ARX(10,10)) reproduces its data and agrees with the first query: the rest
-    of the budget identifies. ARX(2,2) misses the prototype's resonance: all of it is queried."""
+    of the budget identifies. ARX(2,2) misses the prototype's resonance: kept as declared
+    (``reference_model=False``) it is rejected and all of the budget is queried; by default the
+    flexible reference that reproduces the data replaces it, and the split is the right model's."""
     from mixtune.sysid import ARX
 
     safety = Safety(safe_theta=(0.0,), limit=20.2)
@@ -96,8 +100,13 @@ def test_the_adaptive_split_identifies_more_only_when_the_model_is_confirmed():
     assert [r.kind for r in history] == ["identify", "query", "identify"] and sum(r.n_samples for r in history) == 200
     assert state.source.misfit < 0.2
     biased = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
-    *_, (history, state, _) = list(_run_safe(1, biased, safety, split="adaptive"))
+    *_, (history, state, _) = list(_run_safe(1, biased, safety, split="adaptive", reference_model=False))
     assert [r.kind for r in history] == ["identify", "query", "query", "query"] and state.source.misfit > 0.5
+    strategy = SafeSequential(biased, options=SafeOptions(split="adaptive"), safety=safety, seed=1)
+    *_, (history, state, _) = list(_run_safe(1, biased, safety, split="adaptive"))
+    assert [r.kind for r in history] == ["identify", "query", "identify"] and state.source.misfit < 0.2
+    ev = strategy.model_evidence(history[:1])
+    assert ev.replaced > 0.5 and ev.estimator.get_params()["na"] == 10 and ev.misfit < 0.2
     with pytest.raises(MixtuneError, match="split='sometimes' must be one of 'adaptive', 'fixed'"):
         SafeOptions(split="sometimes")
 
@@ -284,8 +293,9 @@ def test_a_query_s_variance_is_the_plant_s_run_to_run_spread():
     np.testing.assert_allclose(floor.q_var, np.maximum(run.q_var, own.q_var), rtol=1e-12)
     assert own.q_var[0] < 0.6 * run.q_var[0] and own.q_var[1] > 3.0 * run.q_var[1]
     biased = replace(problem, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
-    a = SafeSequential(biased, seed=0).state(history).source
-    b = SafeSequential(biased, options=SafeOptions(query_variance="own"), seed=0).state(history).source
+    kept = SafeOptions(reference_model=False)  # the declared model, not the reference in its place
+    a = SafeSequential(biased, options=kept, seed=0).state(history).source
+    b = SafeSequential(biased, options=replace(kept, query_variance="own"), seed=0).state(history).source
     assert a.misfit > 0.2
     # the flexible reference's runs: here it is the default model itself, fitted to the same record
     np.testing.assert_allclose(a.q_var, run.q_var, rtol=1e-12)
@@ -331,7 +341,8 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
     """A resonant plant (optimum 0.461, J <= 10.1 over the whole box) identified as ARX(1,1): the
     queries reject the model. With its whole veto the safe set creeps up from the safe seed and
     stops short of the optimum after four queries; with the veto weighed by the evidence against
-    it, the plant GP's own safe set carries it to the optimum in the same four queries."""
+    it, the plant GP's own safe set carries it to the optimum in the same four queries. The
+    declared model is kept (``reference_model=False``), as where no flexible model fits the data."""
     from mixtune.plants import LTIPlant
     from mixtune.policies import ThesisIntegrator
     from mixtune.study import Study
@@ -342,7 +353,8 @@ def test_a_rejected_model_s_safe_set_grows_from_the_plant_to_the_optimum():
     exact = LTIPlant(num, den, 0.01).expected_return
     reached = {}
     for trust, acq in (("checks", "lcb"), ("weighed", "lcb"), ("weighed", "kg")):
-        strategy = SafeSequential(problem, n_mb=50, options=SafeOptions(trust=trust, split="fixed", acquisition=acq),
+        strategy = SafeSequential(problem, n_mb=50, options=SafeOptions(trust=trust, split="fixed", acquisition=acq,
+                                                                          reference_model=False),
                                   safety=Safety(safe_theta=(0.0,)), seed=0)
         with Study.simulated(strategy) as study:
             rec = study.optimize(LTIPlant(num, den, 0.01, 0), progress=False)
@@ -365,7 +377,8 @@ def test_the_first_query_is_where_the_sampled_models_at_their_worst_gain_cost_le
     which misses its data by half the output's sd. The GP through the model-based costs puts the
     optimum next to the model's stability margin, where the plant's cost is over the limit; the
     first query goes instead to the safe candidate of the smallest mean return over the sampled
-    models, each at its worst over the gain error the misfit allows, and is below the limit."""
+    models, each at its worst over the gain error the misfit allows, and is below the limit. The
+    declared model is kept (``reference_model=False``), as where no flexible model fits the data."""
     from mixtune.experiments.suite import SuiteConfig, _strategy, framed_pair, pair_tasks, true_cost
     from mixtune.experiments.sweep import run_streams
 
@@ -373,7 +386,7 @@ def test_the_first_query_is_where_the_sampled_models_at_their_worst_gain_cost_le
     assert fp.pair.family == "under" and (fp.pair.na, fp.pair.nb) == (2, 2)
     plant_ss, strategy_ss = run_streams(fp.streams, "auto")
     limit = fp.framed["limit"]
-    strategy = _strategy("auto", fp.problem, limit, strategy_ss)
+    strategy = _strategy("auto", fp.problem, limit, strategy_ss, {"reference_model": False})
     plant = fp.pair.plant(np.random.default_rng(plant_ss))
     exp = strategy.propose((), 0, fp.problem.n_total)
     history = (Record(1, "identify", exp.n_samples, exp.u, plant.identify(exp.u)),)
@@ -392,7 +405,8 @@ def test_no_query_is_spent_at_a_seed_whose_cost_is_known():
     only the safe seed (theta = 0, the open loop) in the safe set; its cost there is the noise's,
     which the identification measured, so the guard takes it as data instead of spending a query on
     it. Without that known cost the first query goes to the seed and the next ones creep up from
-    it; with it every query is elsewhere, none is over the limit, and the last one goes further."""
+    it; with it every query is elsewhere, none is over the limit, and the last one goes further.
+    The declared model is kept (``reference_model=False``), as where no flexible model fits the data."""
     from mixtune.evidence import ModelEvidence
     from mixtune.experiments.suite import SuiteConfig, _strategy, framed_pair, pair_tasks, true_cost
     from mixtune.experiments.sweep import run_streams
@@ -403,7 +417,7 @@ def test_no_query_is_spent_at_a_seed_whose_cost_is_known():
     plant_ss, strategy_ss = run_streams(fp.streams, "auto")
 
     def queries():
-        strategy = _strategy("auto", fp.problem, fp.framed["limit"], strategy_ss)
+        strategy = _strategy("auto", fp.problem, fp.framed["limit"], strategy_ss, {"reference_model": False})
         with Study.simulated(strategy) as study:
             study.optimize(fp.pair.plant(np.random.default_rng(plant_ss)), progress=False)
             return np.array([r.theta[0] for r in study.history() if r.kind == "query"])
@@ -453,7 +467,8 @@ def test_a_misfitting_model_s_safe_set_is_vetoed_where_the_flexible_reference_se
     flexible reference fitted to the same record sees the loop's return over the limit past about
     0.3, as the plant's own is. ``reference_veto`` removes exactly those candidates (the reference's
     noise-free return, computed here in closed form), keeps the seed, and leaves a model that fits
-    its data alone."""
+    its data alone. The declared model is kept (``reference_model=False``), as it is where the
+    reference misses the data too."""
     from mixtune.checks import MAX_MISFIT
     from mixtune.plants import LTIPlant
     from mixtune.sysid import ARX
@@ -463,7 +478,8 @@ def test_a_misfitting_model_s_safe_set_is_vetoed_where_the_flexible_reference_se
         problem = TuningProblem(n_mc=100, estimator=est)
         limit = 30 * float(true.expected_return(problem.policy, [0.0], problem.spec)[0])
         safety = Safety(safe_theta=(0.0,), limit=limit)
-        plain, ref = (SafeSequential(problem, options=SafeOptions(reference_veto=v), safety=safety, seed=0)
+        plain, ref = (SafeSequential(problem, options=SafeOptions(reference_veto=v, reference_model=False), safety=safety,
+                                     seed=0)
                       for v in (False, True))
         exp = plain.propose((), 0, problem.n_total)
         history = (Record(1, "identify", exp.n_samples, exp.u, true.identify(exp.u)),)
