@@ -47,6 +47,10 @@ def mismatch_section() -> list[str]:
             out += ["Measured by mixtune 0.1.0: its BO row is that of BO before 0.2.0 (which could ask the same theta "
                     "again); the other strategies decide as in 0.2.0 (their theta* agree with a 0.2.0 run to floating-point "
                     "differences, below the digits shown).", ""]
+        if "auto-declared" in d["strategies"]:
+            out += ["`auto-declared` is `auto` with the declared model kept where it misses its data "
+                    "(`reference_model = false`), on `auto`'s random streams; the other variants of `auto` in this "
+                    "table ran with the declared model kept too.", ""]
         limits = d["strategies"].get("auto", {}).get("limits_found")
         if limits:
             found = [x for x in limits if x]
@@ -79,19 +83,28 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    options = {"weighed": '`trust = "weighed"` and `confirm = "tested"` (without `reference_veto`)',
+    options = {"declared": "`reference_model = false` (a model that misses its data kept as declared)",
+               "weighed": '`trust = "weighed"` and `confirm = "tested"` (without `reference_veto`)',
                "guarded": '`trust = "guarded"` and `confirm = "tested"` (without `reference_veto`)',
                "noreference": "`reference_veto = False`"}
     for variant, what in options.items():
         if f"auto-{variant}" not in names:
             continue
-        a = [p["strategies"]["auto"]["regret"] for p in pairs]
+        base = _base(names, variant)
+        a = [p["strategies"][base]["regret"] for p in pairs]
         w = [p["strategies"][f"auto-{variant}"]["regret"] for p in pairs]
-        out += ["", f"`auto-{variant}` is `auto` with {what} on the same random "
-                f"streams, so the two are compared pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
+        kept = "" if base == "auto" else " and `reference_model = false`"
+        out += ["", f"`auto-{variant}` is `auto` with {what}{kept} on the same random streams, so it is compared with "
+                f"`{base}` pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
                 f"pairs, worse on {sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
     out += [""] + _figures(RESULTS / "mismatch-suite") + [""]
     return out
+
+
+def _base(names, variant: str = "") -> str:
+    """What a variant of ``auto`` is compared with pair by pair: ``auto-declared`` where the sweep has
+    it (the variants ran with the declared model kept, ``reference_model = false``), else ``auto``."""
+    return "auto-declared" if "auto-declared" in names and variant != "declared" else "auto"
 
 
 def variants_section() -> list[str]:
@@ -113,6 +126,9 @@ def variants_section() -> list[str]:
            + ("`noreference`: `reference_veto = False` (a misfitting model's safe set not vetoed where the flexible "
               "reference of the same records sees the return over the limit; `weighed` and `guarded` ran without that "
               "veto too). " if any("noreference" in n for n in names) else "")
+           + ("`declared`: `reference_model = false` (a model that misses its data kept, not replaced by the flexible "
+              "reference that reproduces them); the other variants ran with it too, and are compared with it. "
+              if "auto-declared" in names else "")
            + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():
@@ -121,11 +137,12 @@ def variants_section() -> list[str]:
     pairs = d["pairs"]
     rows = []
     for k in names[1:]:
-        a = [p["strategies"]["auto"]["regret"] for p in pairs]
+        base = _base(names, k[5:])
+        a = [p["strategies"][base]["regret"] for p in pairs]
         w = [p["strategies"][k]["regret"] for p in pairs]
-        rows.append(f"`{k}` better on {sum(y < x - 1e-9 for x, y in zip(a, w))}, worse on "
+        rows.append(f"`{k}` better than `{base}` on {sum(y < x - 1e-9 for x, y in zip(a, w))}, worse on "
                     f"{sum(y > x + 1e-9 for x, y in zip(a, w))}")
-    out += ["", "Against `auto`, pair by pair: " + "; ".join(rows) + ".", ""]
+    out += ["", "Pair by pair: " + "; ".join(rows) + ".", ""]
     return out + _figures(RESULTS / "mismatch-suite-variants") + [""]
 
 
@@ -137,7 +154,7 @@ def weighed_section() -> list[str]:
         base = _load(RESULTS / f"mismatch-{case}")
         if base is None:
             continue
-        a = base["strategies"]["auto"]
+        a = base["strategies"].get("auto-declared", base["strategies"]["auto"])
         cells = [f"{pct(a['summary']['median'], 3)} / {pct(a['summary']['p90'], 3)} ({a['unsafe_queries']}, {coverage(a)})"]
         for v in variants:
             d = _load(RESULTS / f"mismatch-{case}-{v}")
@@ -154,10 +171,11 @@ def weighed_section() -> list[str]:
         return []
     return ["## A rejected model's veto weighed by the evidence: `trust = \"weighed\"` and `\"guarded\"`", "",
             "`mixtune reproduce mismatch --case CASE --strategies auto-weighed,auto-guarded`, on `auto`'s random streams, "
-            "so each run is paired with `auto`'s run in the case's table above (both with `confirm = \"tested\"`; "
+            "so each run is paired with `auto`'s run in the case's table above (with `reference_model = false`, "
+            "`auto-declared` where the case has it; both with `confirm = \"tested\"`; "
             "`guarded` weighs the sampled models' veto as `weighed` does and the guard's by its Bayes factor against "
             "the plant GP). Regret median / p90 (queries over the cost limit, band coverage; runs whose theta* is "
-            "`auto`'s):", "", "| case | auto | auto-weighed | auto-guarded |", "|---|---|---|---|"] + rows + [""]
+            "`auto`'s):", "", "| case | auto, the declared model kept | auto-weighed | auto-guarded |", "|---|---|---|---|"] + rows + [""]
 
 
 def sensitivity_section() -> list[str]:
