@@ -137,7 +137,10 @@ class FusionGP:
         var = np.asarray(var, dtype=float).ravel()
         if not (theta.shape[0] == y.size == var.size) or y.size == 0:
             raise MixtuneError(f"theta, y and var must have the same non-zero length, got {theta.shape[0]}, {y.size}, {var.size}")
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(var)) and np.all(np.isfinite(theta))):
+        # a variance that overflowed (the returns of loops that diverged) is what the log warp's
+        # log_variance takes care of; on the raw scale it has no meaning
+        finite_var = self.design.warp == "log" or np.all(np.isfinite(var))
+        if not (np.all(np.isfinite(y)) and finite_var and np.all(np.isfinite(theta))):
             raise MixtuneError("the GP training points contain NaN/inf; drop or fix them first")
         if np.any(var < 0):
             raise MixtuneError("noise variances must be >= 0")

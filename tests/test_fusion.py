@@ -80,3 +80,19 @@ def test_the_log_variance_of_a_diverged_estimate_is_large_not_nan():
     got = log_variance(np.array([2.0, 1e201, 3.0]), np.array([0.4, np.inf, 27.0]))
     np.testing.assert_allclose(got, [0.1, 3.0, 3.0])
     assert log_variance(np.array([2.0, 1e201]), np.array([0.4, np.inf]))[1] == 1.0
+
+
+def test_a_log_warped_fit_takes_a_variance_that_overflowed_as_log_variance_does():
+    """Sampled models whose loops diverge past theta = 0.2 give returns up to 1e150, whose variance
+    overflows to inf (a suite pair whose model has too long a delay did). The log-warped fit takes
+    it as :func:`log_variance` fills it (the largest finite relative variance, at least 1), exactly as
+    a fit given a relative variance of 1 there; the raw-scale fit refuses it."""
+    th = np.linspace(0.0, 0.5, 11)
+    y = np.where(th <= 0.2, 10.0 - 5 * th, 10.0 ** (20 * th + 140))
+    var = np.where(th <= 0.2, 0.01, np.inf)
+    a = FusionGP((0, 0.5), GPDesign(warp="log")).fit(th, y, var)
+    b = FusionGP((0, 0.5), GPDesign(warp="log")).fit(th, y, np.where(th <= 0.2, 0.01, y**2))
+    np.testing.assert_allclose(a.predict(th[:, None], warped=True)[0], b.predict(th[:, None], warped=True)[0], rtol=1e-10)
+    assert a.theta_star_[0] <= 0.2
+    with pytest.raises(ValueError, match="NaN/inf"):
+        FusionGP((0, 0.5), GPDesign(warp="none")).fit(th, np.minimum(y, 1e6), var)
