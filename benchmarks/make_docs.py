@@ -116,7 +116,7 @@ def variants_section() -> list[str]:
     names = list(st["strategies"])
     out = ["## auto's variants on the tuning seeds", "",
            f"`mixtune reproduce mismatch --suite random --pairs {st['pairs']} --seed {st['seed']} --strategies "
-           f"{','.join(names)}`: the seeds the decisions were tuned on, each variant on `auto`'s random streams; "
+           f"{','.join(names)}`: the seeds the decisions were tuned on, each variant of `auto` on `auto`'s random streams; "
            f"N_MC = {st['n_mc']}, {st['wall_time_s']:.0f} s on {st['workers']} workers. "
            + ("`kg`: queries by the knowledge gradient (`acquisition = \"kg\"`); " if any("kg" in n for n in names) else "")
            + "`weighed`: `trust = \"weighed\"`, `confirm = \"tested\"`. "
@@ -137,7 +137,7 @@ def variants_section() -> list[str]:
     pairs = d["pairs"]
     rows = []
     for k in names[1:]:
-        base = _base(names, k[5:])
+        base = _base(names, k[5:]) if k.startswith("auto-") else "auto"
         a = [p["strategies"][base]["regret"] for p in pairs]
         w = [p["strategies"][k]["regret"] for p in pairs]
         rows.append(f"`{k}` better than `{base}` on {sum(y < x - 1e-9 for x, y in zip(a, w))}, worse on "
