@@ -170,14 +170,16 @@ def test_the_mismatch_experiment_writes_results_and_figures(tmp_path):
 
 def test_a_sweep_driven_through_a_study_file_gives_theta_star_of_one_in_memory_to_the_last_digit(tmp_path):
     """Every ask and every tell on a store opened again, the strategy built again and reading what the
-    earlier tells kept: the queries, theta* and the band of the in-memory run."""
-    cfg = MismatchConfig(case="arx22", runs=1, n_mc=50, strategies=("auto", "safeopt"))
+    earlier tells kept: the queries, theta* and the band of the in-memory run. ``auto`` replaces
+    ARX(2,2) by the flexible reference (its kept curves are the reference's), ``auto-declared``
+    keeps ARX(2,2) and queries on."""
+    cfg = MismatchConfig(case="arx22", runs=1, n_mc=50, strategies=("auto", "auto-declared", "safeopt"))
     memory = run_mismatch(cfg, tmp_path / "memory")
     stored = run_mismatch(replace(cfg, through_store=True), tmp_path / "stored")
     assert stored["settings"]["through_store"] and not memory["settings"]["through_store"]
     for name in cfg.strategies:
         m, s = memory["strategies"][name], stored["strategies"][name]
-        assert len(m["queries"][0]) >= 2
+        assert len(m["queries"][0]) >= (1 if name == "auto" else 2)
         assert (m["theta_star"], m["band"], m["queries"]) == (s["theta_star"], s["band"], s["queries"])
 
 
@@ -220,7 +222,8 @@ def test_the_misfit_counts_model_error_not_noise():
         out = []
         for seed in range(8):
             # its cache is keyed by the records' ids; no search for actuator limits: the misfit is the linear model's
-            strategy = SafeSequential(problem, options=SafeOptions(find_limits=False), seed=0)
+            # and the declared model kept: the misfit is the declared model's
+            strategy = SafeSequential(problem, options=SafeOptions(find_limits=False, reference_model=False), seed=0)
             rng = np.random.default_rng(seed)
             u = rng.normal(0, case.input_std, 50)
             history = [Record(1, "identify", 50, u, case.plant(rng).identify(u))]
