@@ -161,3 +161,28 @@ def test_create_under_a_file_size_limit_and_report_of_no_store_are_one_line_and_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study.toml"]  # no store, no temporary file
     _user_error(mt("study", "report", tmp_path / "none.db", "--out", tmp_path / "rep" / "x"), "no study store")
     assert not (tmp_path / "rep").exists()
+
+
+def test_best_says_when_the_flexible_reference_replaced_a_misfitting_model(tmp_path):
+    """An engineer declares ARX(2,2) for the prototype, every command a new process: ARX(2,2)
+    misses its identification data, ARX(10,10) TC with delay 1 reproduces them and takes its place,
+    and `best` says so with the declared model's misfit; `reference_model = false` keeps ARX(2,2)."""
+    template = mt("study", "template").stdout.replace("n_mc = 1000", "n_mc = 200")
+    template = template.replace("na = 10\nnb = 10\n", "na = 2\nnb = 2\n", 1)
+    assert "na = 2\nnb = 2\n" in template
+    got = {}
+    for keep in (False, True):
+        cfg = tmp_path / f"study-{keep}.toml"
+        cfg.write_text(template.replace('name = "auto"', 'name = "auto"\nreference_model = false', 1) if keep
+                       else template)
+        db = tmp_path / f"study-{keep}.db"
+        assert mt("study", "create", db, "--config", cfg, "--seed", "3").returncode == 0
+        r = mt("study", "simulate", db, "--seed", "1")
+        assert r.returncode == 0, r.stderr
+        r = mt("study", "best", db)
+        assert r.returncode == 0, r.stderr
+        got[keep] = json.loads(r.stdout)
+    replaced = got[False]["model_replaced"]
+    assert replaced["model"] == "ARX(10,10) TC, delay 1" and replaced["declared_misfit"] > 0.5
+    assert got[False]["model_checks"]["misfit"] < 0.2
+    assert "model_replaced" not in got[True] and got[True]["model_checks"]["misfit"] > 0.5
