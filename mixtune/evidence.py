@@ -143,9 +143,12 @@ class ModelEvidence:
         if self.estimator is None or self.misfit <= MAX_MISFIT:
             return
         ref = self.reference(1)
-        if ref is self.estimator or misfit_of(ref, self.records, noise_variance=ref.noise_variance_) > MAX_MISFIT:
+        if ref is self.estimator:
             return
-        self.replaced, self.estimator, self._misfit = self.misfit, ref, None
+        # the reference's misfit as :attr:`misfit` defines it: its own noise is the floor
+        own = misfit_of(ref, self.records, noise_variance=ref.noise_variance_)
+        if own <= MAX_MISFIT:
+            self.replaced, self.estimator, self._misfit = self.misfit, ref, own
 
     @classmethod
     def from_simulator(cls, problem: TuningProblem, grid, seed_rng, local_points=None, curves=None) -> "ModelEvidence":
@@ -192,8 +195,8 @@ class ModelEvidence:
 
     def _take(self, curves: dict, grid) -> bool:
         """Use kept ``curves`` when they were computed on this grid (and, for d > 1, these local points)."""
-        model = curves.get("model") or {}
-        if bool(np.asarray(model.get("replaced", [0.0])).ravel()[:1].sum()) != (self.replaced is not None):
+        replaced = np.ravel((curves.get("model") or {}).get("replaced", [0.0]))
+        if (replaced.size > 0 and replaced[0] > 0) != (self.replaced is not None):
             return False  # kept before the model was replaced (or the other way round): computed again
         curve = curves.get("curve")
         theta = [np.asarray(grid, dtype=float)]
