@@ -183,6 +183,21 @@ class ModelEvidence:
             out["safety"] = self._safety_curve
         return out
 
+    def with_gain(self, gain: float) -> "ModelEvidence":
+        """The same evidence with every sampled model's input gain times ``gain`` (a plant whose gain
+        drifted since its identification), its curve evaluated again on the same thetas with the
+        same noise draw; misfit, records and references are this evidence's."""
+        from dataclasses import replace
+
+        params = np.array(self.samples.parameters, dtype=float)
+        params[:, self.samples.orders.slices()["b"]] *= float(gain)
+        ev = ModelEvidence(self.problem, self.records, self.estimator, self.actuator, self.search,
+                           replace(self.samples, parameters=params), self.noise_seed, self.simulator_seed,
+                           local_points=self.local_points, _misfit=self.misfit, _references=self._references,
+                           replaced=self.replaced)
+        ev.curve = ev.cost_at(self.curve.theta)
+        return ev
+
     def replacement_name(self) -> str:
         """What replaced the declared model (:meth:`_replace_misfitting`), in words."""
         p = self.reference(1).get_params()

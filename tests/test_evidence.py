@@ -209,3 +209,20 @@ def test_curves_kept_of_the_declared_model_are_not_taken_for_the_reference_in_it
     assert built(True, own).curve is own["curve"]
     # curves kept without the marker are the declared model's
     assert built(True, declared.kept_curves()).curve is not declared.curve
+
+
+def test_the_evidence_at_another_gain_is_the_sampled_models_with_their_input_gain_scaled():
+    """Under proportional control a model whose input gain is ``g`` times its own is the same loop as
+    the model at ``g theta`` (the stage cost is ``(r - y)^2``): the evidence at gain ``g`` gives, with
+    the same noise draw, each sampled model's return at ``g theta``; its curve is on the same thetas."""
+    from mixtune.policies import Proportional
+
+    problem = TuningProblem(n_mc=50, policy=Proportional())
+    ev = _evidence(problem, _records(n=200))
+    g = 1.3
+    scaled = ev.with_gain(g)
+    theta = np.array([[0.05], [0.1], [0.2]])
+    np.testing.assert_allclose(scaled.cost_at(theta).returns, ev.cost_at(theta * g).returns, rtol=1e-10)
+    np.testing.assert_array_equal(scaled.curve.theta, ev.curve.theta)
+    np.testing.assert_allclose(scaled.curve.returns, ev.cost_at(ev.curve.theta * g).returns, rtol=1e-10)
+    assert scaled.misfit == ev.misfit and scaled.estimator is ev.estimator

@@ -137,6 +137,11 @@ class SafeOptions:
     reference_model : bool
         Replace a model that misses its identification data by that flexible reference when the
         reference reproduces them (:meth:`~mixtune.evidence.ModelEvidence._replace_misfitting`).
+    gain_correction : bool
+        Once the queries' gain check finds the plant's input gain off the model's (at
+        ``check_level``), fit the surrogates to the sampled models at the gain it measured
+        (:meth:`SafeSequential.gain_corrected`), and judge safety by each model's worse return at
+        both gains.
     """
 
     surrogates: tuple = ("data", "discrepancy", "cokriging")
@@ -154,6 +159,7 @@ class SafeOptions:
     find_limits: bool = True
     reference_veto: bool = True
     reference_model: bool = True
+    gain_correction: bool = False
 
     def __post_init__(self):
         from ..acquisition import ACQUISITIONS
@@ -179,6 +185,7 @@ class SafeOptions:
         object.__setattr__(self, "find_limits", bool(self.find_limits))
         object.__setattr__(self, "reference_veto", bool(self.reference_veto))
         object.__setattr__(self, "reference_model", bool(self.reference_model))
+        object.__setattr__(self, "gain_correction", bool(self.gain_correction))
         object.__setattr__(self, "n_candidates", int(self.n_candidates))
 
 
@@ -280,6 +287,17 @@ class _PrefixFits:
 
     def __setitem__(self, k, v):
         self.fits[self._key(k)] = v
+
+
+def _worse(a, b):
+    """Two model-based costs of the same sampled models on the same thetas, each model's worse return."""
+    from dataclasses import replace
+
+    with np.errstate(invalid="ignore"):
+        returns = np.fmax(np.asarray(a.returns, dtype=float), np.asarray(b.returns, dtype=float))
+    outside = None if a.outside_fraction is None else np.maximum(a.outside_fraction, b.outside_fraction)
+    return replace(b, returns=returns, unstable_fraction=np.maximum(a.unstable_fraction, b.unstable_fraction),
+                   outside_fraction=outside)
 
 
 class SafeSequential(Strategy):
@@ -395,7 +413,9 @@ class SafeSequential(Strategy):
         mb, mf = data.mb, data.mf
         if mb is None and not mf:
             return None
-        ev = self.model_evidence(history)
+        ev = self.gain_corrected(history)
+        if ev is not None and ev is not self.model_evidence(history):
+            mb = ev.curve
         misfit = 0.0 if ev is None else ev.misfit
         q_theta = np.array([e.theta for e in mf]).reshape(len(mf), self.problem.dim)
         src = SourceData.from_costs(
@@ -430,7 +450,7 @@ class SafeSequential(Strategy):
             guard, safe_guard = fits[keys[0]], fits[keys[-1]]
         limit = cost_limit(self.safety, self.problem.box, None if mb is None else mb.theta,
                            None if mb is None else mb.mean, None if ev is None else ev.cost_at)
-        safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else ev.safety_curve)
+        safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else self._safety_curve(history, ev))
         if opts.reference_veto and ev is not None and ev.identified and misfit > MAX_MISFIT:
             safe = self._reference_veto(safe, ev, limit)
         weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
@@ -658,11 +678,43 @@ class SafeSequential(Strategy):
         r = np.log(np.maximum(np.asarray(ev.cost_at(thetas).returns, dtype=float), 1e-300))
         return r.shape[0] > 1 and bool((r.var(axis=0, ddof=1) > SAME_COST).any())
 
+    def gain_corrected(self, history):
+        """The history's model evidence; with ``gain_correction``, once a query's gain check
+        (:func:`~mixtune.sysid.validation.gain_of`: the plant's output against the sampled models'
+        on the queries' own inputs) finds the gain off at ``check_level``, the evidence with the
+        sampled models' input gain times the one measured
+        (:meth:`~mixtune.evidence.ModelEvidence.with_gain`)."""
+        ev = self.model_evidence(history)
+        h = History(history)
+        if not self.options.gain_correction or ev is None or not ev.identified or not h.queries:
+            return ev
+        key = ("gain",) + h.ids
+        if key not in self._memo.checks:
+            from ..sysid.validation import gain_of, predictive
+
+            noise = larger_noise(ev.estimator) if self.options.check_noise == CheckNoise.LARGER \
+                else ev.estimator.output_noise_variance_
+            g, _, p = gain_of(list(predictive(ev.samples, [(ev.received(r.u), r.y) for r in h.queries], noise)))
+            self._memo.checks[key] = ev.with_gain(1.0 + g) if p < self.options.check_level and g > -1.0 else ev
+        return self._memo.checks[key]
+
+    def _safety_curve(self, history, ev):
+        """The sampled models' returns the safe set is judged by on ``ev``'s curve: with a gain
+        correction, each model's worse return at its own gain and at the one measured (the queries
+        may mistake a nonlinearity, or coloured noise, for a gain error)."""
+        plain = self.model_evidence(history)
+        if ev is plain:
+            return ev.safety_curve
+        return _worse(plain.safety_curve, ev.safety_curve)  # the same thetas: with_gain keeps them
+
     def _returns_at(self, history):
         """The sampled models' cost at new thetas as the safety checks judge it
-        (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`, for refined points), or ``None``."""
-        ev = self.model_evidence(history)
-        return None if ev is None else ev.safety_cost_at
+        (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`, for refined points; with a gain
+        correction the worse of both gains), or ``None``."""
+        ev, plain = self.gain_corrected(history), self.model_evidence(history)
+        if ev is None or ev is plain:
+            return None if ev is None else ev.safety_cost_at
+        return lambda theta: _worse(plain.safety_cost_at(theta), ev.safety_cost_at(theta))
 
     def _theta_star(self, history, state: SafeState) -> np.ndarray:
         """:func:`mixtune.acquisition.theta_star` of the state, memo per history (the first query

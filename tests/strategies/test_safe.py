@@ -497,3 +497,35 @@ def test_a_misfitting_model_s_safe_set_is_vetoed_where_the_flexible_reference_se
         j_true = true.expected_return(problem.policy, p_safe.theta[:, 0], problem.spec)
         assert p_safe.mask.all() and np.any(j_true > limit)  # the misfitting model's set holds ruinous thetas
         assert np.all(j_true[r_safe.mask] <= limit) and r_safe.mask.sum() < p_safe.mask.sum()
+
+
+def test_with_gain_correction_a_drifted_plant_is_judged_by_the_models_at_the_gain_it_showed():
+    """The prototype's gain x1.4 after its identification (its optimum moves from 0.131 to 0.095):
+    the first query, at the model's optimum, rejects the model. With ``gain_correction`` the
+    queries' gain check measures the plant's gain (within 0.1 of 1.4) and the safe set and the
+    surrogates take the sampled models at that gain; theta*'s true cost is no worse than without it
+    in each of three seeds, and lower over the three."""
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant
+    from mixtune.study import Study
+
+    problem = TuningProblem(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    cost = {}
+    for seed in range(3):
+        for gain in (False, True):
+            plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, gain=1.4, noise_variance=0.01, random_state=seed)
+            strategy = SafeSequential(problem, options=SafeOptions(gain_correction=gain), safety=safety, seed=seed)
+            with Study.simulated(strategy) as study:
+                rec = study.optimize(plant, progress=False)
+                history = study.history()
+            assert strategy.veto_weight(history) is not None  # the drifted plant rejects the model
+            cost[seed, gain] = float(plant.expected_return(problem.policy, rec.theta_star, problem.spec)[0])
+            ev, plain = strategy.gain_corrected(history), strategy.model_evidence(history)
+            if gain:
+                b = plain.samples.orders.slices()["b"]
+                measured = ev.samples.parameters[:, b].sum() / plain.samples.parameters[:, b].sum()
+                assert abs(measured - 1.4) < 0.1
+            else:
+                assert ev is plain
+        assert cost[seed, True] <= cost[seed, False] + 1e-9
+    assert sum(cost[s, True] for s in range(3)) < sum(cost[s, False] for s in range(3))
