@@ -86,7 +86,9 @@ def suite_section() -> list[str]:
     options = {"declared": "`reference_model = false` (a model that misses its data kept as declared)",
                "weighed": '`trust = "weighed"` and `confirm = "tested"` (without `reference_veto`)',
                "guarded": '`trust = "guarded"` and `confirm = "tested"` (without `reference_veto`)',
-               "noreference": "`reference_veto = False`"}
+               "noreference": "`reference_veto = False`",
+               "gain": "`gain_correction = true` (once the queries' gain check finds the plant's gain off, the "
+                       "surrogates take the sampled models at the measured gain; safety at the worse of both)"}
     for variant, what in options.items():
         if f"auto-{variant}" not in names:
             continue
@@ -101,10 +103,14 @@ def suite_section() -> list[str]:
     return out
 
 
+#: variants of ``auto`` whose runs in the stored sweeps kept the declared model (``reference_model = false``)
+DECLARED_RUNS = ("weighed", "guarded", "noreference")
+
+
 def _base(names, variant: str = "") -> str:
     """What a variant of ``auto`` is compared with pair by pair: ``auto-declared`` where the sweep has
-    it (the variants ran with the declared model kept, ``reference_model = false``), else ``auto``."""
-    return "auto-declared" if "auto-declared" in names and variant != "declared" else "auto"
+    it and the variant ran with the declared model kept (:data:`DECLARED_RUNS`), else ``auto``."""
+    return "auto-declared" if "auto-declared" in names and variant in DECLARED_RUNS else "auto"
 
 
 def variants_section() -> list[str]:
@@ -127,8 +133,11 @@ def variants_section() -> list[str]:
               "reference of the same records sees the return over the limit; `weighed` and `guarded` ran without that "
               "veto too). " if any("noreference" in n for n in names) else "")
            + ("`declared`: `reference_model = false` (a model that misses its data kept, not replaced by the flexible "
-              "reference that reproduces them); the other variants ran with it too, and are compared with it. "
-              if "auto-declared" in names else "")
+              "reference that reproduces them); `weighed`, `guarded` and `noreference` ran with it too, and are "
+              "compared with it. " if "auto-declared" in names else "")
+           + ("`gain`: `gain_correction = true` (once the queries' gain check finds the plant's gain off the model's, "
+              "the surrogates take the sampled models at the measured gain, and safety is judged at the worse of "
+              "both gains). " if "auto-gain" in names else "")
            + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():

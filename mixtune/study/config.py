@@ -123,6 +123,7 @@ class AutoStrategy(_StrategyBase):
     confirm: Literal["queries", "tested"] = "queries"
     reference_veto: bool = True
     reference_model: bool = True
+    gain_correction: bool = False
 
     def build(self, problem, safety, seed, find_limits: bool = True):
         from ..strategies import SafeOptions, SafeSequential, default_n_mb
@@ -131,7 +132,8 @@ class AutoStrategy(_StrategyBase):
         options = SafeOptions(acquisition=self.acquisition, check_level=self.check_level, trust=self.trust,
                               confirm=self.confirm, check="trajectory" if self.model_check == "outputs" else "cost",
                               find_limits=find_limits, reference_veto=self.reference_veto,
-                              reference_model=self.reference_model, **extra)
+                              reference_model=self.reference_model, gain_correction=self.gain_correction,
+                              **extra)
         n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
         return SafeSequential(problem, n_mb=n_mb, options=options, safety=safety, seed=seed)
 
@@ -637,6 +639,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # reference_model = true  # auto: a model that misses its own data is replaced by a flexible one
                           # (ARX(10,10) TC, delay 1) fitted to the same records, when that one
                           # reproduces them; false: keep the [model] as declared
+# gain_correction = false  # auto: once the queries' gain check finds the plant's gain off the
+                           # model's, fit the surrogates to the sampled models at the measured
+                           # gain (safety judged at the worse of both gains)
 # reference_veto = true  # auto: a model that misses its own data keeps no theta in the safe set
                          # where a flexible model fitted to the same records sees the loop's
                          # return over the cost limit

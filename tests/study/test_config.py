@@ -118,3 +118,15 @@ def test_the_split_is_the_built_strategy_s_and_a_stored_config_of_an_earlier_mix
     stored["strategy"]["check_level"] = 0.01  # not a default: not dropped, still refused
     with pytest.raises(MixtuneError, match="check_level applies to strategy 'auto' only"):
         parse_config(upgrade_stored(stored))
+
+
+def test_auto_s_model_options_reach_the_strategy():
+    """``[strategy] reference_model``, ``gain_correction`` and ``reference_veto`` are auto's
+    :class:`SafeOptions`; a mistyped value is refused in the user's words."""
+    opts = parse_config(config_dict()).strategy_object(0).options
+    assert (opts.reference_model, opts.gain_correction, opts.reference_veto) == (True, False, True)
+    cfg = parse_config(config_dict({("strategy", "reference_model"): False, ("strategy", "gain_correction"): True}))
+    opts = cfg.strategy_object(0).options
+    assert (opts.reference_model, opts.gain_correction) == (False, True)
+    with pytest.raises(ValueError, match="gain_correction"):
+        parse_config(config_dict({("strategy", "gain_correction"): "yes please"}))
