@@ -143,8 +143,15 @@ def main(argv=None) -> None:
     ap.add_argument("--strategy", required=True)
     ap.add_argument("--keep-old-as", default=None)
     args = ap.parse_args(argv)
+    for folder in (args.stored, args.new):
+        if not (folder / "results.json").is_file():
+            raise SystemExit(f"{folder} holds no results.json; give a sweep's output folder")
     stored = json.loads((args.stored / "results.json").read_text())
     new = json.loads((args.new / "results.json").read_text())
+    if not any(args.strategy == r.get("strategy") for r in new.get("runs", [])) and \
+            args.strategy not in new.get("strategies", {}) and \
+            not any(args.strategy in p["strategies"] for p in new.get("pairs", [])):
+        raise SystemExit(f"--strategy {args.strategy!r} has no runs in {args.new}")
     merged = merge(stored, new, args.strategy, args.keep_old_as)
     with tempfile.TemporaryDirectory(dir=args.stored) as tmp:
         tmp = Path(tmp)
