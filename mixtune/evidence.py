@@ -21,7 +21,7 @@ from .problem import TuningProblem
 from .simulators import simulator_cost
 from .sysid.base import clone
 
-__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "RESIDUAL_AR_ORDER", "model_spread"]
+__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "RESIDUAL_AR_ORDER", "model_spread", "worst_of"]
 
 #: Local refinement of the model-based design for d > 1: rounds x (half-width as a share of
 #: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser.
@@ -49,6 +49,20 @@ def _join(a: ModelBasedCost, b: ModelBasedCost) -> ModelBasedCost:
                           open_loop_unstable_fraction=a.open_loop_unstable_fraction, noise=a.noise,
                           outside_fraction=None if a.outside_fraction is None
                           else np.concatenate([a.outside_fraction, b.outside_fraction]))
+
+
+def worst_of(base: ModelBasedCost, *others: ModelBasedCost) -> ModelBasedCost:
+    """``base`` with each sampled model's worst return (and the largest unstable and outside
+    fractions) over it and ``others``: costs of the same sampled models on the same thetas, each
+    under another gain; NaN (a loop that blew up) loses to a finite return."""
+    from dataclasses import replace
+
+    costs = (base, *others)
+    with np.errstate(invalid="ignore"):
+        worst = np.fmax.reduce(np.asarray([c.returns for c in costs], dtype=float), axis=0)
+    return replace(base, returns=worst, unstable_fraction=np.max([c.unstable_fraction for c in costs], axis=0),
+                   outside_fraction=None if base.outside_fraction is None
+                   else np.max([c.outside_fraction for c in costs], axis=0))
 
 
 def model_spread(cost) -> float:
@@ -187,12 +201,8 @@ class ModelEvidence:
         """The same evidence with every sampled model's input gain times ``gain`` (a plant whose gain
         drifted since its identification), its curve evaluated again on the same thetas with the
         same noise draw; misfit, records and references are this evidence's."""
-        from dataclasses import replace
-
-        params = np.array(self.samples.parameters, dtype=float)
-        params[:, self.samples.orders.slices()["b"]] *= float(gain)
         ev = ModelEvidence(self.problem, self.records, self.estimator, self.actuator, self.search,
-                           replace(self.samples, parameters=params), self.noise_seed, self.simulator_seed,
+                           self._samples_at_gain(gain), self.noise_seed, self.simulator_seed,
                            local_points=self.local_points, _misfit=self.misfit, _references=self._references,
                            replaced=self.replaced)
         ev.curve = ev.cost_at(self.curve.theta)
@@ -311,22 +321,18 @@ class ModelEvidence:
     def _at_worst_gain(self, cost: ModelBasedCost, theta) -> ModelBasedCost:
         """``cost`` (:meth:`cost_at` at ``theta``) with each sampled model's worst return over the
         gains of :meth:`safety_cost_at`."""
-        from dataclasses import replace
-
         m = min(self.misfit, 1.0)
         if self.samples is None or m <= 0.0:
             return cost
-        returns, unstable, outside = [cost.returns], [cost.unstable_fraction], [cost.outside_fraction]
-        b = self.samples.orders.slices()["b"]
-        for gain in (1.0 - m, 1.0 + m):
-            params = np.array(self.samples.parameters, dtype=float)
-            params[:, b] *= gain
-            c = self._sampled_cost(replace(self.samples, parameters=params), theta)
-            returns.append(c.returns), unstable.append(c.unstable_fraction), outside.append(c.outside_fraction)
-        with np.errstate(invalid="ignore"):
-            worst = np.fmax.reduce(np.asarray(returns, dtype=float), axis=0)
-        return replace(cost, returns=worst, unstable_fraction=np.max(unstable, axis=0),
-                       outside_fraction=None if cost.outside_fraction is None else np.max(outside, axis=0))
+        return worst_of(cost, *(self._sampled_cost(self._samples_at_gain(g), theta) for g in (1.0 - m, 1.0 + m)))
+
+    def _samples_at_gain(self, gain: float):
+        """The sampled models with their input gain (the ``b`` polynomial) times ``gain``."""
+        from dataclasses import replace
+
+        params = np.array(self.samples.parameters, dtype=float)
+        params[:, self.samples.orders.slices()["b"]] *= float(gain)
+        return replace(self.samples, parameters=params)
 
     @property
     def safety_curve(self) -> ModelBasedCost:

@@ -11,7 +11,7 @@ import numpy as np
 from ..asktell import History, Kind, Recommendation
 from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, run_checks
 from ..errors import MixtuneError
-from ..evidence import SAME_COST
+from ..evidence import SAME_COST, worst_of
 from ..problem import TuningProblem
 from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
 
@@ -289,17 +289,6 @@ class _PrefixFits:
         self.fits[self._key(k)] = v
 
 
-def _worse(a, b):
-    """Two model-based costs of the same sampled models on the same thetas, each model's worse return."""
-    from dataclasses import replace
-
-    with np.errstate(invalid="ignore"):
-        returns = np.fmax(np.asarray(a.returns, dtype=float), np.asarray(b.returns, dtype=float))
-    outside = None if a.outside_fraction is None else np.maximum(a.outside_fraction, b.outside_fraction)
-    return replace(b, returns=returns, unstable_fraction=np.maximum(a.unstable_fraction, b.unstable_fraction),
-                   outside_fraction=outside)
-
-
 class SafeSequential(Strategy):
     """Identify, then query one theta at a time where the acquisition says, inside the safe set.
 
@@ -555,15 +544,18 @@ class SafeSequential(Strategy):
             ev = self.model_evidence(history) if h.identification and h.queries else None
             if ev is not None and ev.identified:
                 src = self.state(history).source if src is None else src
-                # the in-sample simulation residual underestimates the noise of a small record
-                est = ev.estimator
-                noise = larger_noise(est) if self.options.check_noise == CheckNoise.LARGER \
-                    else est.output_noise_variance_
+                noise = self._check_noise(ev)
                 records = [(ev.received(r.u), r.y) for r in h.queries]
                 out = run_checks(ev.samples, records, noise, src.misfit, model_check(src)[2],
                                  self.options.check_level, self.options.check)
             self._memo.checks[key] = out
         return self._memo.checks[key]
+
+    def _check_noise(self, ev) -> float:
+        """The output noise variance the checks judge the queries with (``check_noise``): the in-sample
+        simulation residual underestimates the noise of a small record."""
+        est = ev.estimator
+        return larger_noise(est) if self.options.check_noise == CheckNoise.LARGER else est.output_noise_variance_
 
     def _model_rejected(self, history, src=None) -> bool:
         """Whether the plant has contradicted the model at any query so far: once rejected, a
@@ -692,9 +684,8 @@ class SafeSequential(Strategy):
         if key not in self._memo.checks:
             from ..sysid.validation import gain_of, predictive
 
-            noise = larger_noise(ev.estimator) if self.options.check_noise == CheckNoise.LARGER \
-                else ev.estimator.output_noise_variance_
-            g, _, p = gain_of(list(predictive(ev.samples, [(ev.received(r.u), r.y) for r in h.queries], noise)))
+            records = [(ev.received(r.u), r.y) for r in h.queries]
+            g, _, p = gain_of(list(predictive(ev.samples, records, self._check_noise(ev))))
             self._memo.checks[key] = ev.with_gain(1.0 + g) if p < self.options.check_level and g > -1.0 else ev
         return self._memo.checks[key]
 
@@ -705,7 +696,7 @@ class SafeSequential(Strategy):
         plain = self.model_evidence(history)
         if ev is plain:
             return ev.safety_curve
-        return _worse(plain.safety_curve, ev.safety_curve)  # the same thetas: with_gain keeps them
+        return worst_of(ev.safety_curve, plain.safety_curve)  # the same thetas: with_gain keeps them
 
     def _returns_at(self, history):
         """The sampled models' cost at new thetas as the safety checks judge it
@@ -714,7 +705,7 @@ class SafeSequential(Strategy):
         ev, plain = self.gain_corrected(history), self.model_evidence(history)
         if ev is None or ev is plain:
             return None if ev is None else ev.safety_cost_at
-        return lambda theta: _worse(plain.safety_cost_at(theta), ev.safety_cost_at(theta))
+        return lambda theta: worst_of(ev.safety_cost_at(theta), plain.safety_cost_at(theta))
 
     def _theta_star(self, history, state: SafeState) -> np.ndarray:
         """:func:`mixtune.acquisition.theta_star` of the state, memo per history (the first query
