@@ -83,7 +83,8 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    options = {"declared": "`reference_model = false` (a model that misses its data kept as declared)",
+    options = {"white": "`coloured_noise = false` (the checks take the output noise for white)",
+               "declared": "`reference_model = false` (a model that misses its data kept as declared)",
                "weighed": '`trust = "weighed"` and `confirm = "tested"` (without `reference_veto`)',
                "guarded": '`trust = "guarded"` and `confirm = "tested"` (without `reference_veto`)',
                "noreference": "`reference_veto = False`",
@@ -95,7 +96,8 @@ def suite_section() -> list[str]:
         base = _base(names, variant)
         a = [p["strategies"][base]["regret"] for p in pairs]
         w = [p["strategies"][f"auto-{variant}"]["regret"] for p in pairs]
-        kept = "" if base == "auto" else " and `reference_model = false`"
+        kept = {"auto": "", "auto-white": " and `coloured_noise = false`",
+                "auto-declared": " and `reference_model = false`"}[base]
         out += ["", f"`auto-{variant}` is `auto` with {what}{kept} on the same random streams, so it is compared with "
                 f"`{base}` pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
                 f"pairs, worse on {sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
@@ -107,10 +109,18 @@ def suite_section() -> list[str]:
 DECLARED_RUNS = ("weighed", "guarded", "noreference")
 
 
+#: variants of ``auto`` whose runs in the stored sweeps took the output noise for white (``coloured_noise = false``)
+#: and are compared with ``auto-white``; those of :data:`DECLARED_RUNS` did too, compared with ``auto-declared``
+WHITE_RUNS = ("declared",)
+
+
 def _base(names, variant: str = "") -> str:
     """What a variant of ``auto`` is compared with pair by pair: ``auto-declared`` where the sweep has
-    it and the variant ran with the declared model kept (:data:`DECLARED_RUNS`), else ``auto``."""
-    return "auto-declared" if "auto-declared" in names and variant in DECLARED_RUNS else "auto"
+    it and the variant ran with the declared model kept (:data:`DECLARED_RUNS`), ``auto-white`` where it
+    ran with white-noise checks (:data:`WHITE_RUNS`), else ``auto``."""
+    if "auto-declared" in names and variant in DECLARED_RUNS:
+        return "auto-declared"
+    return "auto-white" if "auto-white" in names and variant in WHITE_RUNS else "auto"
 
 
 def variants_section() -> list[str]:
@@ -138,6 +148,9 @@ def variants_section() -> list[str]:
            + ("`gain`: `gain_correction = true` (once the queries' gain check finds the plant's gain off the model's, "
               "the surrogates take the sampled models at the measured gain, and safety is judged at the worse of "
               "both gains). " if "auto-gain" in names else "")
+           + ("`white`: `coloured_noise = false` (the checks take the output noise for white: no correlation, the "
+              "misfit's floor the flexible reference's innovation variance); `weighed`, `guarded`, `noreference` and "
+              "`declared` ran with it too. " if "auto-white" in names else "")
            + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():

@@ -138,11 +138,12 @@ def larger_noise(est) -> float:
 
 
 def run_checks(samples, records, noise_variance: float, misfit: float, cost_p: float, level: float = 0.05,
-               by: CheckBy = CheckBy.TRAJECTORY) -> ModelChecks:
+               by: CheckBy = CheckBy.TRAJECTORY, correlation=None) -> ModelChecks:
     """Simulate the sampled models once on the query records (``(u received, y)`` pairs) for the
-    output and the gain checks, and combine them with the cost check's ``cost_p``."""
+    output and the gain checks, and combine them with the cost check's ``cost_p`` (``correlation``:
+    the output noise's, see :func:`mixtune.sysid.simulation_check`)."""
     from .sysid.validation import chi_square_of, gain_of, predictive
 
-    pred = list(predictive(samples, records, noise_variance))
+    pred = list(predictive(samples, records, noise_variance, correlation))
     gain, _, gain_p = gain_of(pred)
     return ModelChecks.combine(misfit, cost_p, chi_square_of(pred)[2], gain, gain_p, level, by)

@@ -112,22 +112,26 @@ class ModelEvidence:
     _misfit: float | None = field(default=None, repr=False)
     #: the flexible references fitted to the records, by delay (:meth:`reference`)
     _references: dict = field(default_factory=dict, repr=False)
+    #: the residuals' autoregressive polynomials, by estimator (:meth:`residual_ar`)
+    _colours: dict = field(default_factory=dict, repr=False)
     _safety_curve: ModelBasedCost | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
     memo: dict = field(default_factory=dict, repr=False)
     #: the declared model's :attr:`misfit` when the flexible reference replaced it
     #: (:meth:`_replace_misfitting`), else ``None``
     replaced: float | None = None
+    #: whether the noise floor of :attr:`misfit` counts the output noise's colour (:meth:`noise_floor`)
+    coloured_noise: bool = False
 
     # ------------------------------------------------------------------ builders
     @classmethod
     def identify(cls, problem: TuningProblem, records, grid, models_rng, noise_rng,
                  find_limits: bool = False, local_points=None, curves=None,
-                 reference_model: bool = False) -> "ModelEvidence":
+                 reference_model: bool = False, coloured_noise: bool = False) -> "ModelEvidence":
         """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
         if ``find_limits`` (see :meth:`_with_actuator`), with ``reference_model`` replace a model
         that still misses its data by the flexible reference when that one reproduces them
-        (:meth:`_replace_misfitting`), draw ``n_mc`` models with ``models_rng`` and evaluate the
+        (:meth:`_replace_misfitting`; ``coloured_noise``: see :meth:`noise_floor`), draw ``n_mc`` models with ``models_rng`` and evaluate the
         model-based cost on ``grid`` (for d > 1 with ``local_points``, the points an earlier
         :meth:`_local_design` of the same records found, instead of searching again; with
         ``curves``, what :meth:`kept_curves` of the same records and streams gave, instead of
@@ -135,7 +139,8 @@ class ModelEvidence:
         records = tuple(records)
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
         actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
-        ev = cls(problem, records, est, actuator, search, None, None, None, local_points=local_points)
+        ev = cls(problem, records, est, actuator, search, None, None, None, local_points=local_points,
+                 coloured_noise=coloured_noise)
         if reference_model:
             ev._replace_misfitting()
         ev.samples = ev.estimator.sample(problem.n_mc, random_state=models_rng)
@@ -160,7 +165,7 @@ class ModelEvidence:
         if ref is self.estimator:
             return
         # the reference's misfit as :attr:`misfit` defines it: its own noise is the floor
-        own = misfit_of(ref, self.records, noise_variance=ref.noise_variance_)
+        own = misfit_of(ref, self.records, noise_variance=self.noise_floor(ref))
         if own <= MAX_MISFIT:
             self.replaced, self.estimator, self._misfit = self.misfit, ref, own
 
@@ -204,7 +209,7 @@ class ModelEvidence:
         ev = ModelEvidence(self.problem, self.records, self.estimator, self.actuator, self.search,
                            self._samples_at_gain(gain), self.noise_seed, self.simulator_seed,
                            local_points=self.local_points, _misfit=self.misfit, _references=self._references,
-                           replaced=self.replaced)
+                           replaced=self.replaced, coloured_noise=self.coloured_noise)
         ev.curve = ev.cost_at(self.curve.theta)
         return ev
 
@@ -379,8 +384,21 @@ class ModelEvidence:
             return 0.0
         if self._misfit is None:
             ref = self.reference(getattr(self.estimator, "nk", 1))
-            self._misfit = misfit_of(self.estimator, self.records, noise_variance=ref.noise_variance_)
+            self._misfit = misfit_of(self.estimator, self.records, noise_variance=self.noise_floor(ref))
         return self._misfit
+
+    def noise_floor(self, reference) -> float:
+        """The output noise variance under the misfit (:attr:`misfit`): the innovation variance of
+        a flexible ``reference`` fitted to the records, or with :attr:`coloured_noise` the larger of
+        that and the simulation residual of the reference with no delay (:meth:`reference`).
+
+        The innovation variance is the output noise's variance when that noise is white; coloured
+        noise (a drifting sensor, a disturbance through slow dynamics) has a larger variance than
+        its innovations, and the simulation residual of a flexible model that reproduces the
+        plant's dynamics is that variance, colour included. With no delay, so that a wrong one
+        cannot pass its error off as noise."""
+        floor = float(reference.noise_variance_)
+        return max(floor, float(self.reference(0).output_noise_variance_)) if self.coloured_noise else floor
 
     def known_cost(self, theta) -> tuple[float, float] | None:
         """``(log J, variance)`` of the plant's cost at one ``theta`` (``1 x d``) where it does not
@@ -439,34 +457,59 @@ class ModelEvidence:
                                                                           [r.y for r in self.records])
         return self._references[nk]
 
-    def residual_noise(self, rng, shape, estimator=None) -> np.ndarray:
-        """Output noise shaped like the identification's simulation residual: an autoregressive
-        process (Yule-Walker, order by AIC up to :data:`RESIDUAL_AR_ORDER`) fitted to the residual
-        of every record, scaled to the larger of the model's two noise variances, drawn from its
-        stationary distribution; ``shape`` ends with the time axis. ``estimator``: whose residual
-        (default: the identified model's)."""
+    def residual_ar(self, estimator=None) -> np.ndarray:
+        """The autoregressive polynomial ``[1, -a_1, ..., -a_p]`` of the identification's simulation
+        residual: Yule-Walker on the residual of every record, the order by AIC up to
+        :data:`RESIDUAL_AR_ORDER` (``[1]``: white). ``estimator``: whose residual (default: the
+        identified model's)."""
         from scipy.linalg import solve_toeplitz
+
+        est = self.estimator if estimator is None else estimator
+        key = ("residual_ar", id(est))
+        if key not in self._colours:
+            res = [np.asarray(r.y, dtype=float) - est.simulate(self.received(r.u)) for r in self.records]
+            res = [e - e.mean() for e in res if e.size > 1]
+            n = sum(e.size for e in res)
+            order = min(RESIDUAL_AR_ORDER, max(n // 10, 0))
+            acov = np.array([sum(float(e[k:] @ e[:e.size - k]) for e in res) / n for k in range(order + 1)])
+            a, best = np.zeros(0), np.inf
+            if acov[0] > 0:
+                for p in range(order + 1):
+                    coef = solve_toeplitz(acov[:p], acov[1:p + 1]) if p else np.zeros(0)
+                    innovation = acov[0] - float(coef @ acov[1:p + 1])
+                    if innovation <= 0 or not np.all(np.abs(np.roots(np.r_[1.0, -coef])) < 1):
+                        break
+                    aic = n * np.log(innovation) + 2 * p
+                    if aic < best:
+                        a, best = coef, aic
+            self._colours[key] = np.r_[1.0, -a]
+        return self._colours[key]
+
+    def noise_correlation(self, n: int, estimator=None) -> np.ndarray:
+        """The ``n x n`` correlation of output noise coloured as the identification's simulation
+        residual (:meth:`residual_ar`; ``estimator``: whose residual), stationary: the identity
+        where the residual is white."""
+        from scipy.linalg import toeplitz
+        from scipy.signal import lfilter
+
+        den = self.residual_ar(estimator)
+        if den.size == 1:
+            return np.eye(int(n))
+        h = lfilter([1.0], den, np.r_[1.0, np.zeros(int(n) + 4 * RESIDUAL_AR_BURN)])
+        acov = np.array([float(h[:h.size - k] @ h[k:]) for k in range(int(n))])
+        return toeplitz(acov / acov[0])
+
+    def residual_noise(self, rng, shape, estimator=None) -> np.ndarray:
+        """Output noise shaped like the identification's simulation residual: the autoregressive
+        process of :meth:`residual_ar`, scaled to the larger of the model's two noise variances,
+        drawn from its stationary distribution; ``shape`` ends with the time axis. ``estimator``:
+        whose residual (default: the identified model's)."""
         from scipy.signal import lfilter
 
         est = self.estimator if estimator is None else estimator
-        res = [np.asarray(r.y, dtype=float) - est.simulate(self.received(r.u)) for r in self.records]
-        res = [e - e.mean() for e in res if e.size > 1]
-        n = sum(e.size for e in res)
-        order = min(RESIDUAL_AR_ORDER, max(n // 10, 0))
-        acov = np.array([sum(float(e[k:] @ e[:e.size - k]) for e in res) / n for k in range(order + 1)])
-        a, best = np.zeros(0), np.inf
-        if acov[0] > 0:
-            for p in range(order + 1):
-                coef = solve_toeplitz(acov[:p], acov[1:p + 1]) if p else np.zeros(0)
-                innovation = acov[0] - float(coef @ acov[1:p + 1])
-                if innovation <= 0 or not np.all(np.abs(np.roots(np.r_[1.0, -coef])) < 1):
-                    break
-                aic = n * np.log(innovation) + 2 * p
-                if aic < best:
-                    a, best = coef, aic
-        den = np.r_[1.0, -a]
+        den = self.residual_ar(est)
         # the AR's variance per unit innovation, from its impulse response
-        burn = RESIDUAL_AR_BURN if a.size else 0
+        burn = RESIDUAL_AR_BURN if den.size > 1 else 0
         h = lfilter([1.0], den, np.r_[1.0, np.zeros(4 * RESIDUAL_AR_BURN)])
         sd = np.sqrt(larger_noise(est) / float(h @ h))
         w = sd * rng.standard_normal(tuple(shape[:-1]) + (shape[-1] + burn,))

@@ -226,3 +226,42 @@ def test_the_evidence_at_another_gain_is_the_sampled_models_with_their_input_gai
     np.testing.assert_array_equal(scaled.curve.theta, ev.curve.theta)
     np.testing.assert_allclose(scaled.curve.returns, ev.cost_at(ev.curve.theta * g).returns, rtol=1e-10)
     assert scaled.misfit == ev.misfit and scaled.estimator is ev.estimator
+
+
+def test_the_noise_correlation_is_the_residual_s_and_the_coloured_floor_takes_its_variance():
+    """AR(1) output noise with pole 0.8 (variance 0.04) on the prototype, 400 samples: the
+    residual's AR polynomial finds the pole, the correlation is ``0.8^|i - j|``, and the misfit's
+    floor with ``coloured_noise`` is the noise's variance, colour included, which the innovation
+    variance (the white floor) is about ``1 - 0.8^2`` of; with white noise the correlation is the
+    identity and both floors agree."""
+    problem = TuningProblem(n_mc=20)
+    records = _coloured_records(0.8, n=400, variance=0.04)
+    white_ev = _evidence(problem, records)
+    ev = ModelEvidence.identify(problem, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                coloured_noise=True)
+    den = ev.residual_ar(ev.reference(0))
+    assert den.size >= 2 and abs(-den[1] - 0.8) < 0.1
+    R = ev.noise_correlation(5, ev.reference(0))
+    np.testing.assert_allclose(R[0], 0.8 ** np.arange(5), atol=0.08)
+    np.testing.assert_allclose(R, R.T) and np.testing.assert_allclose(np.diag(R), 1.0)
+    ref = ev.reference(1)
+    assert abs(ev.noise_floor(ref) / 0.04 - 1) < 0.25
+    assert white_ev.noise_floor(ref) < 0.6 * ev.noise_floor(ref)
+    assert ev.misfit <= white_ev.misfit
+    white_records = _coloured_records(0.0, n=400, variance=0.04)
+    white = ModelEvidence.identify(problem, white_records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                   coloured_noise=True)
+    np.testing.assert_allclose(white.noise_correlation(4, white.reference(0)), np.eye(4), atol=0.1)
+    ref = white.reference(1)
+    assert 1.0 <= white.noise_floor(ref) / _evidence(problem, white_records).noise_floor(ref) < 1.1
+
+
+def test_a_wrong_delay_is_not_passed_off_as_coloured_noise():
+    """A delay two samples too long (the prototype's is 3) misses its data whether or not the floor counts the colour:
+    the coloured floor is the residual of the reference with no delay, not of one with the
+    model's delay."""
+    problem = TuningProblem(n_mc=20, estimator=ARX(na=10, nb=10, nk=5, kernel="tc"))
+    records = _coloured_records(0.0, n=200, variance=0.01)
+    ev = ModelEvidence.identify(problem, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                coloured_noise=True)
+    assert ev.misfit > 0.2 and _evidence(problem, records).misfit > 0.2

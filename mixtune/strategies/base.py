@@ -169,6 +169,9 @@ class Strategy:
     #: whether :meth:`model_evidence` replaces a model that misses its identification data by the
     #: flexible reference when that one reproduces them (:meth:`ModelEvidence._replace_misfitting`)
     reference_model = False
+    #: whether the identification misfit's noise floor counts the noise's colour
+    #: (:meth:`ModelEvidence.noise_floor`)
+    coloured_noise = False
 
     def model_evidence(self, history) -> ModelEvidence | None:
         """The model-based evidence of the history's identification records (or of the
@@ -190,7 +193,8 @@ class Strategy:
             else:
                 ev = ModelEvidence.identify(p, ident, self.mb_grid, self._rng(Stream.MODELS, len(ident)),
                                             self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits,
-                                            local_points=known, curves=curves, reference_model=self.reference_model)
+                                            local_points=known, curves=curves, reference_model=self.reference_model,
+                                            coloured_noise=self.coloured_noise)
             self._models[key] = ev
         return self._models[key]
 

@@ -3,6 +3,7 @@ the safe set, and learn from the plant's answers how far to trust the model."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -142,6 +143,11 @@ class SafeOptions:
         ``check_level``), fit the surrogates to the sampled models at the gain it measured
         (:meth:`SafeSequential.gain_corrected`), and judge safety by each model's worse return at
         both gains.
+    coloured_noise : bool
+        Take the output noise as coloured as the flexible reference's simulation residual on the
+        identification records: the checks judge the queries' outputs with that correlation
+        (:meth:`~mixtune.evidence.ModelEvidence.noise_correlation`), and the identification
+        misfit's noise floor counts the colour (:meth:`~mixtune.evidence.ModelEvidence.noise_floor`).
     """
 
     surrogates: tuple = ("data", "discrepancy", "cokriging")
@@ -160,6 +166,7 @@ class SafeOptions:
     reference_veto: bool = True
     reference_model: bool = True
     gain_correction: bool = False
+    coloured_noise: bool = True
 
     def __post_init__(self):
         from ..acquisition import ACQUISITIONS
@@ -186,6 +193,7 @@ class SafeOptions:
         object.__setattr__(self, "reference_veto", bool(self.reference_veto))
         object.__setattr__(self, "reference_model", bool(self.reference_model))
         object.__setattr__(self, "gain_correction", bool(self.gain_correction))
+        object.__setattr__(self, "coloured_noise", bool(self.coloured_noise))
         object.__setattr__(self, "n_candidates", int(self.n_candidates))
 
 
@@ -357,6 +365,7 @@ class SafeSequential(Strategy):
         self.safety.theta0(problem.box)  # validate now, not at the first query
         self.find_limits = self.options.find_limits
         self.reference_model = self.options.reference_model
+        self.coloured_noise = self.options.coloured_noise
         self._name = name
         self._memo = _Memo()
 
@@ -547,15 +556,32 @@ class SafeSequential(Strategy):
                 noise = self._check_noise(ev)
                 records = [(ev.received(r.u), r.y) for r in h.queries]
                 out = run_checks(ev.samples, records, noise, src.misfit, model_check(src)[2],
-                                 self.options.check_level, self.options.check)
+                                 self.options.check_level, self.options.check, self._check_correlation(ev))
             self._memo.checks[key] = out
         return self._memo.checks[key]
 
     def _check_noise(self, ev) -> float:
         """The output noise variance the checks judge the queries with (``check_noise``): the in-sample
-        simulation residual underestimates the noise of a small record."""
+        simulation residual underestimates the noise of a small record.
+
+        With ``coloured_noise`` and a coloured residual, the innovation variance is not the output
+        noise's variance, and the simulation residual, which is, is taken net of the fit: its
+        mean square over ``n`` samples times ``n / (n - p)`` for the model's ``p`` parameters (the
+        least-squares correction; a fit to a few slow noise cycles absorbs part of them)."""
         est = ev.estimator
-        return larger_noise(est) if self.options.check_noise == CheckNoise.LARGER else est.output_noise_variance_
+        noise = larger_noise(est) if self.options.check_noise == CheckNoise.LARGER else est.output_noise_variance_
+        if self.options.coloured_noise and ev.residual_ar(ev.reference(0)).size > 1:
+            n, p = est.n_samples_, est.orders_.n_params
+            noise = max(noise, est.output_noise_variance_ * n / max(n - p, 1))
+        return noise
+
+    def _check_correlation(self, ev):
+        """The output noise's correlation the checks judge the queries with: ``None`` (white) but
+        with ``coloured_noise``, that of the flexible reference's residual (``nk = 0``, so that a
+        wrong delay cannot colour it)."""
+        if not self.options.coloured_noise:
+            return None
+        return functools.partial(ev.noise_correlation, estimator=ev.reference(0))
 
     def _model_rejected(self, history, src=None) -> bool:
         """Whether the plant has contradicted the model at any query so far: once rejected, a
@@ -685,7 +711,7 @@ class SafeSequential(Strategy):
             from ..sysid.validation import gain_of, predictive
 
             records = [(ev.received(r.u), r.y) for r in h.queries]
-            g, _, p = gain_of(list(predictive(ev.samples, records, self._check_noise(ev))))
+            g, _, p = gain_of(list(predictive(ev.samples, records, self._check_noise(ev), self._check_correlation(ev))))
             self._memo.checks[key] = ev.with_gain(1.0 + g) if p < self.options.check_level and g > -1.0 else ev
         return self._memo.checks[key]
 

@@ -124,6 +124,7 @@ class AutoStrategy(_StrategyBase):
     reference_veto: bool = True
     reference_model: bool = True
     gain_correction: bool = False
+    coloured_noise: bool = True
 
     def build(self, problem, safety, seed, find_limits: bool = True):
         from ..strategies import SafeOptions, SafeSequential, default_n_mb
@@ -133,7 +134,7 @@ class AutoStrategy(_StrategyBase):
                               confirm=self.confirm, check="trajectory" if self.model_check == "outputs" else "cost",
                               find_limits=find_limits, reference_veto=self.reference_veto,
                               reference_model=self.reference_model, gain_correction=self.gain_correction,
-                              **extra)
+                              coloured_noise=self.coloured_noise, **extra)
         n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
         return SafeSequential(problem, n_mb=n_mb, options=options, safety=safety, seed=seed)
 

@@ -12,13 +12,17 @@ from ._polynomial import ModelSamples
 __all__ = ["gain_check", "simulation_check"]
 
 
-def simulation_check(samples: ModelSamples, records, noise_variance: float) -> tuple[float, int, float]:
+def simulation_check(samples: ModelSamples, records, noise_variance: float,
+                     correlation=None) -> tuple[float, int, float]:
     """Posterior predictive check of input/output records, each run from rest: ``(d2, n, p)``.
 
     For each record ``(u, y)`` every sampled model simulates ``u`` from rest;
     ``r = y - mean`` of those outputs and ``S`` = their covariance plus
     ``noise_variance * I`` (the output noise; use the estimator's
-    ``output_noise_variance_``, the simulation residual of its own data).
+    ``output_noise_variance_``, the simulation residual of its own data); with
+    ``correlation`` (a function of a record's length ``n`` giving the noise's ``n x n``
+    correlation matrix), ``noise_variance`` times that matrix instead of the identity:
+    coloured noise.
     ``d2 = sum r' S^-1 r`` over the records; if the plant were one of the sampled
     models with white output noise of that variance, ``d2`` would be
     ``chi2(n)`` with ``n`` the number of samples, and ``p`` is its upper tail.
@@ -29,7 +33,7 @@ def simulation_check(samples: ModelSamples, records, noise_variance: float) -> t
     residuals long before it shows in a cost, which one noisy run estimates to
     a few per cent.
     """
-    return chi_square_of(list(predictive(samples, records, noise_variance)))
+    return chi_square_of(list(predictive(samples, records, noise_variance, correlation)))
 
 
 def chi_square_of(parts) -> tuple[float, int, float]:
@@ -43,7 +47,8 @@ def chi_square_of(parts) -> tuple[float, int, float]:
     return d2, n, float(stats.chi2.sf(d2, n))
 
 
-def gain_check(samples: ModelSamples, records, noise_variance: float) -> tuple[float, float, float]:
+def gain_check(samples: ModelSamples, records, noise_variance: float,
+               correlation=None) -> tuple[float, float, float]:
     """Does the plant's gain differ from the models'? ``(g, z, p)`` for records run from rest.
 
     The score test of :func:`simulation_check`'s predictive distribution against one
@@ -51,7 +56,8 @@ def gain_check(samples: ModelSamples, records, noise_variance: float) -> tuple[f
     mean output on a record's input, ``r`` the measured output minus ``m`` and ``S`` as
     there, ``g = sum m' S^-1 r / sum m' S^-1 m`` (the generalised least-squares estimate
     of the relative gain error), ``z = g sqrt(sum m' S^-1 m)`` is standard normal when
-    the plant is one of the sampled models, and ``p`` is its two-sided tail.
+    the plant is one of the sampled models, and ``p`` is its two-sided tail (``correlation``:
+    as in :func:`simulation_check`).
 
     The whole record speaks through one number, so a gain change that the chi-square of
     every sample dilutes over ``n`` degrees of freedom (and a noise variance a little off
@@ -59,7 +65,7 @@ def gain_check(samples: ModelSamples, records, noise_variance: float) -> tuple[f
     in 39 of 40 runs of one query, where :func:`simulation_check` sees it in 17. A
     closed-loop input is fine: ``m`` at time ``t`` depends on the noise before ``t`` only.
     """
-    return gain_of(list(predictive(samples, records, noise_variance)))
+    return gain_of(list(predictive(samples, records, noise_variance, correlation)))
 
 
 def gain_of(parts) -> tuple[float, float, float]:
@@ -77,9 +83,10 @@ def gain_of(parts) -> tuple[float, float, float]:
     return float(g), float(z), float(2.0 * stats.norm.sf(abs(z)))
 
 
-def predictive(samples: ModelSamples, records, noise_variance: float):
+def predictive(samples: ModelSamples, records, noise_variance: float, correlation=None):
     """Each record's residual from the models' mean output, that mean, and the predictive
-    covariance (the models' spread plus ``noise_variance * I``)."""
+    covariance (the models' spread plus ``noise_variance * I``, or with ``correlation`` times
+    ``correlation(n)`` for a record of ``n`` samples)."""
     if not np.isfinite(noise_variance) or noise_variance <= 0:
         raise MixtuneError(f"noise_variance={noise_variance} must be a positive number (the output noise variance)")
     if len(samples) < 2:
@@ -91,5 +98,8 @@ def predictive(samples: ModelSamples, records, noise_variance: float):
         if sims.shape[0] < 2:
             raise MixtuneError("fewer than 2 sampled models give finite outputs on this record")
         m = sims.mean(axis=0)
-        S = np.atleast_2d(np.cov(sims, rowvar=False)) + float(noise_variance) * np.eye(y.size)
+        R = np.eye(y.size) if correlation is None else np.asarray(correlation(y.size), dtype=float)
+        if R.shape != (y.size, y.size):
+            raise MixtuneError(f"correlation({y.size}) has shape {R.shape}; it must be {y.size} x {y.size}")
+        S = np.atleast_2d(np.cov(sims, rowvar=False)) + float(noise_variance) * R
         yield y - m, m, S

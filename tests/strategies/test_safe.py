@@ -529,3 +529,30 @@ def test_with_gain_correction_a_drifted_plant_is_judged_by_the_models_at_the_gai
                 assert ev is plain
         assert cost[seed, True] <= cost[seed, False] + 1e-9
     assert sum(cost[s, True] for s in range(3)) < sum(cost[s, False] for s in range(3))
+
+
+def test_with_coloured_noise_the_checks_do_not_take_a_slow_disturbance_for_a_wrong_model():
+    """The prototype with AR(1) output noise (pole 0.9, variance 0.04) and its right model
+    ARX(10,10) TC, a 50-sample identification and one query at theta = 0.1, on 12 seeds: the
+    output check that takes the noise for white finds the right model contradicted (p < 1e-3 on
+    some seed), the one that takes its colour from the flexible reference's residual never at
+    the 1 % level, and the checks together reject it no more often."""
+    from mixtune.asktell import Kind, Record
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, ColouredNoisePlant
+
+    problem = TuningProblem(n_mc=200)
+    outputs = {True: [], False: []}
+    rejected = {True: 0, False: 0}
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        plant = ColouredNoisePlant(PROTOTYPE_B, PROTOTYPE_A, pole=0.9, noise_variance=0.04, random_state=rng)
+        u = rng.standard_normal(50)
+        run = plant.run(problem.policy, np.array([[0.1]]), problem.spec.L, problem.reference_signal())
+        history = [Record(1, Kind.IDENTIFY, 50, u, plant.identify(u)),
+                   Record(2, Kind.QUERY, 50, run.u, run.y, theta=np.array([0.1]), reference=run.r)]
+        for coloured in (True, False):
+            checks = SafeSequential(problem, options=SafeOptions(coloured_noise=coloured), seed=seed).model_checks(history)
+            outputs[coloured].append(checks.simulation_p)
+            rejected[coloured] += checks.rejected
+    assert min(outputs[False]) < 1e-3 and min(outputs[True]) >= 0.01, outputs
+    assert rejected[True] <= rejected[False], rejected

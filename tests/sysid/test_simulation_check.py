@@ -111,3 +111,42 @@ def test_bad_arguments_are_refused():
     assert gain_check(samples, [], NOISE) == (0.0, 0.0, 1.0)
     with pytest.raises(MixtuneError, match="noise_variance=-1.0 must be a positive"):
         gain_check(samples, [(u, u)], -1.0)
+
+
+def _ar1_correlation(a):
+    from scipy.linalg import toeplitz
+
+    return lambda n: toeplitz(a ** np.arange(n))
+
+
+def _coloured(rng, n, a, variance):
+    """Stationary AR(1) noise of marginal ``variance``."""
+    from scipy.signal import lfilter
+
+    w = rng.standard_normal(n + 200)
+    return np.sqrt(variance) * lfilter([np.sqrt(1 - a**2)], [1.0, -a], w)[200:]
+
+
+@pytest.mark.parametrize("check", [simulation_check, gain_check])
+def test_the_checks_are_calibrated_on_coloured_noise_given_its_correlation(check):
+    """AR(1) output noise with pole 0.9 on a well-identified plant: taken for white, both checks
+    reject far more often than their level; given the noise's correlation, at it. The input is
+    slow, as a closed loop's is, so that the gain check sees the noise's slow part."""
+    from scipy.signal import lfilter
+
+    rng, plant, est, samples = _well_identified(4)
+    white, coloured = [], []
+    for i in range(300):
+        u = lfilter([0.3], [1.0, -0.9], rng.standard_normal(40))
+        y = LTIPlant(PROTOTYPE_B, PROTOTYPE_A).identify(u) + _coloured(rng, 40, 0.9, NOISE)
+        white.append(check(samples, [(u, y)], NOISE)[2])
+        coloured.append(check(samples, [(u, y)], NOISE, _ar1_correlation(0.9))[2])
+    assert abs(np.mean(np.array(coloured) < 0.05) - 0.05) < 4 * np.sqrt(0.05 * 0.95 / 300)
+    assert np.mean(np.array(white) < 0.05) > 0.2
+
+
+def test_a_correlation_of_the_wrong_size_is_refused():
+    est = _posterior()
+    u = np.random.default_rng(1).standard_normal(20)
+    with pytest.raises(MixtuneError, match="20 x 20"):
+        simulation_check(est.sample(10, random_state=0), [(u, est.simulate(u))], NOISE, lambda n: np.eye(n + 1))
