@@ -35,6 +35,11 @@ QUERY_VARIANCE_RUNS = 200
 #: (:meth:`ModelEvidence.residual_noise`), and the steps its draws run before they are kept.
 RESIDUAL_AR_ORDER = 10
 RESIDUAL_AR_BURN = 200
+#: The lags of the residual's cross-correlation with the input that tell noise from model error
+#: (:meth:`ModelEvidence.noise_coloured`; the customary 25 of residual analysis), and the level of
+#: that test: a residual that follows the input at this level is not taken for coloured noise.
+CROSS_CORRELATION_LAGS = 25
+INDEPENDENCE_LEVEL = 0.05
 
 #: Variance of ``log J`` over the sampled models below which they predict the same cost (float
 #: rounding of identical returns): the plant's dynamics do not enter it.
@@ -131,18 +136,28 @@ class ModelEvidence:
         """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
         if ``find_limits`` (see :meth:`_with_actuator`), with ``reference_model`` replace a model
         that still misses its data by the flexible reference when that one reproduces them
-        (:meth:`_replace_misfitting`; ``coloured_noise``: see :meth:`noise_floor`), draw ``n_mc`` models with ``models_rng`` and evaluate the
+        (:meth:`_replace_misfitting`; then no limits are looked for: a linear model reproduces the
+        records; ``coloured_noise``: see :meth:`noise_floor`), draw ``n_mc`` models with ``models_rng`` and evaluate the
         model-based cost on ``grid`` (for d > 1 with ``local_points``, the points an earlier
         :meth:`_local_design` of the same records found, instead of searching again; with
         ``curves``, what :meth:`kept_curves` of the same records and streams gave, instead of
         simulating the sampled models again)."""
         records = tuple(records)
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
-        actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
-        ev = cls(problem, records, est, actuator, search, None, None, None, local_points=local_points,
-                 coloured_noise=coloured_noise)
-        if reference_model:
-            ev._replace_misfitting()
+        ev = None
+        if reference_model and find_limits and problem.actuator is None:
+            # a linear model that reproduces the records is no evidence of actuator limits: a wrong
+            # structure is replaced, not searched behind limits that would fit its error
+            linear = cls(problem, records, est, None, None, None, None, None, local_points=local_points,
+                         coloured_noise=coloured_noise)
+            linear._replace_misfitting()
+            ev = linear if linear.replaced is not None else None
+        if ev is None:
+            actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
+            ev = cls(problem, records, est, actuator, search, None, None, None, local_points=local_points,
+                     coloured_noise=coloured_noise)
+            if reference_model:
+                ev._replace_misfitting()
         ev.samples = ev.estimator.sample(problem.n_mc, random_state=models_rng)
         ev.noise_seed = int(noise_rng.integers(2**63))
         return ev._evaluated(grid, curves)
@@ -389,8 +404,9 @@ class ModelEvidence:
 
     def noise_floor(self, reference) -> float:
         """The output noise variance under the misfit (:attr:`misfit`): the innovation variance of
-        a flexible ``reference`` fitted to the records, or with :attr:`coloured_noise` the larger of
-        that and the simulation residual of the reference with no delay (:meth:`reference`).
+        a flexible ``reference`` fitted to the records, or where the noise is coloured
+        (:meth:`noise_coloured`) the larger of that and the simulation residual of the reference
+        with no delay (:meth:`reference`).
 
         The innovation variance is the output noise's variance when that noise is white; coloured
         noise (a drifting sensor, a disturbance through slow dynamics) has a larger variance than
@@ -398,7 +414,38 @@ class ModelEvidence:
         plant's dynamics is that variance, colour included. With no delay, so that a wrong one
         cannot pass its error off as noise."""
         floor = float(reference.noise_variance_)
-        return max(floor, float(self.reference(0).output_noise_variance_)) if self.coloured_noise else floor
+        return max(floor, float(self.reference(0).output_noise_variance_)) if self.noise_coloured() else floor
+
+    def noise_coloured(self) -> bool:
+        """Whether the output noise is taken as coloured (with :attr:`coloured_noise` only): the
+        residual of the flexible reference with no delay is coloured (:meth:`residual_ar` picks an
+        order above 0) and independent of the input that made it, as noise is and model error is
+        not: the cross-correlation test of residual analysis, ``N sum_k r_eu(k)^2`` over the lags
+        ``0..M`` (:data:`CROSS_CORRELATION_LAGS`, at most half a record) against ``chi2(M + 1)``, at
+        :data:`INDEPENDENCE_LEVEL` (Ljung, *System Identification*, 1999, section 16.6). A slow pole
+        or a nonlinearity the reference misses leaves a coloured residual too, but one that follows
+        the input; taking it for noise would hide the misfit."""
+        if not self.coloured_noise or self.estimator is None:
+            return False
+        key = ("noise_coloured",)
+        if key not in self._colours:
+            from scipy import stats
+
+            ref = self.reference(0)
+            coloured = self.residual_ar(ref).size > 1
+            if coloured:
+                m = min(CROSS_CORRELATION_LAGS, min(r.y.size for r in self.records) // 2)
+                num, ee, uu = np.zeros(m + 1), 0.0, 0.0
+                for r in self.records:
+                    u = self.received(r.u)
+                    e = np.asarray(r.y, dtype=float) - ref.simulate(u)
+                    num += [float(e[k:] @ u[:u.size - k]) for k in range(m + 1)]
+                    ee, uu = ee + float(e @ e), uu + float(u @ u)
+                n = sum(r.y.size for r in self.records)
+                stat = n * float(np.sum(num**2)) / max(ee * uu, 1e-300)
+                coloured = bool(stats.chi2.sf(stat, m + 1) >= INDEPENDENCE_LEVEL)
+            self._colours[key] = coloured
+        return self._colours[key]
 
     def known_cost(self, theta) -> tuple[float, float] | None:
         """``(log J, variance)`` of the plant's cost at one ``theta`` (``1 x d``) where it does not

@@ -265,3 +265,43 @@ def test_a_wrong_delay_is_not_passed_off_as_coloured_noise():
     ev = ModelEvidence.identify(problem, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
                                 coloured_noise=True)
     assert ev.misfit > 0.2 and _evidence(problem, records).misfit > 0.2
+
+
+def test_a_wrong_structure_the_reference_reproduces_is_replaced_without_a_search_for_limits():
+    """A delay two samples too long on the linear prototype misses its data, as a model behind
+    undeclared actuator limits would; the flexible reference reproduces the records, so the model
+    is replaced and no limits are looked for (a search behind the wrong model could fit its error
+    with limits the plant does not have). Without the replacement the search runs."""
+    problem = TuningProblem(n_mc=20, estimator=ARX(na=10, nb=10, nk=5, kernel="tc"))
+    records = _records(n=100)
+    kw = dict(find_limits=True)
+    ev = ModelEvidence.identify(problem, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                reference_model=True, **kw)
+    assert ev.replaced is not None and ev.replaced > 0.2 and ev.search is None and ev.found_limits is None
+    declared = ModelEvidence.identify(problem, records, GRID, np.random.default_rng(0), np.random.default_rng(1), **kw)
+    assert declared.search is not None
+
+
+def test_a_residual_that_follows_the_input_is_not_taken_for_coloured_noise():
+    """Residual analysis tells noise from model error: on a plant with a delay of 15 samples,
+    which ARX(10, 10) cannot reach, the flexible reference's residual is coloured (the plant's pole
+    0.8) but follows the input 15 samples back, so it is model error, and the misfit's floor stays
+    the innovation variance; AR(1) output noise on the prototype is independent of the input and
+    taken as coloured."""
+    from mixtune.plants import LTIPlant
+
+    rng = np.random.default_rng(3)
+    u = rng.standard_normal(200)
+    y = LTIPlant(np.r_[np.zeros(15), 0.2], [1.0, -0.8], 0.01, rng).identify(u)
+    problem = TuningProblem(n_mc=20)
+    ev = ModelEvidence.identify(problem, (Record(1, Kind.IDENTIFY, 200, u, y),), GRID, np.random.default_rng(0),
+                                np.random.default_rng(1), coloured_noise=True)
+    assert ev.residual_ar(ev.reference(0)).size > 1  # coloured
+    assert not ev.noise_coloured()
+    assert ev.noise_floor(ev.reference(1)) == ev.reference(1).noise_variance_
+    noisy = ModelEvidence.identify(problem, _coloured_records(0.8, n=400, variance=0.04), GRID, np.random.default_rng(0),
+                                   np.random.default_rng(1), coloured_noise=True)
+    assert noisy.noise_coloured()
+    white_flag = ModelEvidence.identify(problem, _coloured_records(0.8, n=400, variance=0.04), GRID,
+                                        np.random.default_rng(0), np.random.default_rng(1))
+    assert not white_flag.noise_coloured()  # only with coloured_noise

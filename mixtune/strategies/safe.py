@@ -144,10 +144,12 @@ class SafeOptions:
         (:meth:`SafeSequential.gain_corrected`), and judge safety by each model's worse return at
         both gains.
     coloured_noise : bool
-        Take the output noise as coloured as the flexible reference's simulation residual on the
-        identification records: the checks judge the queries' outputs with that correlation
-        (:meth:`~mixtune.evidence.ModelEvidence.noise_correlation`), and the identification
-        misfit's noise floor counts the colour (:meth:`~mixtune.evidence.ModelEvidence.noise_floor`).
+        Where the flexible reference's simulation residual on the identification records is
+        coloured and independent of the input (:meth:`~mixtune.evidence.ModelEvidence.noise_coloured`),
+        take the output noise as coloured as that residual: the checks judge the queries' outputs
+        with its correlation (:meth:`~mixtune.evidence.ModelEvidence.noise_correlation`) and its
+        variance net of the fit, and the identification misfit's noise floor counts the colour
+        (:meth:`~mixtune.evidence.ModelEvidence.noise_floor`).
     """
 
     surrogates: tuple = ("data", "discrepancy", "cokriging")
@@ -564,22 +566,23 @@ class SafeSequential(Strategy):
         """The output noise variance the checks judge the queries with (``check_noise``): the in-sample
         simulation residual underestimates the noise of a small record.
 
-        With ``coloured_noise`` and a coloured residual, the innovation variance is not the output
+        Where the noise is coloured (:meth:`~mixtune.evidence.ModelEvidence.noise_coloured`), the innovation variance is not the output
         noise's variance, and the simulation residual, which is, is taken net of the fit: its
         mean square over ``n`` samples times ``n / (n - p)`` for the model's ``p`` parameters (the
         least-squares correction; a fit to a few slow noise cycles absorbs part of them)."""
         est = ev.estimator
         noise = larger_noise(est) if self.options.check_noise == CheckNoise.LARGER else est.output_noise_variance_
-        if self.options.coloured_noise and ev.residual_ar(ev.reference(0)).size > 1:
+        if ev.noise_coloured():
             n, p = est.n_samples_, est.orders_.n_params
             noise = max(noise, est.output_noise_variance_ * n / max(n - p, 1))
         return noise
 
     def _check_correlation(self, ev):
         """The output noise's correlation the checks judge the queries with: ``None`` (white) but
-        with ``coloured_noise``, that of the flexible reference's residual (``nk = 0``, so that a
+        where the noise is coloured (:meth:`~mixtune.evidence.ModelEvidence.noise_coloured`, with
+        ``coloured_noise``), that of the flexible reference's residual (``nk = 0``, so that a
         wrong delay cannot colour it)."""
-        if not self.options.coloured_noise:
+        if not ev.noise_coloured():
             return None
         return functools.partial(ev.noise_correlation, estimator=ev.reference(0))
 
