@@ -49,8 +49,9 @@ def mismatch_section() -> list[str]:
                     "differences, below the digits shown).", ""]
         if "auto-declared" in d["strategies"]:
             out += ["`auto-declared` is `auto` with the declared model kept where it misses its data "
-                    "(`reference_model = false`), on `auto`'s random streams; the other variants of `auto` in this "
-                    "table ran with the declared model kept too.", ""]
+                    "(`reference_model = false`), the output noise taken for white (`coloured_noise = false`) and no "
+                    "gain correction (`gain_correction = false`), on `auto`'s random streams; the other variants of "
+                    "`auto` in this table ran with those three too.", ""]
         limits = d["strategies"].get("auto", {}).get("limits_found")
         if limits:
             found = [x for x in limits if x]
@@ -83,21 +84,22 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    options = {"white": "`coloured_noise = false` (the checks take the output noise for white)",
+    options = {"nogain": "`gain_correction = false` (the sampled models keep their identified gain whatever the "
+                         "queries' gain check finds)",
+               "white": "`coloured_noise = false` and `gain_correction = false` (the checks take the output noise for "
+                        "white)",
                "declared": "`reference_model = false` (a model that misses its data kept as declared)",
                "weighed": '`trust = "weighed"` and `confirm = "tested"` (without `reference_veto`)',
                "guarded": '`trust = "guarded"` and `confirm = "tested"` (without `reference_veto`)',
-               "noreference": "`reference_veto = False`",
-               "gain": "`gain_correction = true` (once the queries' gain check finds the plant's gain off, the "
-                       "surrogates take the sampled models at the measured gain; safety at the worse of both)"}
+               "noreference": "`reference_veto = False`"}
     for variant, what in options.items():
         if f"auto-{variant}" not in names:
             continue
         base = _base(names, variant)
         a = [p["strategies"][base]["regret"] for p in pairs]
         w = [p["strategies"][f"auto-{variant}"]["regret"] for p in pairs]
-        kept = {"auto": "", "auto-white": " and `coloured_noise = false`",
-                "auto-declared": " and `reference_model = false`"}[base]
+        kept = {"auto": "", "auto-nogain": "", "auto-white": ", `coloured_noise = false` and `gain_correction = false`",
+                "auto-declared": ", `reference_model = false`, `coloured_noise = false` and `gain_correction = false`"}[base]
         out += ["", f"`auto-{variant}` is `auto` with {what}{kept} on the same random streams, so it is compared with "
                 f"`{base}` pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
                 f"pairs, worse on {sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
@@ -109,8 +111,9 @@ def suite_section() -> list[str]:
 DECLARED_RUNS = ("weighed", "guarded", "noreference")
 
 
-#: variants of ``auto`` whose runs in the stored sweeps took the output noise for white (``coloured_noise = false``)
-#: and are compared with ``auto-white``; those of :data:`DECLARED_RUNS` did too, compared with ``auto-declared``
+#: variants of ``auto`` whose runs in the stored sweeps took the output noise for white without a gain correction
+#: (``coloured_noise = false``, ``gain_correction = false``) and are compared with ``auto-white``; those of
+#: :data:`DECLARED_RUNS` did too, compared with ``auto-declared``
 WHITE_RUNS = ("declared",)
 
 
@@ -120,7 +123,9 @@ def _base(names, variant: str = "") -> str:
     ran with white-noise checks (:data:`WHITE_RUNS`), else ``auto``."""
     if "auto-declared" in names and variant in DECLARED_RUNS:
         return "auto-declared"
-    return "auto-white" if "auto-white" in names and variant in WHITE_RUNS else "auto"
+    if "auto-white" in names and variant in WHITE_RUNS:
+        return "auto-white"
+    return "auto-nogain" if "auto-nogain" in names and variant == "white" else "auto"
 
 
 def variants_section() -> list[str]:
@@ -145,12 +150,12 @@ def variants_section() -> list[str]:
            + ("`declared`: `reference_model = false` (a model that misses its data kept, not replaced by the flexible "
               "reference that reproduces them); `weighed`, `guarded` and `noreference` ran with it too, and are "
               "compared with it. " if "auto-declared" in names else "")
-           + ("`gain`: `gain_correction = true` (once the queries' gain check finds the plant's gain off the model's, "
-              "the surrogates take the sampled models at the measured gain, and safety is judged at the worse of "
-              "both gains). " if "auto-gain" in names else "")
-           + ("`white`: `coloured_noise = false` (the checks take the output noise for white: no correlation, the "
-              "misfit's floor the flexible reference's innovation variance); `weighed`, `guarded`, `noreference` and "
-              "`declared` ran with it too. " if "auto-white" in names else "")
+           + ("`nogain`: `gain_correction = false` (the sampled models keep their identified gain whatever the "
+              "queries' gain check finds; compared with `auto`). " if "auto-nogain" in names else "")
+           + ("`white`: `coloured_noise = false` and `gain_correction = false` (the checks take the output noise for "
+              "white: no correlation, the misfit's floor the flexible reference's innovation variance; compared with "
+              "`nogain`); `weighed`, `guarded`, `noreference` and `declared` ran with both too. "
+              if "auto-white" in names else "")
            + "Regret median / p90 (queries over "
            "the cost limit):", "", "| family (pairs) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for fam, sm in d["summary"].items():

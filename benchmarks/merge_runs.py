@@ -8,7 +8,9 @@ change to one strategy is measured without running its peers again::
 
 ``STORED`` and ``NEW`` are folders with a ``results.json`` of the same experiment (``mismatch``,
 ``mismatch-suite`` or ``peers``) and settings; the strategy's runs in ``STORED`` are replaced by
-``NEW``'s (with ``--keep-old-as``, the old ones stay under that name), the summaries are computed
+``NEW``'s (with ``--keep-old-as``, the old ones stay under that name; with ``--as NAME`` the new
+runs are stored as strategy ``NAME``, as when a variant became the default; ``--drop NAME``
+removes a strategy's stored runs that no code runs any more), the summaries are computed
 again as the sweep computes them, and the figures are drawn again. ``STORED`` is rewritten in place
 (each file under a temporary name, then renamed).
 """
@@ -30,6 +32,34 @@ SAME = {"mismatch": ("case", "N_tot", "runs", "seed", "n_mc"), "mismatch-suite":
 def _setting(results: dict, key: str):
     settings = results.get("settings", {})
     return settings[key] if key in settings else results.get(key)
+
+
+def renamed(results: dict, old: str, new: str | None) -> dict:
+    """``results`` with strategy ``old``'s runs under the name ``new`` (removed when ``new`` is ``None``)."""
+    out = json.loads(json.dumps(results))
+
+    def move(d: dict) -> None:
+        runs = d.pop(old, None)
+        if new is not None and runs is not None:
+            d[new] = runs
+
+    for p in out.get("pairs", []):
+        move(p["strategies"])
+    if "strategies" in out and isinstance(out["strategies"], dict):
+        move(out["strategies"])
+    if "runs" in out:
+        out["runs"] = [{**r, "strategy": new} if r["strategy"] == old else r for r in out["runs"]
+                       if r["strategy"] != old or new is not None]
+    for key in ("summary",):
+        for fam in out.get(key, {}).values():
+            for d in [fam] + [v for v in fam.values() if isinstance(v, dict)]:
+                if isinstance(d, dict) and old in d:
+                    move(d)
+    settings = out.get("settings", {})
+    for key in ("strategies", "strategies_merged"):
+        if isinstance(settings.get(key), list):
+            settings[key] = [n for n in (new if n == old else n for n in settings[key]) if n is not None]
+    return out
 
 
 def merge(stored: dict, new: dict, strategy: str, keep_old_as: str | None = None) -> dict:
@@ -100,7 +130,7 @@ def _merge_peers(stored, new, strategy, keep_old_as):
     if keep_old_as:
         runs += [{**r, "strategy": keep_old_as} for r in old]
     names = list(dict.fromkeys(r["strategy"] for r in out["runs"]))
-    names += [n for n in (keep_old_as,) if n and n not in names]
+    names += [n for n in (strategy, keep_old_as) if n and n not in names]
     budgets = out["settings"]["budgets"]
     config = argparse.Namespace(strategies=names, budgets=budgets)
     out["runs"] = runs
@@ -142,6 +172,8 @@ def main(argv=None) -> None:
     ap.add_argument("new", type=Path)
     ap.add_argument("--strategy", required=True)
     ap.add_argument("--keep-old-as", default=None)
+    ap.add_argument("--as", dest="as_name", default=None, help="store the new runs under this strategy name")
+    ap.add_argument("--drop", action="append", default=[], help="remove this strategy's stored runs (repeatable)")
     args = ap.parse_args(argv)
     for folder in (args.stored, args.new):
         if not (folder / "results.json").is_file():
@@ -152,7 +184,12 @@ def main(argv=None) -> None:
             args.strategy not in new.get("strategies", {}) and \
             not any(args.strategy in p["strategies"] for p in new.get("pairs", [])):
         raise SystemExit(f"--strategy {args.strategy!r} has no runs in {args.new}")
-    merged = merge(stored, new, args.strategy, args.keep_old_as)
+    for name in args.drop:
+        stored = renamed(stored, name, None)
+    strategy = args.strategy
+    if args.as_name:
+        new, strategy = renamed(new, strategy, args.as_name), args.as_name
+    merged = merge(stored, new, strategy, args.keep_old_as)
     with tempfile.TemporaryDirectory(dir=args.stored) as tmp:
         tmp = Path(tmp)
         (tmp / "results.json").write_text(json.dumps(merged, indent=1))

@@ -276,7 +276,7 @@ def reproduce_mismatch(
                                         "actuator, drift), auto against each pure strategy pair by pair."),
     pairs: int = typer.Option(40, "--pairs", help="With --suite: the number of pairs (the families in turn); "
                               "--strategies there: a subset of auto, model-based, model-free, bo-plant, safeopt, "
-                              "auto-weighed, auto-kg, auto-weighed-kg, auto-grown, auto-floored, auto-guarded, auto-noreference, auto-declared, auto-gain, auto-white (default: the first six)."),
+                              "auto-weighed, auto-kg, auto-weighed-kg, auto-grown, auto-floored, auto-guarded, auto-noreference, auto-declared, auto-nogain, auto-white (default: the first six)."),
     through_store: bool = typer.Option(False, "--through-store", help="Drive every study through a study file as "
                                        "`mixtune study ask` / `tell` do, the store opened and the strategy built "
                                        "again for every command (it reads what earlier tells kept); the same seed "

@@ -423,8 +423,10 @@ class ModelEvidence:
         not: the cross-correlation test of residual analysis, ``N sum_k r_eu(k)^2`` over the lags
         ``0..M`` (:data:`CROSS_CORRELATION_LAGS`, at most half a record) against ``chi2(M + 1)``, at
         :data:`INDEPENDENCE_LEVEL` (Ljung, *System Identification*, 1999, section 16.6). A slow pole
-        or a nonlinearity the reference misses leaves a coloured residual too, but one that follows
-        the input; taking it for noise would hide the misfit."""
+        the reference misses leaves a coloured residual too, but one that follows the input; taking
+        it for noise would hide the misfit. The order is AIC's, which now and then takes a white
+        residual of a short record for coloured: the checks then judge by a correlation near the
+        identity and a variance net of the fit."""
         if not self.coloured_noise or self.estimator is None:
             return False
         key = ("noise_coloured",)

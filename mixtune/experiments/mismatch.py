@@ -109,8 +109,9 @@ AUTO_VARIANTS = {
     "auto-guarded": (None, {"trust": "guarded", "confirm": "tested"}),
     # no veto of a misfitting model's safe set by the flexible reference of the same records
     "auto-noreference": (None, {"reference_veto": False}),
-    # the declared model kept when it misses its data (no flexible reference in its place)
-    "auto-declared": (None, {"reference_model": False}),
+    # the declared model kept when it misses its data (no flexible reference in its place), the noise
+    # taken for white and no gain correction
+    "auto-declared": (None, {"reference_model": False, "coloured_noise": False, "gain_correction": False}),
     "auto-grown": (None, {"trust": "weighed"}),  # the weighed veto alone
     # each query's variance (5.36) floored by the identified model's run-to-run spread, not replaced by it
     "auto-floored": (None, {"query_variance": "model"}),

@@ -167,7 +167,7 @@ class SafeOptions:
     find_limits: bool = True
     reference_veto: bool = True
     reference_model: bool = True
-    gain_correction: bool = False
+    gain_correction: bool = True
     coloured_noise: bool = True
 
     def __post_init__(self):

@@ -123,7 +123,7 @@ class AutoStrategy(_StrategyBase):
     confirm: Literal["queries", "tested"] = "queries"
     reference_veto: bool = True
     reference_model: bool = True
-    gain_correction: bool = False
+    gain_correction: bool = True
     coloured_noise: bool = True
 
     def build(self, problem, safety, seed, find_limits: bool = True):
@@ -640,7 +640,7 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # reference_model = true  # auto: a model that misses its own data is replaced by a flexible one
                           # (ARX(10,10) TC, delay 1) fitted to the same records, when that one
                           # reproduces them; false: keep the [model] as declared
-# gain_correction = false  # auto: once the queries' gain check finds the plant's gain off the
+# gain_correction = true   # auto: once the queries' gain check finds the plant's gain off the
                            # model's, fit the surrogates to the sampled models at the measured
                            # gain (safety judged at the worse of both gains)
 # reference_veto = true  # auto: a model that misses its own data keeps no theta in the safe set

@@ -145,7 +145,11 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
     stale model (in the second it sees the drift too). In both runs the queries' outputs
     contradict it (check='trajectory'): the rest of the budget is queried and theta* comes from a
     surrogate that learns the model's error, never from 'data'. A model once rejected stays
-    rejected, though a later check may pass."""
+    rejected, though a later check may pass. Without the gain correction, whose queries go where
+    the drifted plant's optimum is, not where the stale model's is, and with the noise taken for
+    white: on the second seed the 50-sample identification's residual passes for coloured (its
+    lag-2 correlation -0.3), and the output check alone, judging by that colour, does not reject
+    (p = 0.12) where the gain and cost checks do."""
     from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, DriftingPlant
 
     safety = Safety(safe_theta=(0.0,), limit=20.2)
@@ -154,17 +158,19 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
         for check in ("cost", "trajectory"):
             plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, seed)
             *_, (history, state, _) = list(_run_safe(seed, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant,
-                                                      check=check))
+                                                      check=check, gain_correction=False, coloured_noise=False))
             kinds[check] = [r.kind for r in history]
             if check == "trajectory":
-                strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check=check), safety=safety,
-                                          seed=seed)
+                strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check=check, gain_correction=False, coloured_noise=False),
+                                          safety=safety, seed=seed)
                 c = strategy.model_checks(history)
                 assert c.simulation_p < 0.05 and c.p < 0.05 and c.rejected
                 assert state.surrogate.name != "data"
                 assert 0.15 < c.gain < 0.45  # the gain check measures the 30 % drift
                 # the in-sample residual as the noise variance makes the check sharper still
-                sharp = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check=check, check_noise="residual"),
+                sharp = SafeSequential(TuningProblem(n_mc=200),
+                                       options=SafeOptions(check=check, check_noise="residual", gain_correction=False,
+                                                           coloured_noise=False),
                                        safety=safety, seed=seed)
                 assert sharp.model_checks(history).simulation_p <= c.simulation_p
         queried = ["identify", "query", "query", "query"]
@@ -173,8 +179,9 @@ def test_the_simulation_check_sees_a_drifted_gain_that_one_query_s_cost_does_not
     # floored (5.36), wide enough for the later checks to pass); it stays rejected
     plant = DriftingPlant(PROTOTYPE_B, PROTOTYPE_A, 1.3, 0.01, 7)
     *_, (history, _, _) = list(_run_safe(7, TuningProblem(n_mc=200), safety, split="adaptive", plant=plant, check="cost",
-                                         query_variance="model"))
-    strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check="cost", query_variance="model"),
+                                         query_variance="model", gain_correction=False, coloured_noise=False))
+    strategy = SafeSequential(TuningProblem(n_mc=200), options=SafeOptions(check="cost", query_variance="model",
+                                                                           gain_correction=False, coloured_noise=False),
                               safety=safety, seed=7)
     assert [r.kind for r in history] == ["identify", "query", "query", "query"]
     assert [strategy._rejected_at(history[:e]) is not None for e in (2, 3, 4)] == [True, False, False]

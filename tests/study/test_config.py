@@ -124,10 +124,10 @@ def test_auto_s_model_options_reach_the_strategy():
     """``[strategy] reference_model``, ``gain_correction``, ``coloured_noise`` and ``reference_veto``
     are auto's :class:`SafeOptions`; a mistyped value is refused in the user's words."""
     opts = parse_config(config_dict()).strategy_object(0).options
-    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise, opts.reference_veto) == (True, False, True, True)
-    cfg = parse_config(config_dict({("strategy", "reference_model"): False, ("strategy", "gain_correction"): True,
+    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise, opts.reference_veto) == (True, True, True, True)
+    cfg = parse_config(config_dict({("strategy", "reference_model"): False, ("strategy", "gain_correction"): False,
                                     ("strategy", "coloured_noise"): False}))
     opts = cfg.strategy_object(0).options
-    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise) == (False, True, False)
+    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise) == (False, False, False)
     with pytest.raises(ValueError, match="gain_correction"):
         parse_config(config_dict({("strategy", "gain_correction"): "yes please"}))
