@@ -418,15 +418,16 @@ class ModelEvidence:
 
     def noise_coloured(self) -> bool:
         """Whether the output noise is taken as coloured (with :attr:`coloured_noise` only): the
-        residual of the flexible reference with no delay is coloured (:meth:`residual_ar` picks an
-        order above 0) and independent of the input that made it, as noise is and model error is
-        not: the cross-correlation test of residual analysis, ``N sum_k r_eu(k)^2`` over the lags
-        ``0..M`` (:data:`CROSS_CORRELATION_LAGS`, at most half a record) against ``chi2(M + 1)``, at
-        :data:`INDEPENDENCE_LEVEL` (Ljung, *System Identification*, 1999, section 16.6). A slow pole
-        the reference misses leaves a coloured residual too, but one that follows the input; taking
-        it for noise would hide the misfit. The order is AIC's, which now and then takes a white
-        residual of a short record for coloured: the checks then judge by a correlation near the
-        identity and a variance net of the fit."""
+        residual of the flexible reference with no delay is coloured and independent of the input
+        that made it, as noise is and model error is not. The two tests of residual analysis, at
+        :data:`INDEPENDENCE_LEVEL`, over the lags up to ``M`` (:data:`CROSS_CORRELATION_LAGS`, at
+        most half a record; Ljung, *System Identification*, 1999, section 16.6): whiteness,
+        ``N sum_(k=1..M) r_ee(k)^2`` against ``chi2(M)``, must be rejected (and :meth:`residual_ar`
+        pick an order above 0), independence, ``N sum_(k=0..M) r_eu(k)^2`` against ``chi2(M + 1)``,
+        must not. A slow pole the reference misses leaves a coloured residual too, but one that
+        follows the input; taking it for noise would hide the misfit. AIC alone takes a white
+        residual of a short record for coloured now and then, and a white plant judged by a
+        correlation it does not have fails the checks."""
         if not self.coloured_noise or self.estimator is None:
             return False
         key = ("noise_coloured",)
@@ -437,15 +438,17 @@ class ModelEvidence:
             coloured = self.residual_ar(ref).size > 1
             if coloured:
                 m = min(CROSS_CORRELATION_LAGS, min(r.y.size for r in self.records) // 2)
-                num, ee, uu = np.zeros(m + 1), 0.0, 0.0
+                cross, auto, ee, uu = np.zeros(m + 1), np.zeros(m + 1), 0.0, 0.0
                 for r in self.records:
                     u = self.received(r.u)
                     e = np.asarray(r.y, dtype=float) - ref.simulate(u)
-                    num += [float(e[k:] @ u[:u.size - k]) for k in range(m + 1)]
+                    cross += [float(e[k:] @ u[:u.size - k]) for k in range(m + 1)]
+                    auto += [float(e[k:] @ e[:e.size - k]) for k in range(m + 1)]
                     ee, uu = ee + float(e @ e), uu + float(u @ u)
                 n = sum(r.y.size for r in self.records)
-                stat = n * float(np.sum(num**2)) / max(ee * uu, 1e-300)
-                coloured = bool(stats.chi2.sf(stat, m + 1) >= INDEPENDENCE_LEVEL)
+                follows = stats.chi2.sf(n * float(np.sum(cross**2)) / max(ee * uu, 1e-300), m + 1)
+                white = stats.chi2.sf(n * float(np.sum((auto[1:] / max(ee, 1e-300)) ** 2)), m)
+                coloured = bool(white < INDEPENDENCE_LEVEL <= follows)
             self._colours[key] = coloured
         return self._colours[key]
 

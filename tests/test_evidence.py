@@ -305,3 +305,18 @@ def test_a_residual_that_follows_the_input_is_not_taken_for_coloured_noise():
     white_flag = ModelEvidence.identify(problem, _coloured_records(0.8, n=400, variance=0.04), GRID,
                                         np.random.default_rng(0), np.random.default_rng(1))
     assert not white_flag.noise_coloured()  # only with coloured_noise
+
+
+def test_a_white_residual_is_seldom_taken_for_coloured_noise():
+    """On 40 identifications of 50 samples of the prototype with white noise, AIC gives the
+    flexible reference's residual an autoregressive order above 0 in about half (20); the
+    whiteness test keeps most of those white (7 are left: an in-sample residual of 50 samples
+    and 21 parameters is not quite white)."""
+    problem = TuningProblem(n_mc=20)
+    ar, coloured = 0, 0
+    for seed in range(40):
+        ev = ModelEvidence.identify(problem, _records(n=50, seed=seed), GRID, np.random.default_rng(0),
+                                    np.random.default_rng(1), coloured_noise=True)
+        ar += ev.residual_ar(ev.reference(0)).size > 1
+        coloured += ev.noise_coloured()
+    assert coloured <= ar // 2 and coloured <= 10, (coloured, ar)

@@ -563,3 +563,27 @@ def test_with_coloured_noise_the_checks_do_not_take_a_slow_disturbance_for_a_wro
             rejected[coloured] += checks.rejected
     assert min(outputs[False]) < 1e-3 and min(outputs[True]) >= 0.01, outputs
     assert rejected[True] <= rejected[False], rejected
+
+
+def test_a_confirmed_model_is_not_gain_corrected_by_the_model_identified_after():
+    """The prototype case's first run (its right model, ARX(10,10) TC): the query at the model's
+    optimum confirms the model and the rest of the budget identifies. The sharper model of all the
+    identification records finds the query's gain off at the 5 % level, the model the query was
+    judged by does not: the gain correction leaves the evidence alone and theta* stays at the
+    optimum (it moved to 4.8 % regret when corrected)."""
+    from mixtune.experiments.mismatch import _ORDER, CASES, TrueCost, cost_limit
+    from mixtune.experiments.sweep import run_streams
+    from mixtune.study.study import simulate
+
+    case = CASES["prototype"]
+    problem = case.problem(1000)
+    limit = cost_limit(case, problem)
+    seq = np.random.SeedSequence([0, list(CASES).index("prototype")]).spawn(1)[0]
+    plant_ss, strat_ss = run_streams(dict(zip(_ORDER, seq.spawn(len(_ORDER)))), "auto")
+    strategy = SafeSequential(problem, safety=Safety(safe_theta=(0.0,), limit=limit), seed=strat_ss)
+    rec, history = simulate(lambda: strategy, case.plant(np.random.default_rng(plant_ss)))
+    assert [r.kind for r in history] == ["identify", "query", "identify"]
+    assert strategy._gain_check(history)[1] < 0.05 <= strategy._gain_check(history[:2])[1]
+    assert strategy.gain_corrected(history) is strategy.model_evidence(history)
+    true = TrueCost(case, problem)
+    assert true(np.array([rec.theta_star[0]]))[0] / true.optimum()[1] - 1 < 1e-3
