@@ -704,21 +704,19 @@ class SafeSequential(Strategy):
         (:func:`~mixtune.sysid.validation.gain_of`: the plant's output against the sampled models'
         on the queries' own inputs) finds the gain off at ``check_level``, the evidence with the
         sampled models' input gain times the one measured
-        (:meth:`~mixtune.evidence.ModelEvidence.with_gain`). Where the budget went to identification
-        after the last query (the queries confirmed the model), the gain must be off by the model
-        they were judged by too: a sharper model may find a gain error of a few per cent that the
-        checks had no reason to see, and correcting a confirmed model by it would only move theta*."""
+        (:meth:`~mixtune.evidence.ModelEvidence.with_gain`). Not where the budget went to
+        identification after the last query: the queries confirmed the model, and the sharper model
+        of all the records may find a gain error of a few per cent that the checks had no reason to
+        see; correcting a confirmed model by it would only move theta*."""
         ev = self.model_evidence(history)
         h = History(history)
         if not self.options.gain_correction or ev is None or not ev.identified or not h.queries:
             return ev
+        if history[-1].kind != Kind.QUERY:
+            return ev  # identified since the last query: the queries confirmed the model
         key = ("gain",) + h.ids
         if key not in self._memo.checks:
             g, p = self._gain_check(history)
-            last = max(i for i, r in enumerate(history) if r.kind == Kind.QUERY) + 1
-            if p < self.options.check_level and last < len(history):
-                # identified since the last query: the gain is off only if it was by the model the queries were judged by
-                p = max(p, self._gain_check(history[:last])[1])
             self._memo.checks[key] = ev.with_gain(1.0 + g) if p < self.options.check_level and g > -1.0 else ev
         return self._memo.checks[key]
 

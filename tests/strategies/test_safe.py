@@ -569,7 +569,7 @@ def test_a_confirmed_model_is_not_gain_corrected_by_the_model_identified_after()
     """The prototype case's first run (its right model, ARX(10,10) TC): the query at the model's
     optimum confirms the model and the rest of the budget identifies. The sharper model of all the
     identification records finds the query's gain off at the 5 % level, the model the query was
-    judged by does not: the gain correction leaves the evidence alone and theta* stays at the
+    judged by does not; the gain correction leaves a confirmed model alone and theta* stays at the
     optimum (it moved to 4.8 % regret when corrected)."""
     from mixtune.experiments.mismatch import _ORDER, CASES, TrueCost, cost_limit
     from mixtune.experiments.sweep import run_streams
