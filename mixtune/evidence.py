@@ -117,7 +117,8 @@ class ModelEvidence:
     _misfit: float | None = field(default=None, repr=False)
     #: the flexible references fitted to the records, by delay (:meth:`reference`)
     _references: dict = field(default_factory=dict, repr=False)
-    #: the residuals' autoregressive polynomials, by estimator (:meth:`residual_ar`)
+    #: what the identification residuals give, by estimator: the residuals, their autoregressive
+    #: polynomial (:meth:`residual_ar`) and whether the noise is coloured (:meth:`noise_coloured`)
     _colours: dict = field(default_factory=dict, repr=False)
     _safety_curve: ModelBasedCost | None = field(default=None, repr=False)
     #: what the surrogates derive from the curve alone (:class:`mixtune.surrogates.SourceData`'s memo)
@@ -439,9 +440,7 @@ class ModelEvidence:
             if coloured:
                 m = min(CROSS_CORRELATION_LAGS, min(r.y.size for r in self.records) // 2)
                 cross, auto, ee, uu = np.zeros(m + 1), np.zeros(m + 1), 0.0, 0.0
-                for r in self.records:
-                    u = self.received(r.u)
-                    e = np.asarray(r.y, dtype=float) - ref.simulate(u)
+                for u, e in self._residuals(ref):
                     cross += [float(e[k:] @ u[:u.size - k]) for k in range(m + 1)]
                     auto += [float(e[k:] @ e[:e.size - k]) for k in range(m + 1)]
                     ee, uu = ee + float(e @ e), uu + float(u @ u)
@@ -509,6 +508,17 @@ class ModelEvidence:
                                                                           [r.y for r in self.records])
         return self._references[nk]
 
+    def _residuals(self, est) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``(input received, simulation residual of est)`` of every identification record (memo per estimator)."""
+        key = ("residuals", id(est))
+        if key not in self._colours:
+            out = []
+            for r in self.records:
+                u = self.received(r.u)
+                out.append((u, np.asarray(r.y, dtype=float) - est.simulate(u)))
+            self._colours[key] = out
+        return self._colours[key]
+
     def residual_ar(self, estimator=None) -> np.ndarray:
         """The autoregressive polynomial ``[1, -a_1, ..., -a_p]`` of the identification's simulation
         residual: Yule-Walker on the residual of every record, the order by AIC up to
@@ -519,8 +529,7 @@ class ModelEvidence:
         est = self.estimator if estimator is None else estimator
         key = ("residual_ar", id(est))
         if key not in self._colours:
-            res = [np.asarray(r.y, dtype=float) - est.simulate(self.received(r.u)) for r in self.records]
-            res = [e - e.mean() for e in res if e.size > 1]
+            res = [e - e.mean() for _, e in self._residuals(est) if e.size > 1]
             n = sum(e.size for e in res)
             order = min(RESIDUAL_AR_ORDER, max(n // 10, 0))
             acov = np.array([sum(float(e[k:] @ e[:e.size - k]) for e in res) / n for k in range(order + 1)])
