@@ -145,7 +145,7 @@ class ModelEvidence:
         simulating the sampled models again)."""
         records = tuple(records)
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
-        ev = None
+        ev = linear = None
         if reference_model and find_limits and problem.actuator is None:
             # a linear model that reproduces the records is no evidence of actuator limits: a wrong
             # structure is replaced, not searched behind limits that would fit its error
@@ -155,8 +155,11 @@ class ModelEvidence:
             ev = linear if linear.replaced is not None else None
         if ev is None:
             actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
+            # no limits found: the references and residuals the linear evidence fitted are these records' own
+            kept = {} if linear is None or actuator is not None or est is not linear.estimator else \
+                {"_references": linear._references, "_colours": linear._colours}
             ev = cls(problem, records, est, actuator, search, None, None, None, local_points=local_points,
-                     coloured_noise=coloured_noise)
+                     coloured_noise=coloured_noise, **kept)
             if reference_model:
                 ev._replace_misfitting()
         ev.samples = ev.estimator.sample(problem.n_mc, random_state=models_rng)
