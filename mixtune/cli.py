@@ -342,9 +342,8 @@ def reproduce_sensitivity(
                              "random --seed S`)."),
     mc: int = typer.Option(500, "--mc", help="Number N_MC of sampled models per run."),
     factors: str = typer.Option("0.5,2", "--factors", help="Comma-separated factors applied to each constant in turn."),
-    constants: Optional[str] = typer.Option(None, "--constants", help="Comma-separated subset of AUTO_SPLIT, "
-                                            "SUGGESTIVE_EVIDENCE, MAX_MISFIT, check_level, DISCREPANCY_SD, "
-                                            "MISFIT_GAIN, GUARD_LENGTHSCALE (default: all)."),
+    constants: Optional[str] = typer.Option(None, "--constants", help="Comma-separated subset of auto's constants "
+                                            "(default: all; the error for an unknown name lists them)."),
     workers: int = typer.Option(1, "--workers", help="Dask LocalCluster workers (1 = in process)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder. Default: a new out/sensitivity[-N]."),

@@ -49,6 +49,16 @@ def test_bad_configs_name_the_problem():
         SensitivityConfig(factors=(30.0,), constants=("check_level",)).check()
     with pytest.raises(MixtuneError, match="positive"):
         SensitivityConfig(factors=(0.0,)).check()
+    with pytest.raises(MixtuneError, match="INDEPENDENCE_LEVEL x 40"):
+        SensitivityConfig(factors=(40.0,), constants=("INDEPENDENCE_LEVEL",)).check()
+    with pytest.raises(MixtuneError, match="CROSS_CORRELATION_LAGS x 0.01 = 0.25 leaves no lag"):
+        SensitivityConfig(factors=(0.01,), constants=("CROSS_CORRELATION_LAGS",)).check()
+
+
+def test_an_integer_constant_stays_an_integer_when_halved():
+    with overridden({"CROSS_CORRELATION_LAGS": 0.5 * default_value("CROSS_CORRELATION_LAGS")}):
+        assert evidence.CROSS_CORRELATION_LAGS == 12 and isinstance(evidence.CROSS_CORRELATION_LAGS, int)
+    assert evidence.CROSS_CORRELATION_LAGS == 25
 
 
 def test_the_unperturbed_variant_is_the_suites_auto_and_a_changed_split_changes_the_run():

@@ -46,6 +46,10 @@ CONSTANTS = {
     "MISFIT_GAIN": Constant(("mixtune.surrogates",), "widening of that prior sd per unit of misfit"),
     "GUARD_LENGTHSCALE": Constant(("mixtune.surrogates",), "largest length-scale of the shape guard's "
                                   "discrepancy (unit box)"),
+    "INDEPENDENCE_LEVEL": Constant(("mixtune.evidence",), "level of the whiteness and input-independence tests "
+                                   "that tell coloured noise from model error"),
+    "CROSS_CORRELATION_LAGS": Constant(("mixtune.evidence",), "lags of the residual's cross-correlation with the "
+                                       "input in that test"),
 }
 
 
@@ -103,6 +107,10 @@ class SensitivityConfig:
                 v = f * default_value(name)
                 if name == "check_level" and not 0 < v < 1:
                     raise MixtuneError(f"check_level x {f:g} = {v:g} is not a level in (0, 1)")
+                if name == "INDEPENDENCE_LEVEL" and not 0 < v < 1:
+                    raise MixtuneError(f"INDEPENDENCE_LEVEL x {f:g} = {v:g} is not a level in (0, 1)")
+                if name == "CROSS_CORRELATION_LAGS" and int(v) < 1:
+                    raise MixtuneError(f"CROSS_CORRELATION_LAGS x {f:g} = {v:g} leaves no lag to test")
                 if name == "AUTO_SPLIT" and not 0 < v < 1:
                     raise MixtuneError(f"AUTO_SPLIT x {f:g} = {v:g} is not a share in (0, 1)")
         return self
