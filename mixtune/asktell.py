@@ -156,6 +156,9 @@ class Recommendation:
     #: when the flexible reference replaced a declared model that missed its identification data
     #: (``reference_model``): ``{"declared_misfit": m, "model": what replaced it}``
     model_replaced: dict | None = None
+    #: when the queries' outputs were quieter than the model's noise (``noise_correction``): the
+    #: factor the models' output noise variance was taken times
+    noise_scale: float | None = None
     #: why a hyperparameter fit behind the recommendation did not converge, if it did not
     fit_warning: str | None = None
 
@@ -173,6 +176,8 @@ class Recommendation:
             out["input_limits"] = self.input_limits
         if self.model_replaced is not None:
             out["model_replaced"] = self.model_replaced
+        if self.noise_scale is not None:
+            out["noise_scale"] = float(self.noise_scale)
         if self.fit_warning is not None:
             out["fit_warning"] = self.fit_warning
         return out

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .checks import MAX_MISFIT, NOISE_REFERENCE, larger_noise, misfit_of
+from .errors import MixtuneError
 from .estimate import ModelBasedCost, model_based_cost
 from .fusion import LOG_DESIGN, FusionGP
 from .problem import TuningProblem
@@ -128,6 +129,8 @@ class ModelEvidence:
     replaced: float | None = None
     #: whether the noise floor of :attr:`misfit` counts the output noise's colour (:meth:`noise_floor`)
     coloured_noise: bool = False
+    #: the factor the output noise variance of the identification is taken times (:meth:`with_noise`)
+    noise_scale: float = 1.0
 
     # ------------------------------------------------------------------ builders
     @classmethod
@@ -225,10 +228,27 @@ class ModelEvidence:
         """The same evidence with every sampled model's input gain times ``gain`` (a plant whose gain
         drifted since its identification), its curve evaluated again on the same thetas with the
         same noise draw; misfit, records and references are this evidence's."""
+        return self._variant(self._samples_at_gain(gain), self.noise_scale)
+
+    def with_noise(self, scale: float) -> "ModelEvidence":
+        """The same evidence with the output noise variance times ``scale`` wherever the models run
+        with it: the curve's noise term (evaluated again on the same thetas with the same noise
+        draw), a query's run-to-run variance (:meth:`run_variance`) and the cost of a seed that
+        only the noise makes (:meth:`known_cost`). For a model whose noise estimate took in an
+        error it does not model, measured on the queries (:meth:`SafeSequential.noise_corrected
+        <mixtune.strategies.SafeSequential.noise_corrected>`); misfit, records and references
+        are this evidence's."""
+        if not np.isfinite(scale) or scale <= 0:
+            raise MixtuneError(f"scale={scale} must be a positive number (the noise variance's factor)")
+        return self._variant(self.samples, self.noise_scale * float(scale))
+
+    def _variant(self, samples, noise_scale: float) -> "ModelEvidence":
+        """This evidence with other sampled models or noise scale, its curve evaluated again."""
         ev = ModelEvidence(self.problem, self.records, self.estimator, self.actuator, self.search,
-                           self._samples_at_gain(gain), self.noise_seed, self.simulator_seed,
+                           samples, self.noise_seed, self.simulator_seed,
                            local_points=self.local_points, _misfit=self.misfit, _references=self._references,
-                           replaced=self.replaced, coloured_noise=self.coloured_noise)
+                           replaced=self.replaced, coloured_noise=self.coloured_noise, noise_scale=noise_scale)
+        ev._colours = self._colours  # the identification residuals are the same records'
         ev.curve = ev.cost_at(self.curve.theta)
         return ev
 
@@ -326,7 +346,8 @@ class ModelEvidence:
         # with its own noise (``noise='sample'``), so that its returns scatter as a query's do
         noise = p.mb_noise if self.found_limits is None else "sample"
         return model_based_cost(samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
-                                noise_variance=self.estimator.output_noise_variance_, actuator=self.actuator,
+                                noise_variance=self.estimator.output_noise_variance_ * self.noise_scale,
+                                actuator=self.actuator,
                                 random_state=self.noise_seed, output_limits=p.output_limits)
 
     def safety_cost_at(self, theta) -> ModelBasedCost:
@@ -477,11 +498,12 @@ class ModelEvidence:
             return None
         if np.log(returns).var(ddof=1) > SAME_COST:
             return None
-        p, sigma2 = self.problem, float(self.estimator.output_noise_variance_)
+        p, sigma2 = self.problem, float(self.estimator.output_noise_variance_) * self.noise_scale
         if sigma2 <= 0.0:
             return None
         ref = self.reference(0)
-        noise, n_params = (float(ref.noise_variance_), float(ref.output_noise_variance_)), ref.orders_.n_params
+        noise = tuple(self.noise_scale * float(v) for v in (ref.noise_variance_, ref.output_noise_variance_))
+        n_params = ref.orders_.n_params
         total = float(returns.mean())
         free = float(model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
                                       actuator=self.actuator).returns[0, 0])
@@ -565,8 +587,8 @@ class ModelEvidence:
 
     def residual_noise(self, rng, shape, estimator=None) -> np.ndarray:
         """Output noise shaped like the identification's simulation residual: the autoregressive
-        process of :meth:`residual_ar`, scaled to the larger of the model's two noise variances,
-        drawn from its stationary distribution; ``shape`` ends with the time axis. ``estimator``:
+        process of :meth:`residual_ar`, scaled to the larger of the model's two noise variances
+        (times :attr:`noise_scale`), drawn from its stationary distribution; ``shape`` ends with the time axis. ``estimator``:
         whose residual (default: the identified model's)."""
         from scipy.signal import lfilter
 
@@ -575,7 +597,7 @@ class ModelEvidence:
         # the AR's variance per unit innovation, from its impulse response
         burn = RESIDUAL_AR_BURN if den.size > 1 else 0
         h = lfilter([1.0], den, np.r_[1.0, np.zeros(4 * RESIDUAL_AR_BURN)])
-        sd = np.sqrt(larger_noise(est) / float(h @ h))
+        sd = np.sqrt(larger_noise(est) * self.noise_scale / float(h @ h))
         w = sd * rng.standard_normal(tuple(shape[:-1]) + (shape[-1] + burn,))
         return lfilter([1.0], den, w, axis=-1)[..., burn:]
 

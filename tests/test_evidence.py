@@ -1,8 +1,10 @@
 """The model-based evidence of a set of identification records."""
 
 import numpy as np
+import pytest
 
 from mixtune.asktell import Kind, Record
+from mixtune.errors import MixtuneError
 from mixtune.evidence import ModelEvidence
 from mixtune.plants import make_plant
 from mixtune.problem import TuningProblem
@@ -226,6 +228,36 @@ def test_the_evidence_at_another_gain_is_the_sampled_models_with_their_input_gai
     np.testing.assert_array_equal(scaled.curve.theta, ev.curve.theta)
     np.testing.assert_allclose(scaled.curve.returns, ev.cost_at(ev.curve.theta * g).returns, rtol=1e-10)
     assert scaled.misfit == ev.misfit and scaled.estimator is ev.estimator
+
+
+def test_the_evidence_with_another_noise_runs_the_models_with_that_noise_variance():
+    """``with_noise(s)``: the curve is the sampled models' cost with the identification's output
+    noise variance times ``s`` (computed apart with :func:`model_based_cost`), the noise-free part
+    unchanged; the open loop's known cost is the noise's share times ``s`` on top of the rest; a
+    query's run variance shrinks with the noise; scales compose and bad ones are refused."""
+    from mixtune.estimate import model_based_cost
+
+    problem = TuningProblem(n_mc=50)
+    ev = _evidence(problem, _records(n=200))
+    s = 0.25
+    quiet = ev.with_noise(s)
+    theta = np.array([[0.0], [0.1], [0.2]])
+    expected = model_based_cost(ev.samples, problem.policy, theta, problem.spec, problem.reference_signal(),
+                                noise=problem.mb_noise, noise_variance=ev.estimator.output_noise_variance_ * s,
+                                random_state=ev.noise_seed)
+    np.testing.assert_allclose(quiet.cost_at(theta).returns, expected.returns, rtol=1e-12)
+    assert np.all(quiet.cost_at(theta).mean < ev.cost_at(theta).mean)
+    np.testing.assert_array_equal(quiet.curve.theta, ev.curve.theta)
+    free = model_based_cost(ev.samples, problem.policy, theta[:1], problem.spec, problem.reference_signal(),
+                            noise="none").returns[0, 0]
+    (loud_log, _), (quiet_log, _) = ev.known_cost(theta[:1]), quiet.known_cost(theta[:1])
+    assert np.exp(quiet_log) - free == pytest.approx(s * (np.exp(loud_log) - free), rel=1e-10)
+    rv = [e.run_variance(theta[1:2], np.random.default_rng(3))[0] for e in (ev, quiet)]
+    assert rv[1] < rv[0]
+    assert ev.with_noise(0.5).with_noise(0.5).noise_scale == pytest.approx(0.25)
+    assert quiet.misfit == ev.misfit and quiet.estimator is ev.estimator and ev.noise_scale == 1.0
+    with pytest.raises(MixtuneError, match="scale=0.0 must be a positive number"):
+        ev.with_noise(0.0)
 
 
 def test_the_noise_correlation_is_the_residual_s_and_the_coloured_floor_takes_its_variance():

@@ -28,6 +28,11 @@ AUTO_SPLIT = 0.25
 #: factor of about 4.5; the limits are kept at 3) asks for a second record before the first query.
 SUGGESTIVE_EVIDENCE = 1.5
 
+#: The least factor the noise correction takes the model's noise variance times: the outputs of a
+#: query may lie closer to the models' mean than their spread alone explains, and the noise of a
+#: plant is not nothing (:meth:`SafeSequential.noise_scale`).
+MIN_NOISE_SCALE = 1e-4
+
 #: surrogates that take the model's curve for data about the plant: not chosen once the plant
 #: contradicts the model
 _TRUSTING = ("data",)
@@ -143,6 +148,11 @@ class SafeOptions:
         ``check_level``), fit the surrogates to the sampled models at the gain it measured
         (:meth:`SafeSequential.gain_corrected`), and judge safety by each model's worse return at
         both gains.
+    noise_correction : bool
+        Once the queries' outputs vary less about the sampled models' than the models' noise says
+        (the output check's lower tail at ``check_level``), run the models with the noise variance
+        the queries show (:meth:`SafeSequential.noise_corrected`), and do not take those queries for
+        a confirmation of the model: the queries go on.
     coloured_noise : bool
         Where the flexible reference's simulation residual on the identification records is
         coloured and independent of the input (:meth:`~mixtune.evidence.ModelEvidence.noise_coloured`),
@@ -168,6 +178,7 @@ class SafeOptions:
     reference_veto: bool = True
     reference_model: bool = True
     gain_correction: bool = True
+    noise_correction: bool = True
     coloured_noise: bool = True
 
     def __post_init__(self):
@@ -195,6 +206,7 @@ class SafeOptions:
         object.__setattr__(self, "reference_veto", bool(self.reference_veto))
         object.__setattr__(self, "reference_model", bool(self.reference_model))
         object.__setattr__(self, "gain_correction", bool(self.gain_correction))
+        object.__setattr__(self, "noise_correction", bool(self.noise_correction))
         object.__setattr__(self, "coloured_noise", bool(self.coloured_noise))
         object.__setattr__(self, "n_candidates", int(self.n_candidates))
 
@@ -636,7 +648,7 @@ class SafeSequential(Strategy):
         if n_ident > n_first:  # the adaptive split spent the rest on identification
             return None
         if self.options.split == Split.ADAPTIVE and n_ident >= 1 and n_done >= 1 and budget_left > 0:
-            if not self._model_rejected(history, self.state(history).source) and (
+            if not self._model_rejected(history, self.state(history).source) and self._noise_confirmed(history) and (
                     self.options.confirm == Confirm.QUERIES or self._tested(history)):
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)
@@ -686,6 +698,11 @@ class SafeSequential(Strategy):
             return None if state.safe.mask.sum() > 1 else np.asarray(cost.theta[best], dtype=float)
         return np.asarray(cost.theta[best], dtype=float)
 
+    def _noise_confirmed(self, history) -> bool:
+        """Whether the queries' outputs are as noisy as the model says (no noise correction found)."""
+        ev = self.noise_corrected(history)
+        return ev is None or ev.noise_scale == 1.0
+
     def _tested(self, history) -> bool:
         """Whether a query so far could have contradicted the model: one where the sampled models
         do not all predict the same cost (at the open loop no input reaches the plant, and every
@@ -707,8 +724,9 @@ class SafeSequential(Strategy):
         (:meth:`~mixtune.evidence.ModelEvidence.with_gain`). Not where the budget went to
         identification after the last query: the queries confirmed the model, and the sharper model
         of all the records may find a gain error of a few per cent that the checks had no reason to
-        see; correcting a confirmed model by it would only move theta*."""
-        ev = self.model_evidence(history)
+        see; correcting a confirmed model by it would only move theta*. On top of the noise
+        correction (:meth:`noise_corrected`)."""
+        ev = self.noise_corrected(history)
         h = History(history)
         if not self.options.gain_correction or ev is None or not ev.identified or not h.queries:
             return ev
@@ -721,19 +739,81 @@ class SafeSequential(Strategy):
         return self._memo.checks[key]
 
     def _gain_check(self, history) -> tuple[float, float]:
-        """``(g, p)`` of the gain check of the history's queries against its model evidence."""
+        """``(g, p)`` of the gain check of the history's queries against its (noise-corrected)
+        model evidence."""
         from ..sysid.validation import gain_of, predictive
 
-        ev = self.model_evidence(history)
+        ev = self.noise_corrected(history)
         records = [(ev.received(r.u), r.y) for r in History(history).queries]
-        g, _, p = gain_of(list(predictive(ev.samples, records, self._check_noise(ev), self._check_correlation(ev))))
+        noise = self._check_noise(ev) * ev.noise_scale
+        g, _, p = gain_of(list(predictive(ev.samples, records, noise, self._check_correlation(ev))))
         return g, p
+
+    def noise_corrected(self, history):
+        """The history's model evidence; with ``noise_correction``, once the queries' outputs vary
+        less about the sampled models' than the models' noise says (:meth:`noise_scale`), the
+        evidence with the output noise variance the queries measured
+        (:meth:`~mixtune.evidence.ModelEvidence.with_noise`).
+
+        A linear model of a plant behind a nonlinear actuator takes the error the nonlinearity
+        makes on its identification input for noise, and a loop that moves the actuator less
+        does not see that error: the model's noise term then makes up most of its cost, its
+        safety checks veto every theta, and a query at the open loop, where only noise makes the
+        cost, shows the plant's to be a fraction of it."""
+        ev = self.model_evidence(history)
+        if not self.options.noise_correction or ev is None or not ev.identified or not History(history).queries:
+            return ev
+        key = ("noise",) + History(history).ids
+        if key not in self._memo.checks:
+            scale = self.noise_scale(history)
+            self._memo.checks[key] = ev if scale is None else ev.with_noise(scale)
+        return self._memo.checks[key]
+
+    def noise_scale(self, history) -> float | None:
+        """The factor the queries find the model's output noise variance off by, or ``None``.
+
+        The output check's statistic ``d2 = sum r' S^-1 r`` (:func:`~mixtune.sysid.simulation_check`:
+        the queries' outputs against the sampled models' on the same inputs, ``S`` the models'
+        spread ``C`` plus the noise) is ``chi2(n)`` when the plant is one of the models. Here the
+        noise is the smaller of the model's estimates, its in-sample simulation residual (the
+        output check judges by the larger, :meth:`_check_noise`: each tail is tested against the
+        estimate that makes it the harder to reach). Where ``d2`` falls in the lower tail at
+        ``check_level``, the outputs are quieter than even that noise: the factor is the ``s`` at
+        which ``sum r' (C + s S_noise)^-1 r = n`` (the moment estimate of the noise the queries
+        show; at least :data:`MIN_NOISE_SCALE`), relative to that estimate."""
+        from scipy import optimize, stats
+
+        from ..sysid.validation import predictive
+
+        ev = self.model_evidence(history)
+        h = History(history)
+        if ev is None or not ev.identified or not h.queries:
+            return None
+        noise = float(ev.estimator.output_noise_variance_)
+        records = [(ev.received(r.u), r.y) for r in h.queries]
+        parts = list(predictive(ev.samples, records, noise, self._check_correlation(ev)))
+        n = sum(r.size for r, _, _ in parts)
+        d2 = sum(float(r @ np.linalg.solve(S, r)) for r, _, S in parts)
+        if n == 0 or stats.chi2.cdf(d2, n) >= self.options.check_level:
+            return None
+        corr = self._check_correlation(ev)
+        split = [(r, S - noise * (np.eye(r.size) if corr is None else np.asarray(corr(r.size), dtype=float)))
+                 for r, _, S in parts]
+
+        def excess(log_s):
+            s = np.exp(log_s)
+            return sum(float(r @ np.linalg.solve(C + s * (S - C), r)) for (r, C), (_, _, S) in zip(split, parts)) - n
+
+        lo = np.log(MIN_NOISE_SCALE)
+        if excess(lo) <= 0.0:
+            return MIN_NOISE_SCALE
+        return float(np.exp(optimize.brentq(excess, lo, 0.0, xtol=1e-6)))
 
     def _safety_curve(self, history, ev):
         """The sampled models' returns the safe set is judged by on ``ev``'s curve: with a gain
         correction, each model's worse return at its own gain and at the one measured (the queries
         may mistake a nonlinearity, or coloured noise, for a gain error)."""
-        plain = self.model_evidence(history)
+        plain = self.noise_corrected(history)
         if ev is plain:
             return ev.safety_curve
         return worst_of(ev.safety_curve, plain.safety_curve)  # the same thetas: with_gain keeps them
@@ -742,7 +822,7 @@ class SafeSequential(Strategy):
         """The sampled models' cost at new thetas as the safety checks judge it
         (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`, for refined points; with a gain
         correction the worse of both gains), or ``None``."""
-        ev, plain = self.gain_corrected(history), self.model_evidence(history)
+        ev, plain = self.gain_corrected(history), self.noise_corrected(history)
         if ev is None or ev is plain:
             return None if ev is None else ev.safety_cost_at
         return lambda theta: worst_of(ev.safety_cost_at(theta), plain.safety_cost_at(theta))
@@ -776,7 +856,7 @@ class SafeSequential(Strategy):
         th = self._theta_star(history, state)
         m, v = sur.predict_log(th[None, :])
         var = float(v[0])
-        ev = self.model_evidence(history)
+        ev = self.noise_corrected(history)
         if sur.name in _TRUSTING and ev is not None:
             # a surrogate that takes the model's curve for plant data averages the models' spread
             # away (every point comes from the same models): the band keeps it
@@ -797,4 +877,5 @@ class SafeSequential(Strategy):
             cost_limit=state.safe.limit, safe_set=state.safe, model_checks=self.model_checks(history),
             input_limits=found, fit_warning=getattr(sur, "fit_warning_", None),
             model_replaced=None if ev is None or ev.replaced is None else
-            {"declared_misfit": float(ev.replaced), "model": ev.replacement_name()})
+            {"declared_misfit": float(ev.replaced), "model": ev.replacement_name()},
+            noise_scale=None if ev is None or ev.noise_scale == 1.0 else float(ev.noise_scale))

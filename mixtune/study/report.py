@@ -61,6 +61,8 @@ def study_figure(study: Study, path) -> Path:
     if rec.model_replaced:
         title += f"; the declared model missed its data by {rec.model_replaced['declared_misfit']:.2g} of the output's sd: " \
                  f"{rec.model_replaced['model']} in its place"
+    if rec.noise_scale is not None:
+        title += f"; the queries' outputs are quieter than the model's noise: its variance taken x {rec.noise_scale:.2g}"
 
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()

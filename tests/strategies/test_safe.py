@@ -587,3 +587,44 @@ def test_a_confirmed_model_is_not_gain_corrected_by_the_model_identified_after()
     assert strategy.gain_corrected(history) is strategy.model_evidence(history)
     true = TrueCost(case, problem)
     assert true(np.array([rec.theta_star[0]]))[0] / true.optimum()[1] - 1 < 1e-3
+
+
+def test_queries_quieter_than_the_model_s_noise_correct_it_and_open_the_safe_set():
+    """The prototype identified under output noise of variance 1.5 (a stand-in for an error the
+    model takes for noise), then queried at the open loop with its noise at 0.01: the models put
+    the open loop's cost over the limit and veto every other theta. The output check's lower tail
+    finds the query far quieter; with ``noise_correction`` the models run with the noise the query
+    showed (its variance within a factor 2 of 0.01), more than the seed is safe, and the next
+    step is another query, not the rest of the budget on identification. Without it the safe
+    set stays the seed and the query is taken for a confirmation. Under the same noise in
+    identification and queries, the correction finds nothing on most seeds."""
+    from mixtune.asktell import Kind
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
+
+    problem = TuningProblem(n_mc=200)
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+
+    def history(seed, loud):
+        rng = np.random.default_rng(seed)
+        u = rng.standard_normal(50)
+        y = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, loud, rng).identify(u)
+        run = LTIPlant(PROTOTYPE_B, PROTOTYPE_A, 0.01, rng).run(problem.policy, np.array([[0.0]]), problem.spec.L,
+                                                                 problem.reference_signal())
+        return (Record(1, Kind.IDENTIFY, 50, u, y),
+                Record(2, Kind.QUERY, 50, run.u, run.y, theta=np.array([0.0]), reference=run.r))
+
+    h = history(0, 1.5)
+    on = SafeSequential(problem, safety=safety, seed=0)
+    off = SafeSequential(problem, options=SafeOptions(noise_correction=False), safety=safety, seed=0)
+    plain = on.model_evidence(h)
+    scale = on.noise_scale(h)
+    assert scale is not None
+    assert 0.5 < scale * plain.estimator.output_noise_variance_ / 0.01 < 2.0
+    assert on.noise_corrected(h).noise_scale == scale and off.noise_corrected(h) is off.model_evidence(h)
+    assert off.state(h).safe.mask.sum() == 1 and on.state(h).safe.mask.sum() > 1
+    assert on.propose(h, 2, 100).kind == Kind.QUERY
+    assert off.propose(h, 2, 100).kind == Kind.IDENTIFY
+    assert on.recommend(h).noise_scale == scale and off.recommend(h).noise_scale is None
+    assert on.recommend(h).to_dict()["noise_scale"] == scale
+    found = [SafeSequential(problem, safety=safety, seed=s).noise_scale(history(s, 0.01)) for s in range(10)]
+    assert sum(f is not None for f in found) <= 2, found

@@ -121,13 +121,15 @@ def test_the_split_is_the_built_strategy_s_and_a_stored_config_of_an_earlier_mix
 
 
 def test_auto_s_model_options_reach_the_strategy():
-    """``[strategy] reference_model``, ``gain_correction``, ``coloured_noise`` and ``reference_veto``
-    are auto's :class:`SafeOptions`; a mistyped value is refused in the user's words."""
+    """``[strategy] reference_model``, ``gain_correction``, ``noise_correction``, ``coloured_noise``
+    and ``reference_veto`` are auto's :class:`SafeOptions`; a mistyped value is refused in the
+    user's words."""
     opts = parse_config(config_dict()).strategy_object(0).options
-    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise, opts.reference_veto) == (True, True, True, True)
+    assert (opts.reference_model, opts.gain_correction, opts.noise_correction, opts.coloured_noise,
+            opts.reference_veto) == (True, True, True, True, True)
     cfg = parse_config(config_dict({("strategy", "reference_model"): False, ("strategy", "gain_correction"): False,
-                                    ("strategy", "coloured_noise"): False}))
+                                    ("strategy", "coloured_noise"): False, ("strategy", "noise_correction"): False}))
     opts = cfg.strategy_object(0).options
-    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise) == (False, False, False)
+    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise, opts.noise_correction) == (False,) * 4
     with pytest.raises(ValueError, match="gain_correction"):
         parse_config(config_dict({("strategy", "gain_correction"): "yes please"}))
