@@ -84,7 +84,9 @@ def suite_section() -> list[str]:
     better = sum(p["strategies"]["auto"]["regret"] <= min(p["strategies"]["model-based"]["regret"],
                                                           p["strategies"]["model-free"]["regret"]) + 1e-12 for p in pairs)
     out += ["", f"auto is at least as good as the better of model-based and model-free on {better} of {len(pairs)} pairs."]
-    options = {"nogain": "`gain_correction = false` (the sampled models keep their identified gain whatever the "
+    options = {"noisecorrected": "`noise_correction = true` (where the queries' outputs are quieter than the model's "
+                                 "noise says, the sampled models run with the noise they show)",
+               "nogain": "`gain_correction = false` (the sampled models keep their identified gain whatever the "
                          "queries' gain check finds)",
                "white": "`coloured_noise = false` and `gain_correction = false` (the checks take the output noise for "
                         "white)",

@@ -228,7 +228,7 @@ class ModelEvidence:
         """The same evidence with every sampled model's input gain times ``gain`` (a plant whose gain
         drifted since its identification), its curve evaluated again on the same thetas with the
         same noise draw; misfit, records and references are this evidence's."""
-        return self._variant(self._samples_at_gain(gain), self.noise_scale)
+        return self._variant(self._samples_at_gain(gain), self.noise_scale, self.misfit)
 
     def with_noise(self, scale: float) -> "ModelEvidence":
         """The same evidence with the output noise variance times ``scale`` wherever the models run
@@ -236,17 +236,19 @@ class ModelEvidence:
         draw), a query's run-to-run variance (:meth:`run_variance`) and the cost of a seed that
         only the noise makes (:meth:`known_cost`). For a model whose noise estimate took in an
         error it does not model, measured on the queries (:meth:`SafeSequential.noise_corrected
-        <mixtune.strategies.SafeSequential.noise_corrected>`); misfit, records and references
-        are this evidence's."""
+        <mixtune.strategies.SafeSequential.noise_corrected>`). The :attr:`misfit` is counted
+        again beyond the noise floor times ``scale``: what the identification took for noise and
+        the queries do not show is model error. Records and references are this evidence's."""
         if not np.isfinite(scale) or scale <= 0:
             raise MixtuneError(f"scale={scale} must be a positive number (the noise variance's factor)")
-        return self._variant(self.samples, self.noise_scale * float(scale))
+        return self._variant(self.samples, self.noise_scale * float(scale), None)
 
-    def _variant(self, samples, noise_scale: float) -> "ModelEvidence":
-        """This evidence with other sampled models or noise scale, its curve evaluated again."""
+    def _variant(self, samples, noise_scale: float, misfit: float | None) -> "ModelEvidence":
+        """This evidence with other sampled models or noise scale (``misfit``: ``None`` to count
+        it again), its curve evaluated again."""
         ev = ModelEvidence(self.problem, self.records, self.estimator, self.actuator, self.search,
                            samples, self.noise_seed, self.simulator_seed,
-                           local_points=self.local_points, _misfit=self.misfit, _references=self._references,
+                           local_points=self.local_points, _misfit=misfit, _references=self._references,
                            replaced=self.replaced, coloured_noise=self.coloured_noise, noise_scale=noise_scale)
         ev._colours = self._colours  # the identification residuals are the same records'
         ev.curve = ev.cost_at(self.curve.theta)
@@ -419,12 +421,14 @@ class ModelEvidence:
         sd ratio (0 without an identified model).
 
         The plain residual ratio counts the noise as model error: on clipped, low-output records
-        a model behind the true limits would look biased for the noise floor alone."""
+        a model behind the true limits would look biased for the noise floor alone. The floor is
+        taken times :attr:`noise_scale`."""
         if self.estimator is None:
             return 0.0
         if self._misfit is None:
             ref = self.reference(getattr(self.estimator, "nk", 1))
-            self._misfit = misfit_of(self.estimator, self.records, noise_variance=self.noise_floor(ref))
+            self._misfit = misfit_of(self.estimator, self.records,
+                                     noise_variance=self.noise_floor(ref) * self.noise_scale)
         return self._misfit
 
     def noise_floor(self, reference) -> float:

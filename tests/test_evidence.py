@@ -234,7 +234,8 @@ def test_the_evidence_with_another_noise_runs_the_models_with_that_noise_varianc
     """``with_noise(s)``: the curve is the sampled models' cost with the identification's output
     noise variance times ``s`` (computed apart with :func:`model_based_cost`), the noise-free part
     unchanged; the open loop's known cost is the noise's share times ``s`` on top of the rest; a
-    query's run variance shrinks with the noise; scales compose and bad ones are refused."""
+    query's run variance shrinks with the noise; the misfit is counted beyond the smaller noise;
+    scales compose and bad ones are refused."""
     from mixtune.estimate import model_based_cost
 
     problem = TuningProblem(n_mc=50)
@@ -255,7 +256,13 @@ def test_the_evidence_with_another_noise_runs_the_models_with_that_noise_varianc
     rv = [e.run_variance(theta[1:2], np.random.default_rng(3))[0] for e in (ev, quiet)]
     assert rv[1] < rv[0]
     assert ev.with_noise(0.5).with_noise(0.5).noise_scale == pytest.approx(0.25)
-    assert quiet.misfit == ev.misfit and quiet.estimator is ev.estimator and ev.noise_scale == 1.0
+    # what the identification took for noise and the queries do not show is model error
+    from mixtune.checks import misfit_of
+
+    floor = ev.noise_floor(ev.reference(ev.estimator.nk))
+    assert quiet.misfit == pytest.approx(misfit_of(ev.estimator, ev.records, noise_variance=s * floor), rel=1e-12)
+    assert quiet.misfit > ev.misfit and ev.with_gain(1.2).misfit == ev.misfit
+    assert quiet.estimator is ev.estimator and ev.noise_scale == 1.0
     with pytest.raises(MixtuneError, match="scale=0.0 must be a positive number"):
         ev.with_noise(0.0)
 

@@ -84,7 +84,7 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
             "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg", "auto-grown", "auto-floored", "auto-guarded", "auto-noreference", "auto-declared",
-            "auto-fixednoise")
+            "auto-noisecorrected")
 #: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 #: the order that gives each strategy its random streams (a variant added later goes last, so that
@@ -111,11 +111,10 @@ AUTO_VARIANTS = {
     # no veto of a misfitting model's safe set by the flexible reference of the same records
     "auto-noreference": (None, {"reference_veto": False}),
     # the declared model kept when it misses its data (no flexible reference in its place), the noise
-    # taken for white, no gain correction and no noise correction
-    "auto-declared": (None, {"reference_model": False, "coloured_noise": False, "gain_correction": False,
-                             "noise_correction": False}),
-    # the models run with the identification's noise whatever the queries' outputs show
-    "auto-fixednoise": (None, {"noise_correction": False}),
+    # taken for white and no gain correction
+    "auto-declared": (None, {"reference_model": False, "coloured_noise": False, "gain_correction": False}),
+    # the models run with the noise the queries show where their outputs are quieter than the model's noise
+    "auto-noisecorrected": (None, {"noise_correction": True}),
     "auto-grown": (None, {"trust": "weighed"}),  # the weighed veto alone
     # each query's variance (5.36) floored by the identified model's run-to-run spread, not replaced by it
     "auto-floored": (None, {"query_variance": "model"}),

@@ -60,18 +60,17 @@ FAMILIES = {
 #: The strategies compared on every pair: auto against each pure strategy.
 SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant", "safeopt", "auto-weighed", "auto-kg",
                     "auto-weighed-kg", "auto-grown", "auto-floored", "auto-guarded", "auto-noreference",
-                    "auto-declared", "auto-nogain", "auto-white", "auto-fixednoise")
+                    "auto-declared", "auto-nogain", "auto-white", "auto-noisecorrected")
 #: The strategies a suite runs unless told otherwise.
 DEFAULT_STRATEGIES = SUITE_STRATEGIES[:6]
 #: auto's variants in the suite: their :class:`SafeOptions` fields (on auto's random streams)
 AUTO_VARIANTS = {"auto": {}, "auto-weighed": {"trust": "weighed", "confirm": "tested"},
                  "auto-guarded": {"trust": "guarded", "confirm": "tested"},
                  "auto-noreference": {"reference_veto": False},
-                 "auto-declared": {"reference_model": False, "coloured_noise": False, "gain_correction": False,
-                                   "noise_correction": False},
-                 "auto-nogain": {"gain_correction": False, "noise_correction": False},
-                 "auto-white": {"coloured_noise": False, "gain_correction": False, "noise_correction": False},
-                 "auto-fixednoise": {"noise_correction": False},
+                 "auto-declared": {"reference_model": False, "coloured_noise": False, "gain_correction": False},
+                 "auto-nogain": {"gain_correction": False},
+                 "auto-white": {"coloured_noise": False, "gain_correction": False},
+                 "auto-noisecorrected": {"noise_correction": True},
                  "auto-grown": {"trust": "weighed"}, "auto-kg": {"acquisition": "kg"},
                  "auto-floored": {"query_variance": "model"},
                  "auto-weighed-kg": {"trust": "weighed", "confirm": "tested", "acquisition": "kg"}}

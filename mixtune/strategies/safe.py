@@ -151,8 +151,10 @@ class SafeOptions:
     noise_correction : bool
         Once the queries' outputs vary less about the sampled models' than the models' noise says
         (the output check's lower tail at ``check_level``), run the models with the noise variance
-        the queries show (:meth:`SafeSequential.noise_corrected`), and do not take those queries for
-        a confirmation of the model: the queries go on.
+        the queries show (:meth:`SafeSequential.noise_corrected`); where that lifts the models'
+        veto of a theta, the queries do not confirm the model, and go on. Off by default: on the
+        suite's held-out pairs it halves the regret behind a cubic actuator and raises it on some
+        wrong delays (``docs/results.md``).
     coloured_noise : bool
         Where the flexible reference's simulation residual on the identification records is
         coloured and independent of the input (:meth:`~mixtune.evidence.ModelEvidence.noise_coloured`),
@@ -178,7 +180,7 @@ class SafeOptions:
     reference_veto: bool = True
     reference_model: bool = True
     gain_correction: bool = True
-    noise_correction: bool = True
+    noise_correction: bool = False
     coloured_noise: bool = True
 
     def __post_init__(self):
@@ -699,9 +701,23 @@ class SafeSequential(Strategy):
         return np.asarray(cost.theta[best], dtype=float)
 
     def _noise_confirmed(self, history) -> bool:
-        """Whether the queries' outputs are as noisy as the model says (no noise correction found)."""
-        ev = self.noise_corrected(history)
-        return ev is None or ev.noise_scale == 1.0
+        """Whether the queries confirm the model's noise as far as its safety goes: no noise
+        correction (:meth:`noise_corrected`), or one that leaves every theta the sampled models
+        put over the cost limit (more than ``alpha`` of them) there. A correction that lifts the
+        models' veto somewhere has found the model wrong where it matters; one of a few tens of
+        per cent, which an identification of a few dozen samples leaves in its noise estimate,
+        does not keep the queries going."""
+        ev, plain = self.noise_corrected(history), self.model_evidence(history)
+        if ev is None or ev is plain:
+            return True
+        limit = self.state(history).safe.limit
+
+        def vetoed(cost):
+            with np.errstate(invalid="ignore"):
+                return np.mean(np.nan_to_num(np.asarray(cost.returns, dtype=float), nan=np.inf) > limit,
+                               axis=0) > self.safety.alpha
+
+        return not np.any(vetoed(plain.safety_curve) & ~vetoed(ev.safety_curve))
 
     def _tested(self, history) -> bool:
         """Whether a query so far could have contradicted the model: one where the sampled models
@@ -777,8 +793,11 @@ class SafeSequential(Strategy):
         spread ``C`` plus the noise) is ``chi2(n)`` when the plant is one of the models. Here the
         noise is the smaller of the model's estimates, its in-sample simulation residual (the
         output check judges by the larger, :meth:`_check_noise`: each tail is tested against the
-        estimate that makes it the harder to reach). Where ``d2`` falls in the lower tail at
-        ``check_level``, the outputs are quieter than even that noise: the factor is the ``s`` at
+        estimate that makes it the harder to reach). That estimate has ``n_id - p`` degrees of
+        freedom of its own (``n_id`` identification samples, ``p`` parameters), so ``d2 / n`` is an
+        ``F(n, n_id - p)`` ratio of two noise estimates when the plant is one of the models; where it
+        falls in that distribution's lower tail at ``check_level``, the outputs are quieter than
+        the identification's noise can explain: the factor is the ``s`` at
         which ``sum r' (C + s S_noise)^-1 r = n`` (the moment estimate of the noise the queries
         show; at least :data:`MIN_NOISE_SCALE`), relative to that estimate."""
         from scipy import optimize, stats
@@ -794,7 +813,8 @@ class SafeSequential(Strategy):
         parts = list(predictive(ev.samples, records, noise, self._check_correlation(ev)))
         n = sum(r.size for r, _, _ in parts)
         d2 = sum(float(r @ np.linalg.solve(S, r)) for r, _, S in parts)
-        if n == 0 or stats.chi2.cdf(d2, n) >= self.options.check_level:
+        dof = max(int(ev.estimator.n_samples_) - int(ev.estimator.orders_.n_params), 1)
+        if n == 0 or stats.f.cdf(d2 / n, n, dof) >= self.options.check_level:
             return None
         corr = self._check_correlation(ev)
         split = [(r, S - noise * (np.eye(r.size) if corr is None else np.asarray(corr(r.size), dtype=float)))

@@ -124,7 +124,7 @@ class AutoStrategy(_StrategyBase):
     reference_veto: bool = True
     reference_model: bool = True
     gain_correction: bool = True
-    noise_correction: bool = True
+    noise_correction: bool = False
     coloured_noise: bool = True
 
     def build(self, problem, safety, seed, find_limits: bool = True):
@@ -644,9 +644,9 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # gain_correction = true   # auto: once the queries' gain check finds the plant's gain off the
                            # model's, fit the surrogates to the sampled models at the measured
                            # gain (safety judged at the worse of both gains)
-# noise_correction = true  # auto: once the queries' outputs are quieter than the model's noise
-                           # says (a nonlinearity its identification took for noise), run the
-                           # models with the noise the queries show, and go on querying
+# noise_correction = false  # auto, true: once the queries' outputs are quieter than the model's
+                            # noise says (a nonlinearity its identification took for noise), run
+                            # the models with the noise the queries show, and go on querying
 # reference_veto = true  # auto: a model that misses its own data keeps no theta in the safe set
                          # where a flexible model fitted to the same records sees the loop's
                          # return over the cost limit

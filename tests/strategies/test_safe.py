@@ -614,8 +614,8 @@ def test_queries_quieter_than_the_model_s_noise_correct_it_and_open_the_safe_set
                 Record(2, Kind.QUERY, 50, run.u, run.y, theta=np.array([0.0]), reference=run.r))
 
     h = history(0, 1.5)
-    on = SafeSequential(problem, safety=safety, seed=0)
-    off = SafeSequential(problem, options=SafeOptions(noise_correction=False), safety=safety, seed=0)
+    on = SafeSequential(problem, options=SafeOptions(noise_correction=True), safety=safety, seed=0)
+    off = SafeSequential(problem, safety=safety, seed=0)
     plain = on.model_evidence(h)
     scale = on.noise_scale(h)
     assert scale is not None
@@ -626,5 +626,6 @@ def test_queries_quieter_than_the_model_s_noise_correct_it_and_open_the_safe_set
     assert off.propose(h, 2, 100).kind == Kind.IDENTIFY
     assert on.recommend(h).noise_scale == scale and off.recommend(h).noise_scale is None
     assert on.recommend(h).to_dict()["noise_scale"] == scale
-    found = [SafeSequential(problem, safety=safety, seed=s).noise_scale(history(s, 0.01)) for s in range(10)]
+    found = [SafeSequential(problem, options=SafeOptions(noise_correction=True), safety=safety,
+                            seed=s).noise_scale(history(s, 0.01)) for s in range(10)]
     assert sum(f is not None for f in found) <= 2, found

@@ -126,10 +126,11 @@ def test_auto_s_model_options_reach_the_strategy():
     user's words."""
     opts = parse_config(config_dict()).strategy_object(0).options
     assert (opts.reference_model, opts.gain_correction, opts.noise_correction, opts.coloured_noise,
-            opts.reference_veto) == (True, True, True, True, True)
+            opts.reference_veto) == (True, True, False, True, True)
     cfg = parse_config(config_dict({("strategy", "reference_model"): False, ("strategy", "gain_correction"): False,
-                                    ("strategy", "coloured_noise"): False, ("strategy", "noise_correction"): False}))
+                                    ("strategy", "coloured_noise"): False, ("strategy", "noise_correction"): True}))
     opts = cfg.strategy_object(0).options
-    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise, opts.noise_correction) == (False,) * 4
+    assert (opts.reference_model, opts.gain_correction, opts.coloured_noise, opts.noise_correction) == (False, False,
+                                                                                                      False, True)
     with pytest.raises(ValueError, match="gain_correction"):
         parse_config(config_dict({("strategy", "gain_correction"): "yes please"}))
