@@ -154,6 +154,9 @@ def variants_section() -> list[str]:
               "compared with it. " if "auto-declared" in names else "")
            + ("`nogain`: `gain_correction = false` (the sampled models keep their identified gain whatever the "
               "queries' gain check finds; compared with `auto`). " if "auto-nogain" in names else "")
+           + ("`noisecorrected`: `noise_correction = true` (where the queries' outputs are quieter than the "
+              "identification's noise can explain, the sampled models run with the noise they show; compared with "
+              "`auto`). " if "auto-noisecorrected" in names else "")
            + ("`white`: `coloured_noise = false` and `gain_correction = false` (the checks take the output noise for "
               "white: no correlation, the misfit's floor the flexible reference's innovation variance; compared with "
               "`nogain`); `weighed`, `guarded`, `noreference` and `declared` ran with both too. "
