@@ -808,21 +808,22 @@ class SafeSequential(Strategy):
         h = History(history)
         if ev is None or not ev.identified or not h.queries:
             return None
-        noise = float(ev.estimator.output_noise_variance_)
+        noise, corr = float(ev.estimator.output_noise_variance_), self._check_correlation(ev)
         records = [(ev.received(r.u), r.y) for r in h.queries]
-        parts = list(predictive(ev.samples, records, noise, self._check_correlation(ev)))
+        parts = list(predictive(ev.samples, records, noise, corr))
         n = sum(r.size for r, _, _ in parts)
         d2 = sum(float(r @ np.linalg.solve(S, r)) for r, _, S in parts)
         dof = max(int(ev.estimator.n_samples_) - int(ev.estimator.orders_.n_params), 1)
         if n == 0 or stats.f.cdf(d2 / n, n, dof) >= self.options.check_level:
             return None
-        corr = self._check_correlation(ev)
-        split = [(r, S - noise * (np.eye(r.size) if corr is None else np.asarray(corr(r.size), dtype=float)))
-                 for r, _, S in parts]
+        # each record's models' spread C and noise covariance N (S = C + N): the noise is what scales
+        split = []
+        for r, _, S in parts:
+            N = noise * (np.eye(r.size) if corr is None else np.asarray(corr(r.size), dtype=float))
+            split.append((r, S - N, N))
 
         def excess(log_s):
-            s = np.exp(log_s)
-            return sum(float(r @ np.linalg.solve(C + s * (S - C), r)) for (r, C), (_, _, S) in zip(split, parts)) - n
+            return sum(float(r @ np.linalg.solve(C + np.exp(log_s) * N, r)) for r, C, N in split) - n
 
         lo = np.log(MIN_NOISE_SCALE)
         if excess(lo) <= 0.0:
