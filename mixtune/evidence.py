@@ -592,8 +592,8 @@ class ModelEvidence:
     def residual_noise(self, rng, shape, estimator=None) -> np.ndarray:
         """Output noise shaped like the identification's simulation residual: the autoregressive
         process of :meth:`residual_ar`, scaled to the larger of the model's two noise variances
-        (times :attr:`noise_scale`), drawn from its stationary distribution; ``shape`` ends with the time axis. ``estimator``:
-        whose residual (default: the identified model's)."""
+        (times :attr:`noise_scale`), drawn from its stationary distribution; ``shape`` ends with
+        the time axis. ``estimator``: whose residual (default: the identified model's)."""
         from scipy.signal import lfilter
 
         est = self.estimator if estimator is None else estimator
