@@ -186,7 +186,8 @@ def weighed_section() -> list[str]:
         base = _load(RESULTS / f"mismatch-{case}")
         if base is None:
             continue
-        a = base["strategies"].get("auto-declared", base["strategies"]["auto"])
+        # the runs the variants were paired with: the declared model kept, or the noise taken for white
+        a = base["strategies"].get("auto-declared", base["strategies"].get("auto-white", base["strategies"]["auto"]))
         cells = [f"{pct(a['summary']['median'], 3)} / {pct(a['summary']['p90'], 3)} ({a['unsafe_queries']}, {coverage(a)})"]
         for v in variants:
             d = _load(RESULTS / f"mismatch-{case}-{v}")
@@ -204,7 +205,7 @@ def weighed_section() -> list[str]:
     return ["## A rejected model's veto weighed by the evidence: `trust = \"weighed\"` and `\"guarded\"`", "",
             "`mixtune reproduce mismatch --case CASE --strategies auto-weighed,auto-guarded`, on `auto`'s random streams, "
             "so each run is paired with `auto`'s run in the case's table above (with `reference_model = false`, "
-            "`auto-declared` where the case has it; both with `confirm = \"tested\"`; "
+            "`auto-declared` where the case has it, else `auto-white`, the noise taken for white without a gain correction; both with `confirm = \"tested\"`; "
             "`guarded` weighs the sampled models' veto as `weighed` does and the guard's by its Bayes factor against "
             "the plant GP). Regret median / p90 (queries over the cost limit, band coverage; runs whose theta* is "
             "`auto`'s):", "", "| case | auto, the declared model kept | auto-weighed | auto-guarded |", "|---|---|---|---|"] + rows + [""]
