@@ -86,6 +86,15 @@ def option_values(values: dict) -> dict:
     return {k: v for k, v in values.items() if CONSTANTS[k].modules is None}
 
 
+#: the constants whose changed value must stay in a range: (test, what a value outside it is)
+_RANGES = {
+    "check_level": (lambda v: 0 < v < 1, "is not a level in (0, 1)"),
+    "INDEPENDENCE_LEVEL": (lambda v: 0 < v < 1, "is not a level in (0, 1)"),
+    "AUTO_SPLIT": (lambda v: 0 < v < 1, "is not a share in (0, 1)"),
+    "CROSS_CORRELATION_LAGS": (lambda v: int(v) >= 1, "leaves no lag to test"),
+}
+
+
 @dataclass(frozen=True)
 class SensitivityConfig:
     pairs: int = 200
@@ -103,16 +112,11 @@ class SensitivityConfig:
         if not self.factors or not all(np.isfinite(f) and f > 0 for f in self.factors):
             raise MixtuneError(f"factors {list(self.factors)} must be positive numbers")
         for name in self.constants:
+            ok, what = _RANGES.get(name, (None, None))
             for f in self.factors:
                 v = f * default_value(name)
-                if name == "check_level" and not 0 < v < 1:
-                    raise MixtuneError(f"check_level x {f:g} = {v:g} is not a level in (0, 1)")
-                if name == "INDEPENDENCE_LEVEL" and not 0 < v < 1:
-                    raise MixtuneError(f"INDEPENDENCE_LEVEL x {f:g} = {v:g} is not a level in (0, 1)")
-                if name == "CROSS_CORRELATION_LAGS" and int(v) < 1:
-                    raise MixtuneError(f"CROSS_CORRELATION_LAGS x {f:g} = {v:g} leaves no lag to test")
-                if name == "AUTO_SPLIT" and not 0 < v < 1:
-                    raise MixtuneError(f"AUTO_SPLIT x {f:g} = {v:g} is not a share in (0, 1)")
+                if ok is not None and not ok(v):
+                    raise MixtuneError(f"{name} x {f:g} = {v:g} {what}")
         return self
 
     def variants(self) -> list[tuple[str, float | None]]:

@@ -802,7 +802,7 @@ class SafeSequential(Strategy):
         show; at least :data:`MIN_NOISE_SCALE`), relative to that estimate."""
         from scipy import optimize, stats
 
-        from ..sysid.validation import predictive
+        from ..sysid.validation import chi_square_of, predictive
 
         ev = self.model_evidence(history)
         h = History(history)
@@ -811,8 +811,7 @@ class SafeSequential(Strategy):
         noise, corr = float(ev.estimator.output_noise_variance_), self._check_correlation(ev)
         records = [(ev.received(r.u), r.y) for r in h.queries]
         parts = list(predictive(ev.samples, records, noise, corr))
-        n = sum(r.size for r, _, _ in parts)
-        d2 = sum(float(r @ np.linalg.solve(S, r)) for r, _, S in parts)
+        d2, n, _ = chi_square_of(parts)
         dof = max(int(ev.estimator.n_samples_) - int(ev.estimator.orders_.n_params), 1)
         if n == 0 or stats.f.cdf(d2 / n, n, dof) >= self.options.check_level:
             return None
