@@ -153,6 +153,9 @@ class Recommendation:
     model_checks: object | None = None
     #: actuator limits found by the strategy, ``[low, high]`` (an open side is ``None``)
     input_limits: list | None = None
+    #: another static input nonlinearity the strategy found, e.g. ``{"kind": "cubic", "a": 0.5}``
+    #: (:meth:`mixtune.plants.Cubic.to_dict`, :meth:`mixtune.plants.DeadZone.to_dict`)
+    input_nonlinearity: dict | None = None
     #: when the flexible reference replaced a declared model that missed its identification data
     #: (``reference_model``): ``{"declared_misfit": m, "model": what replaced it}``
     model_replaced: dict | None = None
@@ -174,6 +177,8 @@ class Recommendation:
             out["model_checks"] = self.model_checks.to_dict()
         if self.input_limits is not None:
             out["input_limits"] = self.input_limits
+        if self.input_nonlinearity is not None:
+            out["input_nonlinearity"] = self.input_nonlinearity
         if self.model_replaced is not None:
             out["model_replaced"] = self.model_replaced
         if self.noise_scale is not None:

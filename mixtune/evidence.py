@@ -92,8 +92,8 @@ class ModelEvidence:
         The model, fitted behind ``actuator`` (``None`` with a simulator).
     actuator : callable or None
         The actuator the model is simulated behind: declared, found, or none.
-    search : SaturationSearch or None
-        The search for actuator limits, when one ran.
+    search : ActuatorSearch or None
+        The search for an input nonlinearity, when one ran.
     samples : ModelSamples or None
         ``n_mc`` models drawn from the posterior.
     noise_seed : int or None
@@ -201,20 +201,19 @@ class ModelEvidence:
     @staticmethod
     def _with_actuator(problem, records, est, find_limits):
         """With ``find_limits``, no declared actuator and a linear model that misses its own
-        identification data (misfit > :data:`~mixtune.checks.MAX_MISFIT`), look for actuator
-        limits (:func:`mixtune.sysid.find_input_saturation`); when the evidence finds them, the
-        model fitted behind them is used as if they were declared."""
-        from .plants import Saturation
-        from .sysid import find_input_saturation
+        identification data (misfit > :data:`~mixtune.checks.MAX_MISFIT`), look for a static input
+        nonlinearity: limits, a dead zone or a cubic (:func:`mixtune.sysid.find_input_nonlinearity`);
+        when the evidence finds one, the model fitted behind it is used as if it were declared."""
+        from .sysid import find_input_nonlinearity
 
         if not find_limits or problem.actuator is not None or est.log_marginal_likelihood_ is None:
             return problem.actuator, est, None
         if misfit_of(est, records) <= MAX_MISFIT:
             return None, est, None
-        found = find_input_saturation(problem.estimator, [r.u for r in records], [r.y for r in records])
-        if found.limits is None:
+        found = find_input_nonlinearity(problem.estimator, [r.u for r in records], [r.y for r in records])
+        if found.actuator is None:
             return None, est, found
-        return Saturation(*found.limits), found.estimator, found
+        return found.actuator, found.estimator, found
 
     def kept_curves(self) -> dict[str, ModelBasedCost]:
         """What :meth:`identify` and :meth:`from_simulator` take as ``curves``: the curve, and the

@@ -171,6 +171,9 @@ class DeadZone:
         u = np.asarray(u, dtype=float)
         return np.sign(u) * np.maximum(np.abs(u) - self.width, 0.0)
 
+    def to_dict(self) -> dict:
+        return {"kind": "dead-zone", "width": float(self.width)}
+
 
 @dataclass(frozen=True)
 class Cubic:
@@ -181,6 +184,9 @@ class Cubic:
     def __call__(self, u):
         u = np.asarray(u, dtype=float)
         return u + self.a * u**3
+
+    def to_dict(self) -> dict:
+        return {"kind": "cubic", "a": float(self.a)}
 
 
 class HammersteinPlant(LTIPlant):

@@ -84,12 +84,12 @@ STRATEGIES = ("model-based", "model-based-dense", "model-free", "bo-plant", "mix
 #: More variants of ``auto`` for ablations (``--strategies``): LogEI, other splits.
 VARIANTS = ("auto-logei", "auto-n100", "auto-n150", "auto-n100-logei", "auto-check", "auto-adaptive", "auto-sim",
             "auto-own", "auto-linear", "auto-weighed", "auto-kg", "auto-weighed-kg", "auto-grown", "auto-floored", "auto-guarded", "auto-noreference", "auto-declared",
-            "auto-noisecorrected")
+            "auto-noisecorrected", "auto-pooled")
 #: Strategies told the actuator's limits (``TuningProblem.actuator``): only for a case with an actuator.
 LIMITS = ("model-based-limits", "model-based-dense-limits", "auto-limits")
 #: the order that gives each strategy its random streams (a variant added later goes last, so that
 #: the others keep theirs)
-_ORDER = STRATEGIES + VARIANTS[:-4] + LIMITS + VARIANTS[-4:]
+_ORDER = STRATEGIES + VARIANTS[:-5] + LIMITS + VARIANTS[-5:]
 
 
 #: ``auto`` and its ablations: ``name -> (N_mb or None for the default, SafeOptions keywords)``.
@@ -115,6 +115,8 @@ AUTO_VARIANTS = {
     "auto-declared": (None, {"reference_model": False, "coloured_noise": False, "gain_correction": False}),
     # the models run with the noise the queries show where their outputs are quieter than the model's noise
     "auto-noisecorrected": (None, {"noise_correction": True}),
+    # once the queries confirm the model, it is identified again from their records too
+    "auto-pooled": (None, {"pool_queries": True}),
     "auto-grown": (None, {"trust": "weighed"}),  # the weighed veto alone
     # each query's variance (5.36) floored by the identified model's run-to-run spread, not replaced by it
     "auto-floored": (None, {"query_variance": "model"}),

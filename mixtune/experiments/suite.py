@@ -60,7 +60,7 @@ FAMILIES = {
 #: The strategies compared on every pair: auto against each pure strategy.
 SUITE_STRATEGIES = ("auto", "model-based", "model-free", "bo-plant", "safeopt", "auto-weighed", "auto-kg",
                     "auto-weighed-kg", "auto-grown", "auto-floored", "auto-guarded", "auto-noreference",
-                    "auto-declared", "auto-nogain", "auto-white", "auto-noisecorrected")
+                    "auto-declared", "auto-nogain", "auto-white", "auto-noisecorrected", "auto-pooled")
 #: The strategies a suite runs unless told otherwise.
 DEFAULT_STRATEGIES = SUITE_STRATEGIES[:6]
 #: auto's variants in the suite: their :class:`SafeOptions` fields (on auto's random streams)
@@ -71,6 +71,7 @@ AUTO_VARIANTS = {"auto": {}, "auto-weighed": {"trust": "weighed", "confirm": "te
                  "auto-nogain": {"gain_correction": False},
                  "auto-white": {"coloured_noise": False, "gain_correction": False},
                  "auto-noisecorrected": {"noise_correction": True},
+                 "auto-pooled": {"pool_queries": True},
                  "auto-grown": {"trust": "weighed"}, "auto-kg": {"acquisition": "kg"},
                  "auto-floored": {"query_variance": "model"},
                  "auto-weighed-kg": {"trust": "weighed", "confirm": "tested", "acquisition": "kg"}}

@@ -35,7 +35,7 @@ WORKER_CONFIG = {
 log = logging.getLogger(__name__)
 
 #: variants that run on another strategy's random streams (common random numbers: a paired comparison)
-SEEDED_AS = {"auto-weighed": "auto", "auto-guarded": "auto", "auto-noreference": "auto", "auto-declared": "auto", "auto-nogain": "auto", "auto-white": "auto", "auto-noisecorrected": "auto", "auto-kg": "auto", "auto-weighed-kg": "auto", "auto-grown": "auto",
+SEEDED_AS = {"auto-weighed": "auto", "auto-guarded": "auto", "auto-noreference": "auto", "auto-declared": "auto", "auto-nogain": "auto", "auto-white": "auto", "auto-noisecorrected": "auto", "auto-pooled": "auto", "auto-kg": "auto", "auto-weighed-kg": "auto", "auto-grown": "auto",
              "auto-floored": "auto"}
 
 

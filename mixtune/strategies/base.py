@@ -180,19 +180,25 @@ class Strategy:
         Its curve is evaluated on :attr:`mb_grid`; for ``d > 1`` it is then refined where the
         model puts the optimum (:meth:`ModelEvidence._local_design`).
         """
-        p = self.problem
         ident = History(history).identification
-        if p.simulator is None and not ident:
+        if self.problem.simulator is None and not ident:
             return None
-        key = tuple(r.id for r in ident)
+        return self._evidence_of(ident, len(ident))
+
+    def _evidence_of(self, records, *stream: int) -> ModelEvidence:
+        """The model-based evidence identified from ``records`` (the simulator's, with one), built
+        once per set of records; its sampled models and noise come from the streams keyed by
+        ``stream`` (records identified for another purpose draw from others)."""
+        p = self.problem
+        key = tuple(r.id for r in records)
         if key not in self._models:
             known, curves = self._local_points.get(key), self._kept_curves(key)
             if p.simulator is not None:
                 ev = ModelEvidence.from_simulator(p, self.mb_grid, self._rng(Stream.MODELS, 0), local_points=known,
                                                   curves=curves)
             else:
-                ev = ModelEvidence.identify(p, ident, self.mb_grid, self._rng(Stream.MODELS, len(ident)),
-                                            self._rng(Stream.MODEL_NOISE, len(ident)), find_limits=self.find_limits,
+                ev = ModelEvidence.identify(p, records, self.mb_grid, self._rng(Stream.MODELS, *stream),
+                                            self._rng(Stream.MODEL_NOISE, *stream), find_limits=self.find_limits,
                                             local_points=known, curves=curves, reference_model=self.reference_model,
                                             coloured_noise=self.coloured_noise)
             self._models[key] = ev

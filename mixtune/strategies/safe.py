@@ -4,7 +4,7 @@ the safe set, and learn from the plant's answers how far to trust the model."""
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -13,6 +13,7 @@ from ..asktell import History, Kind, Recommendation
 from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, run_checks
 from ..errors import MixtuneError
 from ..evidence import SAME_COST, worst_of
+from ..plants import Saturation
 from ..problem import TuningProblem
 from .base import DEFAULT_DESIGN, Evidence, Strategy, Stream
 
@@ -155,6 +156,9 @@ class SafeOptions:
         veto of a theta, the queries do not confirm the model, and go on. Off by default: on the
         suite's held-out pairs it halves the regret behind a cubic actuator and raises it on some
         wrong delays (``docs/results.md``).
+    pool_queries : bool
+        Once the queries confirm the model, identify it again from their records as well as the
+        identification records (:meth:`SafeSequential.pooled`).
     coloured_noise : bool
         Where the flexible reference's simulation residual on the identification records is
         coloured and independent of the input (:meth:`~mixtune.evidence.ModelEvidence.noise_coloured`),
@@ -181,6 +185,7 @@ class SafeOptions:
     reference_model: bool = True
     gain_correction: bool = True
     noise_correction: bool = False
+    pool_queries: bool = False
     coloured_noise: bool = True
 
     def __post_init__(self):
@@ -209,6 +214,7 @@ class SafeOptions:
         object.__setattr__(self, "reference_model", bool(self.reference_model))
         object.__setattr__(self, "gain_correction", bool(self.gain_correction))
         object.__setattr__(self, "noise_correction", bool(self.noise_correction))
+        object.__setattr__(self, "pool_queries", bool(self.pool_queries))
         object.__setattr__(self, "coloured_noise", bool(self.coloured_noise))
         object.__setattr__(self, "n_candidates", int(self.n_candidates))
 
@@ -228,6 +234,11 @@ class SafeState:
     #: (:meth:`~mixtune.evidence.ModelEvidence.known_cost`): the guard and the plant GP take it
     #: as data, and no query is spent there while another theta is safe
     known: tuple | None = None
+    #: the model evidence the state was built on (:meth:`SafeSequential.gain_corrected`, or
+    #: :meth:`SafeSequential.pooled`)
+    model: object = None
+    #: whether that model was identified from the queries' records too (:meth:`SafeSequential.pooled`)
+    pooled: bool = False
 
 
 @dataclass
@@ -238,6 +249,9 @@ class _Memo:
     fits: dict = field(default_factory=dict)
     #: the state and theta* of the latest history
     states: dict = field(default_factory=dict)
+    #: the states of the latest history and its prefixes on the model of their identification
+    #: records alone, which the queries check (the state itself, unless :meth:`SafeSequential.pooled`)
+    bases: dict = field(default_factory=dict)
     theta_stars: dict = field(default_factory=dict)
     checks: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
@@ -416,20 +430,49 @@ class SafeSequential(Strategy):
 
     # ------------------------------------------------------------------ the state of a history
     def state(self, history) -> SafeState | None:
-        """Surrogate, scores, safe set and guard for the told history (``None`` before any data)."""
+        """Surrogate, scores, safe set and guard for the told history (``None`` before any data): on
+        the model the queries check, or, once they confirm it, on the one identified from their
+        records too (:meth:`pooled`)."""
+        h = History(history)
+        if h.ids in self._memo.states:
+            return self._memo.states[h.ids]
+        base = self._build_state(history, self.gain_corrected(history), h.identification_ids)
+        # kept for the history's prefixes and extensions: deciding on this one builds its prefixes'
+        self._memo.bases = {k: v for k, v in self._memo.bases.items()
+                            if k == h.ids[:len(k)] or h.ids == k[:len(h.ids)]} | {h.ids: base}
+        state = base
+        pooled = None if base is None else self.pooled(history)
+        if pooled is not None:
+            state = self._build_state(history, pooled, ("pooled",) + h.ids, checked=base.source)
+        self._memo.states = {h.ids: state}
+        self._memo.theta_stars = {}
+        return state
+
+    def _base_state(self, history) -> SafeState | None:
+        """The state of the history on the model of its identification records alone (the one the
+        queries check)."""
+        ids = History(history).ids
+        if ids not in self._memo.bases:
+            self.state(history)
+        return self._memo.bases.get(ids)
+
+    def _build_state(self, history, ev, fits_key: tuple, checked=None) -> SafeState | None:
+        """The state of ``history`` on the model evidence ``ev``; ``fits_key`` keys its surrogate
+        fits, ``checked`` is the source data of the model the queries checked (default: this
+        state's own)."""
         from ..acquisition import cost_limit, safe_set
         from ..surrogates import SourceData, fit_surrogate, select
 
         h = History(history)
-        if h.ids in self._memo.states:
-            return self._memo.states[h.ids]
         data = self.evidence(history)
         mb, mf = data.mb, data.mf
         if mb is None and not mf:
             return None
-        ev = self.gain_corrected(history)
+        pooled = checked is not None
         if ev is not None and ev is not self.model_evidence(history):
             mb = ev.curve
+            if pooled:
+                data = replace(data, mb=mb, estimator=ev.estimator)
         misfit = 0.0 if ev is None else ev.misfit
         q_theta = np.array([e.theta for e in mf]).reshape(len(mf), self.problem.dim)
         src = SourceData.from_costs(
@@ -441,10 +484,11 @@ class SafeSequential(Strategy):
             mb_returns=None if mb is None else np.maximum(mb.returns, 1e-300),
             memo=None if ev is None else ev.memo,
         )
-        fits = _PrefixFits(self._memo.fits, h.identification_ids, h.query_ids)
+        fits = _PrefixFits(self._memo.fits, fits_key, h.query_ids)
+        checked = src if checked is None else checked
         opts = self.options
         candidates = opts.surrogates
-        if opts.check == CheckBy.TRAJECTORY and src.n_queries and self._model_rejected(history, src):
+        if opts.check == CheckBy.TRAJECTORY and src.n_queries and self._model_rejected(history, checked):
             # the plant contradicts the model: no surrogate that takes its curve for plant data
             candidates = tuple(c for c in candidates if c not in _TRUSTING) or candidates
         surrogate, scores = select(src, candidates, fits, prefer=candidates[0], rule=str(opts.selection))
@@ -467,15 +511,12 @@ class SafeSequential(Strategy):
         safe = safe_set(cand, safe_guard, self.safety, limit, None if mb is None else self._safety_curve(history, ev))
         if opts.reference_veto and ev is not None and ev.identified and misfit > MAX_MISFIT:
             safe = self._reference_veto(safe, ev, limit)
-        weight = self.veto_weight(history, src) if mb is not None and src.n_queries else None
+        weight = self.veto_weight(history, checked) if mb is not None and src.n_queries else None
         if weight is not None and weight < 1 and opts.trust in (Trust.WEIGHED, Trust.GUARDED):
             gw = guard_weight(self.problem.box, guard_src, float(np.log(limit)), _NamedFits(fits, keys[-1][0]),
                               names[-1], n_seed=0 if known is None else 1) if opts.trust == Trust.GUARDED else None
             safe = self._grow_from_plant(safe, guard_src, weight, guard_weight=gw)
-        state = SafeState(data, surrogate, scores, safe, guard, src, known)
-        self._memo.states = {h.ids: state}
-        self._memo.theta_stars = {}
-        return state
+        return SafeState(data, surrogate, scores, safe, guard, src, known, model=ev, pooled=pooled)
 
     def _grow_from_plant(self, safe, src, weight: float, guard_weight: float | None = None):
         """The safe set once the plant has contradicted the model: the model's checks and the
@@ -496,8 +537,6 @@ class SafeSequential(Strategy):
         identification records (delay 1, behind the actuator in use) is over ``limit``: a model that
         misses its data may put its optimum where a model that fits the data sees the loop ruined.
         Noise only adds to a return, so this vetoes nothing the reference sees as safe. The seed stays."""
-        from dataclasses import replace
-
         r = ev.reference_return(safe.theta)
         mask = np.asarray(safe.mask, dtype=bool) & (np.nan_to_num(r, nan=np.inf) <= limit)
         if safe.seed is not None:
@@ -568,7 +607,7 @@ class SafeSequential(Strategy):
             out = None
             ev = self.model_evidence(history) if h.identification and h.queries else None
             if ev is not None and ev.identified:
-                src = self.state(history).source if src is None else src
+                src = self._base_state(history).source if src is None else src
                 noise = self._check_noise(ev)
                 records = [(ev.received(r.u), r.y) for r in h.queries]
                 out = run_checks(ev.samples, records, noise, src.misfit, model_check(src)[2],
@@ -650,8 +689,7 @@ class SafeSequential(Strategy):
         if n_ident > n_first:  # the adaptive split spent the rest on identification
             return None
         if self.options.split == Split.ADAPTIVE and n_ident >= 1 and n_done >= 1 and budget_left > 0:
-            if not self._model_rejected(history, self.state(history).source) and self._noise_confirmed(history) and (
-                    self.options.confirm == Confirm.QUERIES or self._tested(history)):
+            if self._confirmed(history):
                 # the queries confirm the model: more data sharpens it more than another query would
                 return self._identification(step, budget_left)
         if n_done >= self.n_queries or budget_left < L:
@@ -710,7 +748,7 @@ class SafeSequential(Strategy):
         ev, plain = self.noise_corrected(history), self.model_evidence(history)
         if ev is None or ev is plain:
             return True
-        limit = self.state(history).safe.limit
+        limit = self._base_state(history).safe.limit
 
         def vetoed(cost):
             with np.errstate(invalid="ignore"):
@@ -718,6 +756,40 @@ class SafeSequential(Strategy):
                                axis=0) > self.safety.alpha
 
         return not np.any(vetoed(plain.safety_curve) & ~vetoed(ev.safety_curve))
+
+    def _confirmed(self, history) -> bool:
+        """Whether the queries so far confirm the model of the identification records: none of
+        them has contradicted it (:meth:`veto_weight`), their noise does not lift its veto
+        (:meth:`_noise_confirmed`), and with ``Confirm.TESTED`` one of them could have
+        contradicted it (:meth:`_tested`)."""
+        h = History(history)
+        if not h.identification or not h.queries:
+            return False
+        return (not self._model_rejected(history, self._base_state(history).source) and self._noise_confirmed(history)
+                and (self.options.confirm == Confirm.QUERIES or self._tested(history)))
+
+    def pooled(self, history):
+        """With ``pool_queries``, once the queries confirm the model (:meth:`_confirmed`) and it
+        needed neither a gain nor a noise correction, nor takes the noise for coloured: the model evidence identified from the
+        identification records and the queries' records together, else ``None``.
+
+        A query is a closed-loop run of the same plant from rest, its input the policy's
+        commands: data for the direct prediction-error method, which stays consistent in closed
+        loop where the model's structure and noise model are right, and that is what the queries
+        have just failed to refute (not where the noise was found coloured: ARX's noise model is
+        white). Without it the model that picks ``theta*`` is identified from
+        the identification records alone, and every sample of the queries sharpens only the
+        cost's fusion, not the model: with one query of ``L`` samples in ``N_tot``, the model has
+        ``N_tot - L`` samples where the model-based strategy's has ``N_tot``. The checks still
+        judge the model the queries did not see."""
+        h = History(history)
+        if not self.options.pool_queries or not self._confirmed(history):
+            return None
+        ev = self.gain_corrected(history)
+        if ev is None or not ev.identified or ev is not self.model_evidence(history) or ev.noise_coloured():
+            return None
+        records = tuple(r for r in history if r.kind in (Kind.IDENTIFY, Kind.QUERY))
+        return self._evidence_of(records, len(h.identification), len(h.queries))
 
     def _tested(self, history) -> bool:
         """Whether a query so far could have contradicted the model: one where the sampled models
@@ -834,7 +906,7 @@ class SafeSequential(Strategy):
         correction, each model's worse return at its own gain and at the one measured (the queries
         may mistake a nonlinearity, or coloured noise, for a gain error)."""
         plain = self.noise_corrected(history)
-        if ev is plain:
+        if ev is plain or ev is not self.gain_corrected(history):
             return ev.safety_curve
         return worst_of(ev.safety_curve, plain.safety_curve)  # the same thetas: with_gain keeps them
 
@@ -842,8 +914,9 @@ class SafeSequential(Strategy):
         """The sampled models' cost at new thetas as the safety checks judge it
         (:meth:`~mixtune.evidence.ModelEvidence.safety_cost_at`, for refined points; with a gain
         correction the worse of both gains), or ``None``."""
-        ev, plain = self.gain_corrected(history), self.noise_corrected(history)
-        if ev is None or ev is plain:
+        state = self.state(history)
+        ev, plain = (None, None) if state is None else (state.model, self.noise_corrected(history))
+        if ev is None or ev is plain or state.pooled:
             return None if ev is None else ev.safety_cost_at
         return lambda theta: worst_of(ev.safety_cost_at(theta), plain.safety_cost_at(theta))
 
@@ -876,7 +949,7 @@ class SafeSequential(Strategy):
         th = self._theta_star(history, state)
         m, v = sur.predict_log(th[None, :])
         var = float(v[0])
-        ev = self.noise_corrected(history)
+        ev = state.model if state.pooled else self.noise_corrected(history)
         if sur.name in _TRUSTING and ev is not None:
             # a surrogate that takes the model's curve for plant data averages the models' spread
             # away (every point comes from the same models): the band keeps it
@@ -885,17 +958,20 @@ class SafeSequential(Strategy):
             h = History(history)
             var *= calibration(sur.name, state.source, _PrefixFits(self._memo.fits, h.identification_ids, h.query_ids))
         sd = float(np.sqrt(max(var, 0.0)))
-        found = None
+        found = shape = None
         if ev is not None and ev.found_limits is not None:
-            # an open side is null, not JSON's non-standard Infinity
-            found = [float(x) if np.isfinite(x) else None for x in (ev.actuator.low, ev.actuator.high)]
+            if isinstance(ev.actuator, Saturation):
+                # an open side is null, not JSON's non-standard Infinity
+                found = [float(x) if np.isfinite(x) else None for x in (ev.actuator.low, ev.actuator.high)]
+            else:
+                shape = ev.actuator.to_dict()
         return Recommendation(
             theta_star=th, predicted_cost=float(np.exp(m[0])),
             band=(float(np.exp(m[0] - 1.96 * sd)), float(np.exp(m[0] + 1.96 * sd))),
             surrogate=sur, evidence=state.evidence, surrogate_name=sur.name,
             scores={k: float(x) for k, x in state.scores.items()}, trust=dict(sur.params),
             cost_limit=state.safe.limit, safe_set=state.safe, model_checks=self.model_checks(history),
-            input_limits=found, fit_warning=getattr(sur, "fit_warning_", None),
+            input_limits=found, input_nonlinearity=shape, fit_warning=getattr(sur, "fit_warning_", None),
             model_replaced=None if ev is None or ev.replaced is None else
             {"declared_misfit": float(ev.replaced), "model": ev.replacement_name()},
             noise_scale=None if ev is None or ev.noise_scale == 1.0 else float(ev.noise_scale))

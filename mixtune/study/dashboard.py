@@ -183,7 +183,7 @@ class Dashboard:
                "scores": {k: float(v) for k, v in (rec.scores or {}).items()},
                "model_checks": None if rec.model_checks is None else rec.model_checks.to_dict(),
                "checks_line": None if rec.model_checks is None else rec.model_checks.line(),
-               "input_limits": rec.input_limits, "model_replaced": rec.model_replaced, "noise_scale": rec.noise_scale,
+               "input_limits": rec.input_limits, "input_nonlinearity": rec.input_nonlinearity, "model_replaced": rec.model_replaced, "noise_scale": rec.noise_scale,
                **self.meta()}
         if d == 1:
             grid = np.linspace(box[0, 0], box[0, 1], SURFACE_POINTS[1])

@@ -58,6 +58,8 @@ def study_figure(study: Study, path) -> Path:
         title += "\n" + rec.model_checks.line()
     if rec.input_limits:
         title += "; " + limits_line(rec.input_limits)
+    if rec.input_nonlinearity:
+        title += "; " + nonlinearity_line(rec.input_nonlinearity)
     if rec.model_replaced:
         title += f"; the declared model missed its data by {rec.model_replaced['declared_misfit']:.2g} of the output's sd: " \
                  f"{rec.model_replaced['model']} in its place"
@@ -73,6 +75,15 @@ def study_figure(study: Study, path) -> Path:
     path = Path(path)
     write_atomic(path, buf.getvalue())
     return path
+
+
+def nonlinearity_line(found: dict) -> str:
+    """What the figure says of an input nonlinearity other than limits the strategy found."""
+    if found.get("kind") == "dead-zone":
+        return f"the input found behind a dead zone of width {found['width']:.3g}"
+    if found.get("kind") == "cubic":
+        return f"the input found behind a cubic u + {found['a']:.3g} u^3"
+    return f"the input found behind {found}"
 
 
 def limits_line(limits) -> str:

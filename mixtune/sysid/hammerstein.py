@@ -1,4 +1,5 @@
-"""Input saturation: does a clipped input explain the data better than the linear model?"""
+"""Static input nonlinearities: does a clipped, dead-zoned or cubic input explain the data
+better than the linear model?"""
 
 from __future__ import annotations
 
@@ -10,10 +11,15 @@ from .._validation import check_io
 from ..errors import MixtuneError
 from .base import clone
 
-__all__ = ["SaturationSearch", "find_input_saturation"]
+__all__ = ["ActuatorSearch", "SaturationSearch", "find_input_nonlinearity", "find_input_saturation"]
 
 #: quantiles of each side of the input (its positive and its negative values) tried as that side's limit
 QUANTILES = tuple(np.round(np.linspace(0.3, 0.98, 18), 3))
+#: quantiles of the input's magnitude tried as a dead zone's width
+DEAD_ZONE_QUANTILES = tuple(np.round(np.linspace(0.02, 0.6, 25), 3))
+#: ``a`` times the input's mean square tried as a cubic's ``a`` (``u + a u^3``): from a cubic term
+#: that adds 3 % of the input's power at its rms to one that adds thrice as much as the linear term
+CUBIC_STRENGTHS = tuple(np.round(np.geomspace(0.03, 3.0, 25), 4))
 
 
 @dataclass(frozen=True)
@@ -102,3 +108,105 @@ def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=
     if gain > threshold:
         return SaturationSearch(limits, gain, tried, fitted)
     return SaturationSearch(None, gain, tried, linear)
+
+
+@dataclass(frozen=True)
+class ActuatorSearch:
+    """What :func:`find_input_nonlinearity` found: ``actuator`` (a
+    :class:`~mixtune.plants.Saturation`, :class:`~mixtune.plants.DeadZone` or
+    :class:`~mixtune.plants.Cubic`), or ``None`` when the linear model is kept; the evidence:
+    ``log_evidence_gain``, the best shape's log marginal likelihood minus the linear model's,
+    and each shape's best ``(actuator, log marginal likelihood)`` in ``tried``; ``estimator``:
+    the estimator fitted behind ``actuator`` (the linear fit when it is ``None``)."""
+
+    actuator: object | None
+    log_evidence_gain: float
+    tried: dict = field(default_factory=dict)
+    estimator: object = None
+
+    @property
+    def limits(self) -> tuple[float, float] | None:
+        """``(low, high)`` when a saturation was found, else ``None``."""
+        from ..plants import Saturation
+
+        return (self.actuator.low, self.actuator.high) if isinstance(self.actuator, Saturation) else None
+
+
+def _scan(estimator, records, make, grid, fitted, refine: bool = False):
+    """The best parameter of the shape ``make(p)`` on ``grid`` (ascending) for ``records``, each
+    scored at ``fitted``'s kernel hyperparameters; with ``refine``, the maximum between the best
+    point's neighbours by a bounded scalar search (in ``log p``). ``(actuator, its estimator
+    refitted)``."""
+    from scipy import optimize
+
+    hp = _fixed(fitted.hyperparameters_)
+
+    def lml(p):
+        f = make(p)
+        return clone(estimator, hyperparameters=hp).fit([f(u) for u, _ in records],
+                                                        [y for _, y in records]).log_marginal_likelihood_
+
+    scores = np.array([lml(p) for p in grid])
+    i = int(np.nanargmax(scores))
+    best = float(grid[i])
+    if refine and len(grid) > 2:
+        lo, hi = np.log(grid[max(i - 1, 0)]), np.log(grid[min(i + 1, len(grid) - 1)])
+        found = optimize.minimize_scalar(lambda t: -lml(float(np.exp(t))), bounds=(lo, hi), method="bounded",
+                                         options={"xatol": 1e-3})
+        if found.success and -found.fun > scores[i]:
+            best = float(np.exp(found.x))
+    f = make(best)
+    return f, clone(estimator).fit([f(u) for u, _ in records], [y for _, y in records])
+
+
+def find_input_nonlinearity(estimator, u, y, *, threshold: float = 3.0) -> ActuatorSearch:
+    """Search for a static input nonlinearity in front of an LTI model: actuator limits
+    (:func:`find_input_saturation`), a dead zone ``sign(u) max(|u| - w, 0)`` or a cubic
+    ``u + a u^3`` (a gain that grows with the input).
+
+    As for the limits, the same data ``y`` are explained by the estimator fitted behind each
+    shape, so the log marginal likelihoods compare the shapes directly; the linear model is each
+    one's limit (no clip, ``w = 0``, ``a = 0``), and the LTI part's gain absorbs a scale of the
+    input. A dead zone's width is tried at :data:`DEAD_ZONE_QUANTILES` of ``|u|``, a cubic's ``a``
+    at :data:`CUBIC_STRENGTHS` over the input's mean square; each shape is scanned at the linear
+    fit's kernel hyperparameters, refitted behind its best parameter and scanned once more, its
+maximum refined between the grid's neighbours of the best point. The
+    best shape is kept when its log marginal likelihood exceeds the linear model's by
+    ``threshold`` nats, else the linear model stands.
+
+    ``u`` and ``y`` are one record or lists of records, each run from rest; the estimator needs
+    ``log_marginal_likelihood_`` (a kernel-based FIR/ARX).
+    """
+    from ..plants import Cubic, DeadZone, Saturation
+
+    if threshold < 0:
+        raise MixtuneError(f"threshold={threshold} must be >= 0 (nats of log marginal likelihood)")
+    saturation = find_input_saturation(estimator, u, y, threshold=0.0)
+    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
+    records = [check_io(ui, yi) for ui, yi in records]
+    linear = _fit(estimator, records, -np.inf, np.inf)
+    base = linear.log_marginal_likelihood_
+    allu = np.concatenate([r[0] for r in records])
+    widths = np.unique(np.quantile(np.abs(allu), DEAD_ZONE_QUANTILES))
+    power = float(np.mean(allu**2))
+    families = {"dead-zone": (DeadZone, widths[widths > 0]),
+                "cubic": (Cubic, np.array(CUBIC_STRENGTHS) / power if power > 0 else np.array([]))}
+    tried = {}
+    if saturation.limits is not None:
+        tried["saturation"] = (Saturation(*saturation.limits), base + saturation.log_evidence_gain,
+                               saturation.estimator)
+    for name, (make, grid) in families.items():
+        if not grid.size:
+            continue
+        best, fitted = _scan(estimator, records, make, grid, linear)
+        best, fitted = _scan(estimator, records, make, grid, fitted, refine=True)
+        tried[name] = (best, float(fitted.log_marginal_likelihood_), fitted)
+    if not tried:
+        return ActuatorSearch(None, 0.0, {}, linear)
+    name = max(tried, key=lambda k: tried[k][1])
+    actuator, lml, fitted = tried[name]
+    gain = float(lml - base)
+    summary = {k: (v[0], float(v[1])) for k, v in tried.items()}
+    if gain > threshold:
+        return ActuatorSearch(actuator, gain, summary, fitted)
+    return ActuatorSearch(None, gain, summary, linear)

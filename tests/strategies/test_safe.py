@@ -629,3 +629,31 @@ def test_queries_quieter_than_the_model_s_noise_correct_it_and_open_the_safe_set
     found = [SafeSequential(problem, options=SafeOptions(noise_correction=True), safety=safety,
                             seed=s).noise_scale(history(s, 0.01)) for s in range(10)]
     assert sum(f is not None for f in found) <= 2, found
+
+
+def test_once_the_queries_confirm_the_model_their_records_identify_it_too():
+    """With ``pool_queries`` the right model, confirmed by its query, is identified again from the
+    identification records and the query's closed-loop record together: the same fit as the
+    estimator's on every record (on this seed the noise is not taken for coloured, where ARX's white
+    noise model would bias a closed-loop fit). The checks still judge the model the query did not see (the same
+    with and without the option), and a model the query rejects is not pooled."""
+    from mixtune.sysid import ARX
+    from mixtune.sysid.base import clone
+
+    safety = Safety(safe_theta=(0.0,), limit=20.2)
+    right = TuningProblem(n_mc=200)
+    *_, (history, state, _) = list(_run_safe(0, right, safety, split="adaptive", pool_queries=True))
+    assert [r.kind for r in history] == ["identify", "query", "identify"]
+    fit = clone(right.estimator).fit([r.u for r in history], [r.y for r in history])
+    assert state.pooled and state.model.estimator.n_samples_ == fit.n_samples_ == 200
+    np.testing.assert_allclose(state.model.estimator.parameters_, fit.parameters_, rtol=1e-8)
+    on = SafeSequential(right, options=SafeOptions(split="adaptive", pool_queries=True), safety=safety, seed=0)
+    off = SafeSequential(right, options=SafeOptions(split="adaptive"), safety=safety, seed=0)
+    assert not off.state(history).pooled and off.state(history).model is off.model_evidence(history)
+    assert on.model_checks(history).to_dict() == off.model_checks(history).to_dict()
+    rec = on.recommend(history)
+    assert rec.evidence.mb is on.state(history).model.curve and rec.evidence.estimator is not off.recommend(history).evidence.estimator
+    biased = TuningProblem(n_mc=200, estimator=ARX(na=2, nb=2, nk=1, kernel="tc"))
+    *_, (history, state, _) = list(_run_safe(1, biased, safety, split="adaptive", reference_model=False,
+                                             pool_queries=True))
+    assert "identify" not in [r.kind for r in history[1:]] and not state.pooled

@@ -1,11 +1,11 @@
-"""Actuator limits found from identification data by the marginal likelihood."""
+"""Actuator limits and other input nonlinearities found from identification data by the marginal likelihood."""
 
 import numpy as np
 import pytest
 
 from mixtune.errors import MixtuneError
-from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, HammersteinPlant, LTIPlant, Saturation
-from mixtune.sysid import ARX, find_input_saturation
+from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, Cubic, DeadZone, HammersteinPlant, LTIPlant, Saturation
+from mixtune.sysid import ARX, find_input_nonlinearity, find_input_saturation
 
 NOISE = 0.01
 
@@ -66,3 +66,32 @@ def test_an_actuator_may_have_one_open_side_but_not_none():
         Saturation(0.5, 0.5)
     with pytest.raises(MixtuneError, match=r"must have low < high"):
         Saturation(np.inf, np.inf)
+
+
+@pytest.mark.parametrize("actuator, close", [
+    (Cubic(0.5), lambda f: isinstance(f, Cubic) and f.a == pytest.approx(0.5, rel=0.1)),
+    (DeadZone(0.2), lambda f: isinstance(f, DeadZone) and f.width == pytest.approx(0.2, abs=0.03)),
+    (Saturation(-0.5, 0.5), lambda f: isinstance(f, Saturation) and np.allclose((f.low, f.high), (-0.5, 0.5), atol=0.1)),
+])
+def test_the_shape_of_an_input_nonlinearity_is_found_by_the_evidence(actuator, close):
+    """Behind a cubic, a dead zone or limits, each shape's best fit is compared by the marginal
+    likelihood of the same outputs: the plant's own shape wins, its parameter close to the plant's,
+    and the model behind it leaves the noise for residual where the linear one does not."""
+    u, y = _record(actuator, 150, 1.0, 0)
+    found = find_input_nonlinearity(ARX(na=10, nb=10, nk=1, kernel="tc"), u, y)
+    assert close(found.actuator), found.actuator
+    assert found.log_evidence_gain > 20 and set(found.tried) >= {"dead-zone", "cubic"}
+    assert found.limits == ((found.actuator.low, found.actuator.high) if isinstance(actuator, Saturation) else None)
+    linear = ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, y)
+    assert found.estimator.output_noise_variance_ < 0.5 * linear.output_noise_variance_
+    assert found.estimator.log_marginal_likelihood_ == pytest.approx(linear.log_marginal_likelihood_
+                                                                     + found.log_evidence_gain)
+
+
+def test_a_linear_plant_keeps_the_linear_model_among_all_the_shapes():
+    for seed in range(3):
+        u, y = _record(None, 150, 1.0, seed)
+        found = find_input_nonlinearity(ARX(na=10, nb=10, nk=1, kernel="tc"), u, y)
+        assert found.actuator is None and found.limits is None and found.log_evidence_gain < 3
+    with pytest.raises(MixtuneError, match="threshold=-1 must be >= 0"):
+        find_input_nonlinearity(ARX(na=2, nb=2, nk=1, kernel="tc"), u, y, threshold=-1)
