@@ -25,7 +25,8 @@ __all__ = ["CheckBy", "ModelChecks", "MAX_MISFIT", "NOISE_REFERENCE", "misfit_of
 
 #: A model whose simulation residual beyond the noise exceeds this share of its output's sd
 #: does not reproduce its own data: it is rejected before any query, the safe strategy
-#: searches for actuator limits behind it and does not floor the queries' variances with it.
+#: vetoes the safe set by a flexible reference behind it and does not floor the queries'
+#: variances with it.
 MAX_MISFIT = 0.2
 
 #: The flexible model whose innovation variance is the noise floor of the misfit (its delay

@@ -22,7 +22,7 @@ from .problem import TuningProblem
 from .simulators import simulator_cost
 from .sysid.base import clone
 
-__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "RESIDUAL_AR_ORDER", "model_spread", "worst_of"]
+__all__ = ["ModelEvidence", "LOCAL_ROUNDS", "QUERY_VARIANCE_RUNS", "RESIDUAL_AR_ORDER", "SEARCH_LEVEL", "model_spread", "worst_of"]
 
 #: Local refinement of the model-based design for d > 1: rounds x (half-width as a share of
 #: Theta's sides); each round adds 2^(d + 3) Sobol points around the current minimiser.
@@ -77,6 +77,13 @@ def model_spread(cost) -> float:
     cost, as the band of a recommendation that trusts it should say."""
     r = np.log(np.maximum(np.asarray(cost.returns, dtype=float)[:, 0], 1e-300))
     return float(r.var(ddof=1)) if r.size > 1 else 0.0
+
+
+#: The level of the residual test (:func:`~mixtune.sysid.nonlinearity_p`) below which a linear
+#: model that reproduces its data is searched behind an input nonlinearity all the same
+#: (:meth:`ModelEvidence._with_actuator`): a false alarm costs the search's time, whose own
+#: evidence keeps the linear model; a miss leaves the nonlinearity to the checks.
+SEARCH_LEVEL = 0.2
 
 
 @dataclass(eq=False)
@@ -137,10 +144,11 @@ class ModelEvidence:
     def identify(cls, problem: TuningProblem, records, grid, models_rng, noise_rng,
                  find_limits: bool = False, local_points=None, curves=None,
                  reference_model: bool = False, coloured_noise: bool = False) -> "ModelEvidence":
-        """Fit ``problem.estimator`` to ``records`` (each run from rest), look for actuator limits
-        if ``find_limits`` (see :meth:`_with_actuator`), with ``reference_model`` replace a model
+        """Fit ``problem.estimator`` to ``records`` (each run from rest), look for an input
+        nonlinearity if ``find_limits`` (see :meth:`_with_actuator`; ``curves`` may hold the
+        result of the same records' search), with ``reference_model`` replace a model
         that still misses its data by the flexible reference when that one reproduces them
-        (:meth:`_replace_misfitting`; then no limits are looked for: a linear model reproduces the
+        (:meth:`_replace_misfitting`; then no nonlinearity is looked for: a linear model reproduces the
         records; ``coloured_noise``: see :meth:`noise_floor`), draw ``n_mc`` models with ``models_rng`` and evaluate the
         model-based cost on ``grid`` (for d > 1 with ``local_points``, the points an earlier
         :meth:`_local_design` of the same records found, instead of searching again; with
@@ -150,14 +158,15 @@ class ModelEvidence:
         est = clone(problem.estimator).fit([problem.received(r.u) for r in records], [r.y for r in records])
         ev = linear = None
         if reference_model and find_limits and problem.actuator is None:
-            # a linear model that reproduces the records is no evidence of actuator limits: a wrong
-            # structure is replaced, not searched behind limits that would fit its error
+            # a linear model that reproduces the records is no evidence of a nonlinearity: a wrong
+            # structure is replaced, not searched behind an actuator that would fit its error
             linear = cls(problem, records, est, None, None, None, None, None, local_points=local_points,
                          coloured_noise=coloured_noise)
             linear._replace_misfitting()
             ev = linear if linear.replaced is not None else None
         if ev is None:
-            actuator, est, search = cls._with_actuator(problem, records, est, find_limits)
+            kept = ((curves or {}).get("model") or {}).get("search")
+            actuator, est, search = cls._with_actuator(problem, records, est, find_limits, kept)
             # no limits found: the references and residuals the linear evidence fitted are these records' own
             kept = {} if linear is None or actuator is not None or est is not linear.estimator else \
                 {"_references": linear._references, "_colours": linear._colours}
@@ -199,18 +208,30 @@ class ModelEvidence:
         return ev._evaluated(grid, curves)
 
     @staticmethod
-    def _with_actuator(problem, records, est, find_limits):
-        """With ``find_limits``, no declared actuator and a linear model that misses its own
-        identification data (misfit > :data:`~mixtune.checks.MAX_MISFIT`), look for a static input
-        nonlinearity: limits, a dead zone or a cubic (:func:`mixtune.sysid.find_input_nonlinearity`);
-        when the evidence finds one, the model fitted behind it is used as if it were declared."""
-        from .sysid import find_input_nonlinearity
+    def _with_actuator(problem, records, est, find_limits, kept=None):
+        """With ``find_limits`` and no declared actuator, look for a static input nonlinearity:
+        limits, a dead zone or a cubic (:func:`mixtune.sysid.find_input_nonlinearity`); when the
+        evidence finds one, the model fitted behind it is used as if it were declared. ``kept``:
+        what :meth:`~mixtune.sysid.ActuatorSearch.kept` of the same records' search gave, taken
+        instead of searching again.
+
+        The search fits hundreds of models; it runs where the linear model misses its data
+        (misfit over :data:`~mixtune.checks.MAX_MISFIT`) or where its residual depends on the
+        squares and cubes of past inputs at :data:`SEARCH_LEVEL`
+        (:func:`~mixtune.sysid.nonlinearity_p`): behind a dead zone a linear model's residual may
+        be a fifth of the output's sd on one set of records and less on another. Its own evidence
+        decides (and keeps the linear model of a linear plant)."""
+        from .sysid import ActuatorSearch, find_input_nonlinearity, nonlinearity_p
 
         if not find_limits or problem.actuator is not None or est.log_marginal_likelihood_ is None:
             return problem.actuator, est, None
-        if misfit_of(est, records) <= MAX_MISFIT:
+        if kept is None and misfit_of(est, records) <= MAX_MISFIT and \
+                nonlinearity_p(est, [r.u for r in records], [r.y for r in records]) >= SEARCH_LEVEL:
             return None, est, None
-        found = find_input_nonlinearity(problem.estimator, [r.u for r in records], [r.y for r in records])
+        found = None if kept is None else ActuatorSearch.from_kept(kept, problem.estimator,
+                                                                   [(r.u, r.y) for r in records])
+        if found is None:
+            found = find_input_nonlinearity(problem.estimator, [r.u for r in records], [r.y for r in records])
         if found.actuator is None:
             return None, est, found
         return found.actuator, found.estimator, found
@@ -260,8 +281,12 @@ class ModelEvidence:
 
     def kept_model(self) -> dict[str, np.ndarray]:
         """Which model the kept curves are of, as arrays (``replaced``: 1 when the reference replaced
-        the declared model): :meth:`_take` refuses curves of the other one."""
-        return {"replaced": np.array([float(self.replaced is not None)])}
+        the declared model; ``search``: the actuator search's result, which another process takes
+        instead of searching again): :meth:`_take` refuses curves of another model."""
+        out = {"replaced": np.array([float(self.replaced is not None)])}
+        if self.search is not None:
+            out["search"] = self.search.kept()
+        return out
 
     def _take(self, curves: dict, grid) -> bool:
         """Use kept ``curves`` when they were computed on this grid (and, for d > 1, these local points)."""

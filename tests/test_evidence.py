@@ -359,3 +359,37 @@ def test_a_white_residual_is_seldom_taken_for_coloured_noise():
         ar += ev.residual_ar(ev.reference(0)).size > 1
         coloured += ev.noise_coloured()
     assert coloured <= ar // 2 and coloured <= 10, (coloured, ar)
+
+
+def test_an_actuator_search_kept_by_a_study_is_taken_without_searching_again(monkeypatch):
+    """Behind a cubic the residual test sends the model to the search, which finds the cubic
+    (:func:`~mixtune.sysid.find_input_nonlinearity`); a study keeps its result with the curves
+    (:meth:`ModelEvidence.kept_model`), and another process builds the same evidence from it
+    without searching: the same actuator, model and curve. A linear plant's residual passes the
+    test and no search runs. Damaged arrays are searched again."""
+    import mixtune.sysid
+    from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, Cubic, HammersteinPlant
+
+    problem = TuningProblem(n_mc=50)
+    rng = np.random.default_rng(4)
+    u = rng.standard_normal(150)
+    cubic = (Record(1, Kind.IDENTIFY, 150, u, HammersteinPlant(PROTOTYPE_B, PROTOTYPE_A, Cubic(0.5), 0.01,
+                                                               rng).identify(u)),)
+
+    def built(records, curves=None):
+        return ModelEvidence.identify(problem, records, GRID, np.random.default_rng(0), np.random.default_rng(1),
+                                      find_limits=True, curves=curves)
+
+    searched = built(cubic)
+    assert isinstance(searched.actuator, Cubic) and searched.search.log_evidence_gain > 20
+    real = mixtune.sysid.find_input_nonlinearity
+    monkeypatch.setattr(mixtune.sysid, "find_input_nonlinearity", lambda *a, **k: pytest.fail("searched"))
+    linear = built(_records(n=150))
+    assert linear.actuator is None and linear.search is None and "search" not in linear.kept_model()
+    again = built(cubic, {"model": searched.kept_model()})
+    assert again.actuator == searched.actuator and again.search.log_evidence_gain == searched.search.log_evidence_gain
+    np.testing.assert_array_equal(again.estimator.parameters_, searched.estimator.parameters_)
+    np.testing.assert_array_equal(again.curve.returns, searched.curve.returns)
+    monkeypatch.setattr(mixtune.sysid, "find_input_nonlinearity", real)
+    damaged = {"model": {"search": np.array([1.0, 7.0, 0.5, np.nan])}}
+    assert built(cubic, damaged).actuator == searched.actuator

@@ -29,3 +29,22 @@ def test_a_swallowed_ctrl_c_is_not_reported_and_other_swallowed_errors_still_are
     obj = _RaisesOnDelete(KeyboardInterrupt())
     del obj
     assert reported == [ValueError, KeyboardInterrupt]
+
+
+def test_a_sweep_s_one_thread_limit_is_lifted_after_each_task():
+    """A sweep in the calling process runs each task on one BLAS and one torch thread and restores
+    the caller's counts after: a study run in the same process later computes as a new process
+    does (torch's reductions differ in the last digits with the thread count)."""
+    import torch
+    from threadpoolctl import threadpool_info
+
+    from mixtune.experiments.sweep import limited_threads
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        inside = limited_threads(lambda: (torch.get_num_threads(), {p["num_threads"] for p in threadpool_info()}))
+        assert inside == (1, {1})
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

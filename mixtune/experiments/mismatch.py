@@ -100,7 +100,7 @@ AUTO_VARIANTS = {
     "auto-fixed": (None, {"split": "fixed"}),
     "auto-own": (None, {"query_variance": "own"}),  # each query's variance its own estimate (5.36) alone
     "auto-total": (None, {"guard": "total"}),  # the safe set judged by the acquisition's GP
-    "auto-linear": (None, {"find_limits": False}),  # no search for actuator limits
+    "auto-linear": (None, {"find_limits": False}),  # no search for an input nonlinearity
     "auto-cost": (None, {"check": "cost"}),  # the model judged by the queries' costs alone
     "auto-sim": (None, {"check_noise": "residual"}),  # the outputs judged with the in-sample residual as noise
     "auto-check": (None, {"selection": "check"}),

@@ -37,7 +37,7 @@ class Constant:
 #: auto's decision constants that no data sets; their values are read where they are defined
 CONSTANTS = {
     "AUTO_SPLIT": Constant(("mixtune.strategies.safe",), "share of N_tot identified before the first query"),
-    "SUGGESTIVE_EVIDENCE": Constant(("mixtune.strategies.safe",), "nats gained by actuator limits on the first "
+    "SUGGESTIVE_EVIDENCE": Constant(("mixtune.strategies.safe",), "nats gained by an input nonlinearity on the first "
                                     "record above which a second record is identified first"),
     "MAX_MISFIT": Constant(("mixtune.checks", "mixtune.evidence", "mixtune.strategies.safe"),
                            "simulation misfit (sd ratio) beyond which the model misses its own data"),

@@ -75,14 +75,20 @@ def tune_malloc() -> bool:
 
 def limited_threads(fn: Callable, *args):
     """Call ``fn(*args)`` with one BLAS and one torch thread (tiny matrices, many workers), and
-    glibc's thresholds raised (:func:`tune_malloc`)."""
+    glibc's thresholds raised (:func:`tune_malloc`). The caller's thread counts are restored after:
+    a sweep run in the calling process leaves its later work as it found it (torch's reductions
+    depend on the thread count in the last digits)."""
     import torch
     from threadpoolctl import threadpool_limits
 
     tune_malloc()
+    previous = torch.get_num_threads()
     torch.set_num_threads(1)
-    with threadpool_limits(1):
-        return fn(*args)
+    try:
+        with threadpool_limits(1):
+            return fn(*args)
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _progress(description: str):

@@ -164,7 +164,7 @@ class Strategy:
         box = self.problem.box
         return self._query(self._rng(Stream.PROPOSE, step).uniform(box[:, 0], box[:, 1]))
 
-    #: whether :meth:`model_evidence` looks for actuator limits the problem does not declare
+    #: whether :meth:`model_evidence` looks for an input nonlinearity the problem does not declare
     find_limits = False
     #: whether :meth:`model_evidence` replaces a model that misses its identification data by the
     #: flexible reference when that one reproduces them (:meth:`ModelEvidence._replace_misfitting`)

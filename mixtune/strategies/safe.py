@@ -24,9 +24,9 @@ __all__ = ["SafeSequential", "guard_weight", "SafeOptions", "SafeState", "Split"
 #: up to whole query lengths ``L``, the rest goes to queries (200 = 50 + 3 x 50 on the prototype).
 AUTO_SPLIT = 0.25
 
-#: With ``find_limits``, a search for actuator limits on the first identification record that
+#: With ``find_limits``, a search for an input nonlinearity on the first identification record that
 #: gains more than this many nats of log marginal likelihood over the linear model (a Bayes
-#: factor of about 4.5; the limits are kept at 3) asks for a second record before the first query.
+#: factor of about 4.5; a nonlinearity is kept at 3) asks for a second record before the first query.
 SUGGESTIVE_EVIDENCE = 1.5
 
 #: The least factor the noise correction takes the model's noise variance times: the outputs of a
@@ -136,7 +136,8 @@ class SafeOptions:
     check_level : float
         The level at which the queries reject the model (:attr:`ModelChecks.rejected`).
     find_limits : bool
-        Search for actuator limits when the linear model misses its identification data.
+        Search for a static input nonlinearity (limits, a dead zone, a cubic) behind the model
+        by the marginal likelihood (:func:`mixtune.sysid.find_input_nonlinearity`).
     reference_veto : bool
         For a model that misses its identification data, also refuse a candidate whose noise-free
         return under the flexible reference fitted to the same records
@@ -356,9 +357,9 @@ class SafeSequential(Strategy):
     it does not (a nonlinearity), with ``reference_veto`` no theta is safe where the flexible reference fitted to the same
     records sees the loop's return over the cost limit (:meth:`_reference_veto`).
 
-    With ``find_limits``, no declared actuator and a linear model that misses its own
-    identification data, actuator limits are searched for by the marginal likelihood and,
-    when found, used as if declared; when the first record's evidence is suggestive but not
+    With ``find_limits`` and no declared actuator, a static input nonlinearity (limits, a dead
+    zone, a cubic) is searched for by the marginal likelihood and, when found, used as if
+    declared; when the first record's evidence is suggestive but not
     conclusive (:data:`SUGGESTIVE_EVIDENCE`), a second record is identified first.
 
     Parameters
@@ -665,12 +666,12 @@ class SafeSequential(Strategy):
         return self._memo.rejected[ids]
 
     def _wants_another_record(self, history) -> bool:
-        """With ``find_limits``, whether the first identification record's search for actuator
-        limits gained more than :data:`SUGGESTIVE_EVIDENCE` nats over the linear model."""
+        """With ``find_limits``, whether the first identification record's search for an input
+        nonlinearity gained more than :data:`SUGGESTIVE_EVIDENCE` nats over the linear model."""
         h = History(history)
         if not self.find_limits or len(h.identification) != 1 or self.problem.actuator is not None:
             return False
-        found = self.model_evidence(history).search  # the search runs when the linear model misses its data
+        found = self.model_evidence(history).search  # None where none ran: the reference took the model's place
         return found is not None and found.log_evidence_gain > SUGGESTIVE_EVIDENCE
 
     # ------------------------------------------------------------------ ask

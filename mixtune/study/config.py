@@ -681,8 +681,8 @@ n_mc = 1000            # sampled models for the model-based cost
 # input_std = 1.0      # the same as [identification] amplitude with input = "gaussian"
 # input_limits = [-0.3, 0.3]  # the actuator's limits, if the plant clips its input: the model is
                        # identified from the clipped input and simulated behind the same clip;
-                       # "find" (auto's default): searched for when the linear model misses
-                       # its data; "none": the input is not clipped, do not search
+                       # "find" (auto's default): limits, a dead zone or a cubic searched for
+                       # by the evidence; "none": the input is linear, do not search
 
 [plant]                # only for `mixtune study simulate` and `mixtune run`
 kind = "prototype"     # plant (5.37); or "tf" with num, den (z^-k) and noise_variance; or "gym" with id

@@ -2,7 +2,7 @@
 
 from ._polynomial import ModelSamples, Orders, PolynomialModel, from_transfer_function
 from .base import PolynomialEstimator, sample_gaussian
-from .hammerstein import ActuatorSearch, SaturationSearch, find_input_nonlinearity, find_input_saturation
+from .hammerstein import ActuatorSearch, SaturationSearch, find_input_nonlinearity, find_input_saturation, nonlinearity_p
 from .io import ESTIMATORS, make_estimator, read_io_csv
 from .kernels import DC, DI, KERNELS, SS, TC, Kernel, get_kernel
 from .linear import ARX, FIR, MarginalLikelihood, regressors

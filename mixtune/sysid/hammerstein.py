@@ -11,12 +11,14 @@ from .._validation import check_io
 from ..errors import MixtuneError
 from .base import clone
 
-__all__ = ["ActuatorSearch", "SaturationSearch", "find_input_nonlinearity", "find_input_saturation"]
+__all__ = ["ActuatorSearch", "SaturationSearch", "find_input_nonlinearity", "find_input_saturation", "nonlinearity_p"]
 
 #: quantiles of each side of the input (its positive and its negative values) tried as that side's limit
 QUANTILES = tuple(np.round(np.linspace(0.3, 0.98, 18), 3))
 #: quantiles of the input's magnitude tried as a dead zone's width
 DEAD_ZONE_QUANTILES = tuple(np.round(np.linspace(0.02, 0.6, 25), 3))
+#: past inputs whose square and cube :func:`nonlinearity_p` tests the residual against
+NONLINEARITY_LAGS = 5
 #: ``a`` times the input's mean square tried as a cubic's ``a`` (``u + a u^3``): from a cubic term
 #: that adds 3 % of the input's power at its rms to one that adds thrice as much as the linear term
 CUBIC_STRENGTHS = tuple(np.round(np.geomspace(0.03, 3.0, 25), 4))
@@ -131,6 +133,48 @@ class ActuatorSearch:
 
         return (self.actuator.low, self.actuator.high) if isinstance(self.actuator, Saturation) else None
 
+    def kept(self) -> np.ndarray:
+        """What another process needs to take this search's result without searching again, as
+        one array: ``[log_evidence_gain, shape, p1, p2]`` (shape 0: none, 1: limits ``(low,
+        high)``, 2: a dead zone ``(width, nan)``, 3: a cubic ``(a, nan)``)."""
+        from ..plants import Cubic, DeadZone, Saturation
+
+        a = self.actuator
+        if isinstance(a, Saturation):
+            shape, params = 1, (a.low, a.high)
+        elif isinstance(a, DeadZone):
+            shape, params = 2, (a.width, np.nan)
+        elif isinstance(a, Cubic):
+            shape, params = 3, (a.a, np.nan)
+        else:
+            shape, params = 0, (np.nan, np.nan)
+        return np.array([self.log_evidence_gain, shape, *params], dtype=float)
+
+    @staticmethod
+    def from_kept(kept, estimator, records) -> "ActuatorSearch | None":
+        """The search :meth:`kept` describes, its estimator ``estimator`` (unfitted) refitted to
+        ``records`` (``(u, y)`` pairs) behind the actuator found, as the search fitted it; ``None``
+        for an array that is not one :meth:`kept` wrote."""
+        from ..plants import Cubic, DeadZone, Saturation
+
+        kept = np.ravel(np.asarray(kept, dtype=float))
+        if kept.size != 4 or not np.isfinite(kept[0]) or kept[1] not in (0, 1, 2, 3):
+            return None
+        gain, shape, p1, p2 = kept
+        try:
+            actuator = {0: lambda: None, 1: lambda: Saturation(p1, p2), 2: lambda: DeadZone(float(p1)),
+                        3: lambda: Cubic(float(p1))}[int(shape)]()
+        except MixtuneError:
+            return None
+        if actuator is None:
+            return ActuatorSearch(None, float(gain), {}, clone(estimator).fit([u for u, _ in records],
+                                                                              [y for _, y in records]))
+        if shape > 1 and not (np.isfinite(p1) and p1 > 0):
+            return None
+        fitted = clone(estimator).fit([actuator(np.asarray(u, dtype=float)) for u, _ in records],
+                                      [y for _, y in records])
+        return ActuatorSearch(actuator, float(gain), {}, fitted)
+
 
 def _scan(estimator, records, make, grid, fitted, refine: bool = False):
     """The best parameter of the shape ``make(p)`` on ``grid`` (ascending) for ``records``, each
@@ -210,3 +254,46 @@ maximum refined between the grid's neighbours of the best point. The
     if gain > threshold:
         return ActuatorSearch(actuator, gain, summary, fitted)
     return ActuatorSearch(None, gain, summary, linear)
+
+
+def _lagged(x: np.ndarray, lags: int) -> np.ndarray:
+    """``[x_{t-1}, ..., x_{t-lags}]`` of a record from rest (zero before its start)."""
+    out = np.zeros((x.size, lags))
+    for k in range(1, lags + 1):
+        out[k:, k - 1] = x[:-k]
+    return out
+
+
+def nonlinearity_p(fitted, u, y, *, lags: int = NONLINEARITY_LAGS) -> float:
+    """The p-value of an F test that a fitted linear model's simulation residual does not depend
+    on the squares and cubes of the last ``lags`` inputs (a RESET-type test, Ramsey 1969).
+
+    Behind a static nonlinearity ``f`` the residual holds the plant's response to ``f(u)`` less its
+    best linear part, a function of past inputs that their squares (an asymmetric ``f``) and cubes
+    (an odd one: limits, a dead zone, a cubic) pick up; the linear lags and a constant are in both
+    regressions, so that the linear fit's own estimation error is not taken for it. One least
+    squares: the cheap test in front of :func:`find_input_nonlinearity`, which fits hundreds of
+    models. Noise that is coloured makes the test reject more often than its level, which only
+    costs a search. ``u`` and ``y`` are one record or lists of records, each run from rest; 1.0
+    when the records are too short for the regressions."""
+    from scipy import stats
+
+    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
+    records = [check_io(ui, yi) for ui, yi in records]
+    base, extra, res = [], [], []
+    for ui, yi in records:
+        scale = float(np.sqrt(np.mean(ui**2))) or 1.0
+        v = ui / scale
+        base.append(np.column_stack([np.ones(v.size), _lagged(v, lags)]))
+        extra.append(np.column_stack([_lagged(v**2, lags), _lagged(v**3, lags)]))
+        res.append(yi - fitted.simulate(ui))
+    x0, z, r = np.concatenate(base), np.concatenate(extra), np.concatenate(res)
+    x1 = np.column_stack([x0, z])
+    n, k0, k1 = r.size, x0.shape[1], x1.shape[1]
+    if n <= k1 + 1:
+        return 1.0
+    rss = [float(np.sum((r - x @ np.linalg.lstsq(x, r, rcond=None)[0]) ** 2)) for x in (x0, x1)]
+    if rss[1] <= 0.0:
+        return 0.0 if rss[0] > 0.0 else 1.0
+    f = ((rss[0] - rss[1]) / (k1 - k0)) / (rss[1] / (n - k1))
+    return float(stats.f.sf(f, k1 - k0, n - k1))

@@ -580,7 +580,9 @@ def test_a_confirmed_model_is_not_gain_corrected_by_the_model_identified_after()
     limit = cost_limit(case, problem)
     seq = np.random.SeedSequence([0, list(CASES).index("prototype")]).spawn(1)[0]
     plant_ss, strat_ss = run_streams(dict(zip(_ORDER, seq.spawn(len(_ORDER)))), "auto")
-    strategy = SafeSequential(problem, safety=Safety(safe_theta=(0.0,), limit=limit), seed=strat_ss)
+    # the search for an input nonlinearity off: its evidence asks this run for a second record first
+    strategy = SafeSequential(problem, options=SafeOptions(find_limits=False), safety=Safety(safe_theta=(0.0,), limit=limit),
+                              seed=strat_ss)
     rec, history = simulate(lambda: strategy, case.plant(np.random.default_rng(plant_ss)))
     assert [r.kind for r in history] == ["identify", "query", "identify"]
     assert strategy._gain_check(history)[1] < 0.05 <= strategy._gain_check(history[:2])[1]

@@ -5,7 +5,7 @@ import pytest
 
 from mixtune.errors import MixtuneError
 from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, Cubic, DeadZone, HammersteinPlant, LTIPlant, Saturation
-from mixtune.sysid import ARX, find_input_nonlinearity, find_input_saturation
+from mixtune.sysid import ARX, find_input_nonlinearity, find_input_saturation, nonlinearity_p
 
 NOISE = 0.01
 
@@ -95,3 +95,19 @@ def test_a_linear_plant_keeps_the_linear_model_among_all_the_shapes():
         assert found.actuator is None and found.limits is None and found.log_evidence_gain < 3
     with pytest.raises(MixtuneError, match="threshold=-1 must be >= 0"):
         find_input_nonlinearity(ARX(na=2, nb=2, nk=1, kernel="tc"), u, y, threshold=-1)
+
+
+def test_the_residual_test_sees_a_cubic_and_holds_its_level_on_a_linear_plant():
+    """:func:`nonlinearity_p`: behind a cubic the linear model's residual depends on the cubes of past
+    inputs (p far below any level); on a linear plant the p-values spread over (0, 1), about a fifth
+    of them under 0.2."""
+    est = ARX(na=10, nb=10, nk=1, kernel="tc")
+    u, y = _record(Cubic(0.3), 150, 1.0, 0)
+    assert nonlinearity_p(est.fit(u, y), u, y) < 1e-6
+    ps = []
+    for seed in range(20):
+        u, y = _record(None, 150, 1.0, seed)
+        ps.append(nonlinearity_p(ARX(na=10, nb=10, nk=1, kernel="tc").fit(u, y), u, y))
+    assert 0 < np.mean(np.array(ps) < 0.2) <= 0.4 and 0.3 < np.median(ps) < 0.7
+    fitted = est.fit(u, y)
+    assert nonlinearity_p(fitted, u[:12], y[:12]) == 1.0  # too short for the regressions
