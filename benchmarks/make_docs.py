@@ -102,6 +102,9 @@ def suite_section() -> list[str]:
         w = [p["strategies"][f"auto-{variant}"]["regret"] for p in pairs]
         kept = {"auto": "", "auto-nogain": "", "auto-white": ", `coloured_noise = false` and `gain_correction = false`",
                 "auto-declared": ", `reference_model = false`, `coloured_noise = false` and `gain_correction = false`"}[base]
+        if base == "auto" and variant in EARLIER_SEARCH:
+            out += ["", f"`auto-{variant}` is `auto` with {what}; its runs {EARLIER_SEARCH_NOTE}."]
+            continue
         out += ["", f"`auto-{variant}` is `auto` with {what}{kept} on the same random streams, so it is compared with "
                 f"`{base}` pair by pair: it is better on {sum(y < x - 1e-9 for x, y in zip(a, w))} "
                 f"pairs, worse on {sum(y > x + 1e-9 for x, y in zip(a, w))} and the same on the others."]
@@ -117,6 +120,14 @@ DECLARED_RUNS = ("weighed", "guarded", "noreference")
 #: (``coloured_noise = false``, ``gain_correction = false``) and are compared with ``auto-white``; those of
 #: :data:`DECLARED_RUNS` did too, compared with ``auto-declared``
 WHITE_RUNS = ("declared",)
+
+
+#: variants of ``auto`` whose runs in the stored suites predate the search for dead zones and cubics
+#: (they searched for actuator limits only, where the linear model missed its data): compared pair by
+#: pair only with each other, not with ``auto``'s runs
+EARLIER_SEARCH = ("nogain", "noisecorrected", "white", "declared", "weighed", "guarded", "noreference")
+EARLIER_SEARCH_NOTE = ("searched for actuator limits only, where the linear model missed its data (before the "
+                       "search for dead zones and cubics), so it is not compared pair by pair with `auto`")
 
 
 def _base(names, variant: str = "") -> str:
@@ -170,6 +181,9 @@ def variants_section() -> list[str]:
     rows = []
     for k in names[1:]:
         base = _base(names, k[5:]) if k.startswith("auto-") else "auto"
+        if base == "auto" and k[5:] in EARLIER_SEARCH:
+            rows.append(f"`{k}` {EARLIER_SEARCH_NOTE}")
+            continue
         a = [p["strategies"][base]["regret"] for p in pairs]
         w = [p["strategies"][k]["regret"] for p in pairs]
         rows.append(f"`{k}` better than `{base}` on {sum(y < x - 1e-9 for x, y in zip(a, w))}, worse on "

@@ -125,6 +125,7 @@ class AutoStrategy(_StrategyBase):
     reference_model: bool = True
     gain_correction: bool = True
     noise_correction: bool = False
+    pool_queries: bool = False
     coloured_noise: bool = True
 
     def build(self, problem, safety, seed, find_limits: bool = True):
@@ -135,7 +136,8 @@ class AutoStrategy(_StrategyBase):
                               confirm=self.confirm, check="trajectory" if self.model_check == "outputs" else "cost",
                               find_limits=find_limits, reference_veto=self.reference_veto,
                               reference_model=self.reference_model, gain_correction=self.gain_correction,
-                              noise_correction=self.noise_correction, coloured_noise=self.coloured_noise, **extra)
+                              noise_correction=self.noise_correction, pool_queries=self.pool_queries,
+                              coloured_noise=self.coloured_noise, **extra)
         n_mb = default_n_mb(problem.n_total, problem.spec.L) if self.n_identify is None else self.n_identify
         return SafeSequential(problem, n_mb=n_mb, options=options, safety=safety, seed=seed)
 
@@ -647,6 +649,8 @@ name = "auto"          # "auto" (default): identify, then safe sequential querie
 # noise_correction = false  # auto, true: once the queries' outputs are quieter than the model's
                             # noise says (a nonlinearity its identification took for noise), run
                             # the models with the noise the queries show, and go on querying
+# pool_queries = false  # auto, true: once the queries confirm the model, identify it again from
+                        # their closed-loop records as well as the identification records
 # reference_veto = true  # auto: a model that misses its own data keeps no theta in the safe set
                          # where a flexible model fitted to the same records sees the loop's
                          # return over the cost limit

@@ -121,12 +121,13 @@ def test_the_split_is_the_built_strategy_s_and_a_stored_config_of_an_earlier_mix
 
 
 def test_auto_s_model_options_reach_the_strategy():
-    """``[strategy] reference_model``, ``gain_correction``, ``noise_correction``, ``coloured_noise``
-    and ``reference_veto`` are auto's :class:`SafeOptions`; a mistyped value is refused in the
+    """``[strategy] reference_model``, ``gain_correction``, ``noise_correction``, ``pool_queries``,
+    ``coloured_noise`` and ``reference_veto`` are auto's :class:`SafeOptions`; a mistyped value is refused in the
     user's words."""
     opts = parse_config(config_dict()).strategy_object(0).options
     assert (opts.reference_model, opts.gain_correction, opts.noise_correction, opts.coloured_noise,
-            opts.reference_veto) == (True, True, False, True, True)
+            opts.reference_veto, opts.pool_queries) == (True, True, False, True, True, False)
+    assert parse_config(config_dict({("strategy", "pool_queries"): True})).strategy_object(0).options.pool_queries
     cfg = parse_config(config_dict({("strategy", "reference_model"): False, ("strategy", "gain_correction"): False,
                                     ("strategy", "coloured_noise"): False, ("strategy", "noise_correction"): True}))
     opts = cfg.strategy_object(0).options
