@@ -79,6 +79,32 @@ def model_spread(cost) -> float:
     return float(r.var(ddof=1)) if r.size > 1 else 0.0
 
 
+#: the latest searches of this process by a digest of the estimator and the records
+#: (:func:`_searched`): strategies built again on the same records search once
+_SEARCHES: dict = {}
+_KEPT_SEARCHES = 32
+
+
+def _searched(estimator, records, search):
+    """``search(estimator, u, y)`` of the records, computed once per process for the same estimator
+    and records (a copy: the caller may draw from the estimator it holds)."""
+    import copy
+    import hashlib
+
+    digest = hashlib.sha256(repr(sorted(estimator.get_params().items())).encode())
+    for r in records:
+        for x in (r.u, r.y):
+            a = np.ascontiguousarray(x, dtype=float)
+            digest.update(str(a.shape).encode())
+            digest.update(a.tobytes())
+    key = digest.hexdigest()
+    if key not in _SEARCHES:
+        if len(_SEARCHES) >= _KEPT_SEARCHES:
+            _SEARCHES.pop(next(iter(_SEARCHES)))
+        _SEARCHES[key] = search(estimator, [r.u for r in records], [r.y for r in records])
+    return copy.deepcopy(_SEARCHES[key])
+
+
 #: The level of the residual test (:func:`~mixtune.sysid.nonlinearity_p`) below which a linear
 #: model that reproduces its data is searched behind an input nonlinearity all the same
 #: (:meth:`ModelEvidence._with_actuator`): a false alarm costs the search's time, whose own
@@ -231,7 +257,7 @@ class ModelEvidence:
         found = None if kept is None else ActuatorSearch.from_kept(kept, problem.estimator,
                                                                    [(r.u, r.y) for r in records])
         if found is None:
-            found = find_input_nonlinearity(problem.estimator, [r.u for r in records], [r.y for r in records])
+            found = _searched(problem.estimator, records, find_input_nonlinearity)
         if found.actuator is None:
             return None, est, found
         return found.actuator, found.estimator, found

@@ -368,6 +368,7 @@ def test_an_actuator_search_kept_by_a_study_is_taken_without_searching_again(mon
     without searching: the same actuator, model and curve. A linear plant's residual passes the
     test and no search runs. Damaged arrays are searched again."""
     import mixtune.sysid
+    from mixtune import evidence
     from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, Cubic, HammersteinPlant
 
     problem = TuningProblem(n_mc=50)
@@ -382,6 +383,8 @@ def test_an_actuator_search_kept_by_a_study_is_taken_without_searching_again(mon
 
     searched = built(cubic)
     assert isinstance(searched.actuator, Cubic) and searched.search.log_evidence_gain > 20
+    assert built(cubic).actuator == searched.actuator  # the process's own copy of the search
+    evidence._SEARCHES.clear()  # a new process
     real = mixtune.sysid.find_input_nonlinearity
     monkeypatch.setattr(mixtune.sysid, "find_input_nonlinearity", lambda *a, **k: pytest.fail("searched"))
     linear = built(_records(n=150))
