@@ -12,6 +12,6 @@ from .validation import gain_check, simulation_check
 __all__ = [
     "ARMAX", "ARX", "ActuatorSearch", "BJ", "DC", "DI", "ESTIMATORS", "FIR", "KERNELS", "Kernel", "MarginalLikelihood",
     "ModelSamples", "OE", "Orders", "PolynomialEstimator", "PolynomialModel", "SS", "SaturationSearch", "TC",
-    "find_input_nonlinearity", "find_input_saturation", "from_transfer_function", "gain_check", "get_kernel", "make_estimator",
+    "find_input_nonlinearity", "find_input_saturation", "from_transfer_function", "gain_check", "get_kernel", "make_estimator", "nonlinearity_p",
     "prediction_errors", "read_io_csv", "regressors", "sample_gaussian", "simulation_check",
 ]
