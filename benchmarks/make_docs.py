@@ -126,8 +126,8 @@ WHITE_RUNS = ("declared",)
 #: (they searched for actuator limits only, where the linear model missed its data): compared pair by
 #: pair only with each other, not with ``auto``'s runs
 EARLIER_SEARCH = ("nogain", "noisecorrected", "white", "declared", "weighed", "guarded", "noreference")
-EARLIER_SEARCH_NOTE = ("searched for actuator limits only, where the linear model missed its data (before the "
-                       "search for dead zones and cubics), so it is not compared pair by pair with `auto`")
+EARLIER_SEARCH_NOTE = ("searched for actuator limits only, where the linear model missed its data (no dead zones or "
+                       "cubics), so it is not compared pair by pair with `auto`")
 
 
 def _base(names, variant: str = "") -> str:

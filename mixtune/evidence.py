@@ -255,7 +255,7 @@ class ModelEvidence:
                 nonlinearity_p(est, [r.u for r in records], [r.y for r in records]) >= SEARCH_LEVEL:
             return None, est, None
         found = None if kept is None else ActuatorSearch.from_kept(kept, problem.estimator,
-                                                                   [(r.u, r.y) for r in records])
+                                                                   [(r.u, r.y) for r in records], linear=est)
         if found is None:
             found = _searched(problem.estimator, records, find_input_nonlinearity)
         if found.actuator is None:

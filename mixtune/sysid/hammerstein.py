@@ -151,10 +151,11 @@ class ActuatorSearch:
         return np.array([self.log_evidence_gain, shape, *params], dtype=float)
 
     @staticmethod
-    def from_kept(kept, estimator, records) -> "ActuatorSearch | None":
+    def from_kept(kept, estimator, records, linear=None) -> "ActuatorSearch | None":
         """The search :meth:`kept` describes, its estimator ``estimator`` (unfitted) refitted to
-        ``records`` (``(u, y)`` pairs) behind the actuator found, as the search fitted it; ``None``
-        for an array that is not one :meth:`kept` wrote."""
+        ``records`` (``(u, y)`` pairs) behind the actuator found, as the search fitted it (``linear``:
+        the linear fit already made, taken when none was found); ``None`` for an array that is not
+        one :meth:`kept` wrote."""
         from ..plants import Cubic, DeadZone, Saturation
 
         kept = np.ravel(np.asarray(kept, dtype=float))
@@ -167,8 +168,9 @@ class ActuatorSearch:
         except MixtuneError:
             return None
         if actuator is None:
-            return ActuatorSearch(None, float(gain), {}, clone(estimator).fit([u for u, _ in records],
-                                                                              [y for _, y in records]))
+            if linear is None:
+                linear = clone(estimator).fit([u for u, _ in records], [y for _, y in records])
+            return ActuatorSearch(None, float(gain), {}, linear)
         if shape > 1 and not (np.isfinite(p1) and p1 > 0):
             return None
         fitted = clone(estimator).fit([actuator(np.asarray(u, dtype=float)) for u, _ in records],
