@@ -771,8 +771,9 @@ class SafeSequential(Strategy):
 
     def pooled(self, history):
         """With ``pool_queries``, once the queries confirm the model (:meth:`_confirmed`) and it
-        needed neither a gain nor a noise correction, nor takes the noise for coloured: the model evidence identified from the
-        identification records and the queries' records together, else ``None``.
+        needed neither a gain nor a noise correction, nor takes the noise for coloured: the model
+        evidence identified from the identification records and the queries' records together,
+        else ``None``.
 
         A query is a closed-loop run of the same plant from rest, its input the policy's
         commands: data for the direct prediction-error method, which stays consistent in closed

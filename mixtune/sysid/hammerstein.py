@@ -54,6 +54,29 @@ def _fit(estimator, records, low, high, **params):
     return clone(estimator, **params).fit([np.clip(u, low, high) for u, _ in records], [y for _, y in records])
 
 
+def _as_records(u, y, who: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(u, y)`` pairs, validated, of one record or of lists of records."""
+    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
+    records = [check_io(ui, yi) for ui, yi in records]
+    if not records:
+        raise MixtuneError(f"{who} needs at least one record")
+    return records
+
+
+def _linear_fit(estimator, records):
+    """The estimator fitted to the records as they are, which must have a marginal likelihood."""
+    linear = _fit(estimator, records, -np.inf, np.inf)
+    if linear.log_marginal_likelihood_ is None:
+        raise MixtuneError(f"{type(estimator).__name__} has no marginal likelihood; use a kernel-based FIR or ARX "
+                           "(kernel='tc', 'dc' or 'di') to search for input limits")
+    return linear
+
+
+def _check_threshold(threshold: float) -> None:
+    if threshold < 0:
+        raise MixtuneError(f"threshold={threshold} must be >= 0 (nats of log marginal likelihood)")
+
+
 def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=QUANTILES) -> SaturationSearch:
     """Search for actuator limits ``clip(u, low, high)`` in front of an LTI model.
 
@@ -72,16 +95,13 @@ def find_input_saturation(estimator, u, y, *, threshold: float = 3.0, quantiles=
     ``u`` and ``y`` are one record or lists of records, each run from rest. The estimator
     needs ``log_marginal_likelihood_`` (a kernel-based FIR/ARX).
     """
-    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
-    records = [check_io(ui, yi) for ui, yi in records]
-    if not records:
-        raise MixtuneError("find_input_saturation needs at least one record")
-    if threshold < 0:
-        raise MixtuneError(f"threshold={threshold} must be >= 0 (nats of log marginal likelihood)")
-    linear = _fit(estimator, records, -np.inf, np.inf)
-    if linear.log_marginal_likelihood_ is None:
-        raise MixtuneError(f"{type(estimator).__name__} has no marginal likelihood; use a kernel-based FIR or ARX "
-                           "(kernel='tc', 'dc' or 'di') to search for input limits")
+    records = _as_records(u, y, "find_input_saturation")
+    _check_threshold(threshold)
+    return _saturation_scan(estimator, records, _linear_fit(estimator, records), threshold, quantiles)
+
+
+def _saturation_scan(estimator, records, linear, threshold: float, quantiles=QUANTILES) -> SaturationSearch:
+    """:func:`find_input_saturation` on validated records, ``linear`` their linear fit."""
     base = linear.log_marginal_likelihood_
     allu = np.concatenate([r[0] for r in records])
     levels = {"high": np.unique(np.quantile(allu[allu > 0], quantiles)) if np.sum(allu > 0) > 1 else [],
@@ -216,8 +236,7 @@ def find_input_nonlinearity(estimator, u, y, *, threshold: float = 3.0) -> Actua
     input. A dead zone's width is tried at :data:`DEAD_ZONE_QUANTILES` of ``|u|``, a cubic's ``a``
     at :data:`CUBIC_STRENGTHS` over the input's mean square; each shape is scanned at the linear
     fit's kernel hyperparameters, refitted behind its best parameter and scanned once more, its
-maximum refined between the grid's neighbours of the best point. The
-    best shape is kept when its log marginal likelihood exceeds the linear model's by
+    maximum refined between the grid's neighbours of the best point. The best shape is kept when its log marginal likelihood exceeds the linear model's by
     ``threshold`` nats, else the linear model stands.
 
     ``u`` and ``y`` are one record or lists of records, each run from rest; the estimator needs
@@ -225,12 +244,10 @@ maximum refined between the grid's neighbours of the best point. The
     """
     from ..plants import Cubic, DeadZone, Saturation
 
-    if threshold < 0:
-        raise MixtuneError(f"threshold={threshold} must be >= 0 (nats of log marginal likelihood)")
-    saturation = find_input_saturation(estimator, u, y, threshold=0.0)
-    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
-    records = [check_io(ui, yi) for ui, yi in records]
-    linear = _fit(estimator, records, -np.inf, np.inf)
+    records = _as_records(u, y, "find_input_nonlinearity")
+    _check_threshold(threshold)
+    linear = _linear_fit(estimator, records)
+    saturation = _saturation_scan(estimator, records, linear, 0.0)
     base = linear.log_marginal_likelihood_
     allu = np.concatenate([r[0] for r in records])
     widths = np.unique(np.quantile(np.abs(allu), DEAD_ZONE_QUANTILES))
@@ -280,8 +297,7 @@ def nonlinearity_p(fitted, u, y, *, lags: int = NONLINEARITY_LAGS) -> float:
     when the records are too short for the regressions."""
     from scipy import stats
 
-    records = list(zip(u, y)) if isinstance(u, (list, tuple)) else [(u, y)]
-    records = [check_io(ui, yi) for ui, yi in records]
+    records = _as_records(u, y, "nonlinearity_p")
     base, extra, res = [], [], []
     for ui, yi in records:
         scale = float(np.sqrt(np.mean(ui**2))) or 1.0
