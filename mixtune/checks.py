@@ -20,8 +20,8 @@ from scipy import stats
 
 from .problem import default_estimator
 
-__all__ = ["CheckBy", "ModelChecks", "MAX_MISFIT", "NOISE_REFERENCE", "misfit_of", "larger_noise", "run_checks",
-           "veto_weight"]
+__all__ = ["CheckBy", "ModelChecks", "MAX_MISFIT", "NOISE_REFERENCE", "misfit_of", "larger_noise", "noise_dof",
+           "run_checks", "veto_weight"]
 
 #: A model whose simulation residual beyond the noise exceeds this share of its output's sd
 #: does not reproduce its own data: it is rejected before any query, the safe strategy
@@ -133,18 +133,25 @@ def misfit_of(est, records, noise_variance: float = 0.0) -> float:
 
 
 def larger_noise(est) -> float:
-    """The larger of an estimator's two noise estimates: its in-sample simulation residual
-    (too small for a short record) and its innovation variance."""
-    return max(est.output_noise_variance_, est.noise_variance_)
+    """The larger of an estimator's two noise estimates: its simulation residual (over the
+    residual degrees of freedom, ``unbiased_output_noise_variance_``) and its innovation variance."""
+    return max(est.unbiased_output_noise_variance_, est.noise_variance_)
 
 
 def run_checks(samples, records, noise_variance: float, misfit: float, cost_p: float, level: float = 0.05,
-               by: CheckBy = CheckBy.TRAJECTORY, correlation=None) -> ModelChecks:
+               by: CheckBy = CheckBy.TRAJECTORY, correlation=None, noise_dof: float | None = None) -> ModelChecks:
     """Simulate the sampled models once on the query records (``(u received, y)`` pairs) for the
-    output and the gain checks, and combine them with the cost check's ``cost_p`` (``correlation``:
-    the output noise's, see :func:`mixtune.sysid.simulation_check`)."""
+    output and the gain checks, and combine them with the cost check's ``cost_p`` (``correlation``
+    and ``noise_dof``: the output noise's correlation and its estimate's degrees of freedom, see
+    :func:`mixtune.sysid.simulation_check`)."""
     from .sysid.validation import chi_square_of, gain_of, predictive
 
     pred = list(predictive(samples, records, noise_variance, correlation))
     gain, _, gain_p = gain_of(pred)
-    return ModelChecks.combine(misfit, cost_p, chi_square_of(pred)[2], gain, gain_p, level, by)
+    return ModelChecks.combine(misfit, cost_p, chi_square_of(pred, noise_dof)[2], gain, gain_p, level, by)
+
+
+def noise_dof(est) -> float:
+    """The degrees of freedom of a fitted estimator's noise estimate: its samples less the fit's
+    effective parameters (at least 1)."""
+    return max(float(est.n_samples_) - float(est.effective_parameters_), 1.0)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import MAX_MISFIT, NOISE_REFERENCE, larger_noise, misfit_of
+from .checks import MAX_MISFIT, NOISE_REFERENCE, larger_noise, misfit_of, noise_dof
 from .errors import MixtuneError
 from .estimate import ModelBasedCost, model_based_cost
 from .fusion import LOG_DESIGN, FusionGP
@@ -398,7 +398,7 @@ class ModelEvidence:
         # with its own noise (``noise='sample'``), so that its returns scatter as a query's do
         noise = p.mb_noise if self.found_limits is None else "sample"
         return model_based_cost(samples, p.policy, theta, p.spec, p.reference_signal(), noise=noise,
-                                noise_variance=self.estimator.output_noise_variance_ * self.noise_scale,
+                                noise_variance=self.estimator.unbiased_output_noise_variance_ * self.noise_scale,
                                 actuator=self.actuator,
                                 random_state=self.noise_seed, output_limits=p.output_limits)
 
@@ -442,26 +442,35 @@ class ModelEvidence:
     def spread_at(self, theta) -> float:
         """Variance of ``log J`` at one ``theta`` (``1 x d``) that the model is unsure of the plant's
         cost by, as the band of a recommendation that trusts it should say: the variance over the
-        sampled models, plus that of the noise variance they were given.
-
-        That noise variance is estimated from the ``n`` samples of the identification records,
-        with relative variance ``2 / n`` (a chi-square's); a model's cost grows with it (linearly:
-        ``J = J_0 + k sigma^2``), so ``log J`` inherits ``(noise share of J)^2 x 2 / n``. Where
-        noise makes much of the cost (a derivative term), this is the larger of the two."""
-        cost = self.cost_at(theta)
-        spread = model_spread(cost)
+        sampled models, plus that of the noise variance they were given (:meth:`noise_level_cov`).
+        Where noise makes much of the cost (a derivative term), this is the larger of the two."""
+        spread = model_spread(self.cost_at(theta))
         if self.samples is None:  # a simulator's noise is the user's, not an estimate
             return spread
+        return spread + float(self.noise_level_cov(theta)[0, 0])
+
+    def noise_level_cov(self, theta, dof: float | None = None) -> np.ndarray:
+        """Covariance of ``log J`` at the thetas (``n x d``) that the sampled models share through
+        the one noise variance they run with.
+
+        That variance is estimated from the identification records with ``dof`` degrees of freedom
+        (default :func:`~mixtune.checks.noise_dof`: the samples less the fit's effective
+        parameters), so with relative variance ``2 / dof`` (a chi-square's); a model's cost grows
+        with it linearly (``J = J_0 + k sigma^2``), so ``log J`` at theta ``i`` inherits
+        ``s_i s_j 2 / dof`` with ``s_i`` the noise's share of the models' mean cost there. Zero
+        for a simulator, whose noise is the user's."""
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        if self.samples is None:
+            return np.zeros((theta.shape[0], theta.shape[0]))
         p = self.problem
-        quiet = model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
-                                 actuator=self.actuator)
-        total, free = np.asarray(cost.returns, dtype=float)[:, 0], np.asarray(quiet.returns, dtype=float)[:, 0]
+        total = np.asarray(self.cost_at(theta).returns, dtype=float)
+        free = np.asarray(model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
+                                           actuator=self.actuator).returns, dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
             share = np.clip(1.0 - free / total, 0.0, 1.0)
-        share = share[np.isfinite(share)]
-        if share.size == 0:
-            return spread
-        return spread + float(np.mean(share)) ** 2 * 2.0 / max(self.estimator.n_samples_, 1)
+        share = np.array([float(np.mean(c[np.isfinite(c)])) if np.isfinite(c).any() else 0.0 for c in share.T])
+        dof = noise_dof(self.estimator) if dof is None else float(dof)
+        return np.outer(share, share) * 2.0 / dof
 
     @property
     def misfit(self) -> float:
@@ -539,11 +548,11 @@ class ModelEvidence:
         The noise is not the model's own (a model that misses its data takes its error for noise)
         but a flexible reference's, :data:`~mixtune.checks.NOISE_REFERENCE` with no delay (so that
         a wrong delay cannot bias it), fitted to the same records: the larger of its simulation
-        residual (the output noise at rest, its colour included) and its innovation variance. The
-        variance is the noise's share of the cost squared times the variance of the noise
-        estimate's log (a chi-square's on the ``n - p`` residual degrees of freedom, ``2 / (n - p)``,
-        plus the square of the in-sample bias it may have, up to ``log(n / (n - p))``), plus the
-        squared log ratio of the cost under its two noise estimates."""
+        residual over the residual degrees of freedom (the output noise at rest, its colour
+        included) and its innovation variance. The variance is the noise's share of the cost
+        squared times the variance of the noise estimate's log (a chi-square's on the ``n - p``
+        residual degrees of freedom, ``2 / (n - p)``, ``p`` the fit's effective parameters), plus
+        the squared log ratio of the cost under its two noise estimates."""
         if self.samples is None or self.found_limits is not None:
             return None
         theta = np.asarray(theta, dtype=float).reshape(1, -1)
@@ -552,12 +561,11 @@ class ModelEvidence:
             return None
         if np.log(returns).var(ddof=1) > SAME_COST:
             return None
-        p, sigma2 = self.problem, float(self.estimator.output_noise_variance_) * self.noise_scale
+        p, sigma2 = self.problem, float(self.estimator.unbiased_output_noise_variance_) * self.noise_scale
         if sigma2 <= 0.0:
             return None
         ref = self.reference(0)
-        noise = tuple(self.noise_scale * float(v) for v in (ref.noise_variance_, ref.output_noise_variance_))
-        n_params = ref.orders_.n_params
+        noise = tuple(self.noise_scale * float(v) for v in (ref.noise_variance_, ref.unbiased_output_noise_variance_))
         total = float(returns.mean())
         free = float(model_based_cost(self.samples, p.policy, theta, p.spec, p.reference_signal(), noise="none",
                                       actuator=self.actuator).returns[0, 0])
@@ -567,9 +575,8 @@ class ModelEvidence:
         known = max(costs)
         share = 1.0 - free / known
         n = sum(len(r.y) for r in self.records)
-        dof = max(n - n_params, 1)
-        # the noise variance's log: a chi-square's spread, and an in-sample residual's bias of up to n / (n - p)
-        var_log_noise = 2.0 / dof + float(np.log(n / dof)) ** 2
+        dof = max(n - ref.effective_parameters_, 1.0)
+        var_log_noise = 2.0 / dof  # the noise variance's log: a chi-square's spread
         var = share**2 * var_log_noise + float(np.log(max(costs) / min(costs))) ** 2
         return float(np.log(known)), float(var)
 

@@ -660,13 +660,15 @@ def calibration(name: str, data: SourceData, fits: dict | None = None) -> float:
     return max(1.0, float(np.mean([(y - m) ** 2 / s2 for y, m, s2 in pred])))
 
 
-def model_check(data: SourceData) -> tuple[float, int, float]:
+def model_check(data: SourceData, extra=None) -> tuple[float, int, float]:
     """Do the queries contradict the model? ``(d2, n, p)``.
 
     ``d2 = r' S^-1 r`` with ``r`` the queries' ``log J`` minus the sampled
     models' mean ``log J`` at the queried thetas and ``S`` the models'
-    covariance there plus the queries' variances. If the plant were one of the
-    sampled models, ``d2`` would be ``chi2(n)``; ``p`` is its upper tail.
+    covariance there plus the queries' variances (and ``extra``, an ``n x n``
+    covariance the sampled models share: their common noise estimate's). If the
+    plant were one of the sampled models, ``d2`` would be ``chi2(n)``; ``p`` is
+    its upper tail.
     """
     n = data.n_queries
     if n == 0 or data.mb_samples is None:
@@ -684,6 +686,8 @@ def model_check(data: SourceData) -> tuple[float, int, float]:
         curves = data.mb_samples[:, idx]
     r = data.q_log - curves.mean(axis=0)
     S = np.atleast_2d(np.cov(curves, rowvar=False)) + np.diag(data.q_var)
+    if extra is not None:
+        S = S + np.asarray(extra, dtype=float)
     d2 = float(r @ np.linalg.solve(S, r))
     return d2, n, float(stats.chi2.sf(d2, n))
 

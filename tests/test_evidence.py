@@ -244,7 +244,7 @@ def test_the_evidence_with_another_noise_runs_the_models_with_that_noise_varianc
     quiet = ev.with_noise(s)
     theta = np.array([[0.0], [0.1], [0.2]])
     expected = model_based_cost(ev.samples, problem.policy, theta, problem.spec, problem.reference_signal(),
-                                noise=problem.mb_noise, noise_variance=ev.estimator.output_noise_variance_ * s,
+                                noise=problem.mb_noise, noise_variance=ev.estimator.unbiased_output_noise_variance_ * s,
                                 random_state=ev.noise_seed)
     np.testing.assert_allclose(quiet.cost_at(theta).returns, expected.returns, rtol=1e-12)
     assert np.all(quiet.cost_at(theta).mean < ev.cost_at(theta).mean)

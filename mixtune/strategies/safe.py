@@ -10,7 +10,7 @@ from enum import StrEnum
 import numpy as np
 
 from ..asktell import History, Kind, Recommendation
-from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, run_checks
+from ..checks import MAX_MISFIT, CheckBy, ModelChecks, larger_noise, noise_dof, run_checks
 from ..errors import MixtuneError
 from ..evidence import SAME_COST, worst_of
 from ..plants import Saturation
@@ -609,10 +609,13 @@ class SafeSequential(Strategy):
             ev = self.model_evidence(history) if h.identification and h.queries else None
             if ev is not None and ev.identified:
                 src = self._base_state(history).source if src is None else src
-                noise = self._check_noise(ev)
+                # the sampled models share one noise estimate of ``dof`` degrees of freedom: the
+                # cost and output checks count its error as well as the models' spread
+                noise, dof = self._check_noise(ev), noise_dof(ev.estimator)
                 records = [(ev.received(r.u), r.y) for r in h.queries]
-                out = run_checks(ev.samples, records, noise, src.misfit, model_check(src)[2],
-                                 self.options.check_level, self.options.check, self._check_correlation(ev))
+                cost_p = model_check(src, ev.noise_level_cov(src.q_theta, dof))[2]
+                out = run_checks(ev.samples, records, noise, src.misfit, cost_p, self.options.check_level,
+                                 self.options.check, self._check_correlation(ev), dof)
             self._memo.checks[key] = out
         return self._memo.checks[key]
 
@@ -890,10 +893,7 @@ class SafeSequential(Strategy):
         if n == 0 or stats.f.cdf(d2 / n, n, dof) >= self.options.check_level:
             return None
         # each record's models' spread C and noise covariance N (S = C + N): the noise is what scales
-        split = []
-        for r, _, S in parts:
-            N = noise * (np.eye(r.size) if corr is None else np.asarray(corr(r.size), dtype=float))
-            split.append((r, S - N, N))
+        split = [(part.residual, part.cov - part.noise_cov, part.noise_cov) for part in parts]
 
         def excess(log_s):
             return sum(float(r @ np.linalg.solve(C + np.exp(log_s) * N, r)) for r, C, N in split) - n

@@ -42,9 +42,16 @@ class PolynomialEstimator(_LinearModelMixin):
     """Common machinery of FIR/ARX/ARMAX/OE/BJ estimators (scikit-learn style).
 
     Learned attributes (after ``fit``): ``parameters_``, ``covariance_``,
-    ``noise_variance_``, ``output_noise_variance_``, ``hyperparameters_``,
-    ``log_marginal_likelihood_``, ``n_samples_``, and the polynomials ``a_``,
-    ``b_``, ``c_``, ``d_``, ``f_``.
+    ``noise_variance_``, ``output_noise_variance_``, ``effective_parameters_``,
+    ``unbiased_output_noise_variance_``, ``hyperparameters_``, ``log_marginal_likelihood_``,
+    ``n_samples_``, and the polynomials ``a_``, ``b_``, ``c_``, ``d_``, ``f_``.
+
+    ``output_noise_variance_`` is the mean square of the simulation residual of the fitted
+    model on its own records (each run from rest). A fit adapts to the noise it sees, so that
+    in-sample residual is smaller than the output noise by about the share of the samples the fit
+    spends: ``unbiased_output_noise_variance_`` divides its sum of squares by ``n -
+    effective_parameters_`` instead of ``n``, with ``effective_parameters_`` the trace of the fit's
+    hat matrix (the number of parameters for least squares and PEM, fewer for a regularised fit).
     """
 
     model_name = "polynomial"
@@ -69,8 +76,10 @@ class PolynomialEstimator(_LinearModelMixin):
         check_is_fitted(self)
         return {k: getattr(self, k + "_") for k in ("a", "b", "c", "d", "f")}
 
-    def _finish(self, orders: Orders, theta, cov, noise_variance, u, y, *, hyper=None, lml=None):
-        """Store the learned attributes common to every estimator."""
+    def _finish(self, orders: Orders, theta, cov, noise_variance, u, y, *, hyper=None, lml=None,
+                effective_parameters=None):
+        """Store the learned attributes common to every estimator (``effective_parameters``: the
+        trace of the fit's hat matrix; default the number of parameters)."""
         self._fitted_orders = orders
         self.parameters_ = np.asarray(theta, dtype=float)
         self.covariance_ = np.asarray(cov, dtype=float)
@@ -84,6 +93,9 @@ class PolynomialEstimator(_LinearModelMixin):
         # each record is simulated from rest, as it was run
         sq = sum(float(np.sum((yi - self.simulate(ui)) ** 2)) for ui, yi in records)
         self.output_noise_variance_ = sq / self.n_samples_
+        p = float(orders.n_params if effective_parameters is None else effective_parameters)
+        self.effective_parameters_ = p
+        self.unbiased_output_noise_variance_ = sq / max(self.n_samples_ - p, 1.0)
         return self
 
     # --- posterior sampling, Eq. (5.10) ------------------------------------------------
@@ -118,6 +130,8 @@ class PolynomialEstimator(_LinearModelMixin):
             "impulse_response": self.impulse_response(n_impulse).tolist(),
             "noise_variance": self.noise_variance_,
             "output_noise_variance": self.output_noise_variance_,
+            "unbiased_output_noise_variance": self.unbiased_output_noise_variance_,
+            "effective_parameters": self.effective_parameters_,
             "hyperparameters": self.hyperparameters_,
             "log_marginal_likelihood": self.log_marginal_likelihood_,
             "parameters": self.parameters_.tolist(),

@@ -436,7 +436,9 @@ class _LinearRegressionEstimator(PolynomialEstimator):
         else:
             hyper = {f"{name}_{key}": val for name, p in zip(self._block_names(), params) for key, val in p.items()}
         self.jitter_ = 0.0
-        return self._finish(orders, theta, cov, s2, u, y, hyper=hyper, lml=lml)
+        # the hat matrix Phi (Phi' Phi + s2 K^-1)^-1 Phi' is Phi cov Phi' / s2: its trace
+        p_eff = float(np.sum((phi.T @ phi) * cov) / s2)
+        return self._finish(orders, theta, cov, s2, u, y, hyper=hyper, lml=lml, effective_parameters=p_eff)
 
     def _block_names(self):
         return ["b"]

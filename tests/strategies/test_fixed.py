@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from mixtune.asktell import Kind
+from mixtune.checks import noise_dof
 from mixtune.errors import MixtuneError
 from mixtune.estimate import model_based_cost
 from mixtune.plants import make_plant
@@ -153,13 +154,13 @@ def test_the_noise_estimates_share_of_the_band_follows_from_the_cost_being_linea
     task, problem, rec, ev = _pid_model_based(0)
     th = rec.theta_star[None, :]
     noise_term = ev.spread_at(th) - model_spread(ev.cost_at(th))
-    nv = ev.estimator.output_noise_variance_
+    nv = ev.estimator.unbiased_output_noise_variance_
     twice = model_based_cost(ev.samples, problem.policy, th, problem.spec, problem.reference_signal(),
                              noise="exact", noise_variance=2 * nv).returns[:, 0]
     once = ev.cost_at(th).returns[:, 0]
     share = np.mean((twice - once) / once)
     assert 0.3 < share < 0.45  # PID on plant (5.37): J = J_0 + 13.5 sigma^2, J_0 = 0.23
-    assert noise_term == pytest.approx(share ** 2 * 2 / ev.estimator.n_samples_, rel=1e-6)
+    assert noise_term == pytest.approx(share ** 2 * 2 / noise_dof(ev.estimator), rel=1e-6)
 
 
 @pytest.mark.slow

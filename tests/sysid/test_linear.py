@@ -198,3 +198,30 @@ def test_user_kernel_without_derivatives_fits_like_the_builtin(rng):
     y = np.convolve(u, np.r_[0, 0.8 ** np.arange(1, 21)])[:300] + 0.2 * rng.standard_normal(300)
     ours, builtin = FIR(n=20, kernel=MyTC()).fit(u, y), FIR(n=20, kernel="tc").fit(u, y)
     np.testing.assert_allclose(ours.log_marginal_likelihood_, builtin.log_marginal_likelihood_, rtol=1e-6)
+
+
+def test_effective_parameters_are_the_hat_matrix_trace_and_unbias_the_output_noise():
+    # least squares: the trace of the hat matrix is the number of parameters, a TC fit's fewer
+    rng = np.random.default_rng(0)
+    num, den = [0.0, -0.5136, 1.2806, 0.0], [1.0, -0.8759, 0.68, -0.0371]
+    u = rng.standard_normal(60)
+    y = lfilter(num, den, u) + 0.1 * rng.standard_normal(60)
+    assert ARX(na=2, nb=2).fit(u, y).effective_parameters_ == 4.0
+    tc = ARX(na=10, nb=10, kernel="tc").fit(u, y)
+    phi = regressors(u, y, 10, 10, 1)
+    lam = tc.noise_variance_ * np.linalg.inv(tc.covariance_) - phi.T @ phi  # sigma2 K^-1
+    hat = phi @ np.linalg.solve(phi.T @ phi + lam, phi.T)
+    assert tc.effective_parameters_ == pytest.approx(np.trace(hat), rel=1e-6)
+    assert 1.0 < tc.effective_parameters_ < 20.0
+    # a short record's in-sample simulation residual is short of the output noise (variance 0.01)
+    # by the share of the samples the fit spends; over n - p_eff it is not
+    raw, unbiased = [], []
+    for seed in range(120):
+        r = np.random.default_rng(seed)
+        u = r.standard_normal(50)
+        fit = ARX(na=10, nb=10, kernel="tc").fit(u, lfilter(num, den, u) + 0.1 * r.standard_normal(50))
+        raw.append(fit.output_noise_variance_ / 0.01)
+        unbiased.append(fit.unbiased_output_noise_variance_ / 0.01)
+    se = np.std(unbiased) / np.sqrt(len(unbiased))
+    assert np.mean(raw) < 0.88
+    assert abs(np.mean(unbiased) - 1.0) < 3 * se

@@ -47,6 +47,40 @@ def test_the_check_is_chi_square_when_the_plant_is_one_of_the_sampled_models():
     assert np.mean(np.array(p) < 0.5) == pytest.approx(0.5, abs=0.1)
 
 
+def test_an_estimated_noise_variance_makes_the_check_an_f_test_without_the_models_spread():
+    from scipy import stats
+
+    est = _posterior()
+    same = ModelSamples(np.repeat(est.parameters_[None, :], 3, axis=0), est.orders_)  # no spread
+    rng = np.random.default_rng(3)
+    u = rng.standard_normal(40)
+    y = same.simulate(u)[0] + 0.12 * rng.standard_normal(40)
+    d2, n, p = simulation_check(same, [(u, y)], NOISE, noise_dof=25)
+    assert d2 == pytest.approx(np.sum((y - same.simulate(u)[0]) ** 2) / NOISE)
+    assert p == pytest.approx(stats.f.sf(d2 / n, n, 25), rel=0.02)
+    assert p > simulation_check(same, [(u, y)], NOISE)[2]
+
+
+def test_the_check_holds_its_level_when_the_noise_variance_is_an_estimate():
+    # the plant is one of the sampled models; the check is given the noise variance as a
+    # residual of 20 degrees of freedom estimates it: chi-square alone rejects far too often
+    est = _posterior()
+    samples = est.sample(1000, random_state=0)
+    rng = np.random.default_rng(7)
+    plain, aware = [], []
+    for _ in range(300):
+        truth = est.sample(1, random_state=rng)
+        u = rng.standard_normal(40)
+        y = truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(40)
+        estimate = NOISE * rng.chisquare(20) / 20
+        plain.append(simulation_check(samples, [(u, y)], estimate)[2])
+        aware.append(simulation_check(samples, [(u, y)], estimate, noise_dof=20)[2])
+    tol = 4 * np.sqrt(0.05 * 0.95 / 300)
+    assert np.mean(np.array(plain) < 0.05) > 0.05 + tol
+    assert abs(np.mean(np.array(aware) < 0.05) - 0.05) < tol
+    assert np.mean(np.array(aware) < 0.5) == pytest.approx(0.5, abs=0.1)
+
+
 def test_the_gain_check_is_standard_normal_when_the_plant_is_one_of_the_sampled_models():
     est = _posterior()
     samples = est.sample(2000, random_state=0)
