@@ -111,8 +111,6 @@ def test_narx_rows_from_rest():
 
 
 def test_narx_expected_costs_start_from_rest(gp):
-    from mixtune.baselines.pilco import SEGPModel
-
     # a GP trained on y_{t+1} = 0: the prediction stays at the noise level, the cost is (0 - 1)^2 + noise
     rng = np.random.default_rng(0)
     X = rng.standard_normal((40, 9))

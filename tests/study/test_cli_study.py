@@ -5,7 +5,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from mixtune.plants import make_plant
 from mixtune.policies import ThesisIntegrator

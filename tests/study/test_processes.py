@@ -8,7 +8,6 @@ import sys
 import time
 
 import numpy as np
-import pytest
 
 from mixtune.study import Store, Study, parse_config
 

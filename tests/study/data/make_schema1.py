@@ -1,6 +1,5 @@
 """Make tests/study/data/schema1.db: a store written by schema 1 (kept so later versions must open it)."""
 import sqlite3, sys
-import numpy as np
 from mixtune.study import Study, parse_config
 import tomllib
 from mixtune.study import TEMPLATE
