@@ -396,7 +396,11 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
     queries (``d = 1``) penalised by the sd that extrapolating added (:data:`RECOMMEND_Z`), unless
     ``extrapolated`` is false (the strategies pass whether the plant has contradicted the model:
     past the queries the surrogate's mean is the model's shape, and an uncontradicted model is
-    what the extrapolation rests on).
+    what the extrapolation rests on). Then, past the queries, the predicted cost falls no faster
+    than the model's own curve (the sampled models' mean ``log J``, from the outermost query on):
+    a surrogate that weighs the model's points by the sampled models' spread gives little weight
+    to the points near the stability margin, where a few models' returns explode, and would
+    otherwise carry the fall before it on through the rise that every model sees.
 
     The best safe candidate is refined: in ``d = 1`` by a bounded scalar
     minimisation between its neighbours (``spacing``: the candidates' spacing; a candidate grid
@@ -408,16 +412,33 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
     from scipy import optimize
 
     q = np.asarray(surrogate.data.q_theta, dtype=float)
-    edges = None
-    if extrapolated and q.shape[0] and q.shape[1] == 1:  # the queries' outermost thetas and the sd there
+    edges = shape = None
+    if q.shape[0] and q.shape[1] == 1:  # the queries' outermost thetas and the sd there
         edges = np.array([q.min(), q.max()])
-        edge_sd = np.sqrt(np.maximum(surrogate.predict_log(edges[:, None])[1], 0.0))
+        edge_m, edge_v = surrogate.predict_log(edges[:, None])
+        edge_sd = np.sqrt(np.maximum(edge_v, 0.0))
+        if not extrapolated and surrogate.data.mb_log is not None:
+            gx = np.asarray(surrogate.data.mb_theta, dtype=float)[:, 0]
+            order = np.argsort(gx)
+            gx, gy = gx[order], np.asarray(surrogate.data.mb_log, dtype=float)[order]
+
+            def shape(x):  # the model's log J, from each edge's value on
+                return np.interp(x, gx, gy)
+
+            edge_shape = shape(edges)
 
     def objective(t):
         m, v = surrogate.predict_log(t)
         if edges is None:
             return m
         x = np.asarray(t, dtype=float)[:, 0]
+        if shape is not None:
+            side = np.where(x < edges[0], 0, 1)
+            beyond = (x < edges[0]) | (x > edges[1])
+            floor = edge_m[side] + shape(x) - edge_shape[side]
+            return np.where(beyond, np.maximum(m, floor), m)
+        if not extrapolated:
+            return m
         # past the queries, the sd the surrogate gained by extrapolating from the nearest one
         ref = np.where(x < edges[0], edge_sd[0], edge_sd[1])
         beyond = (x < edges[0]) | (x > edges[1])

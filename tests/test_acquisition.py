@@ -72,6 +72,26 @@ def test_theta_star_past_the_queries_is_judged_by_the_upper_bound_of_its_predict
     assert theta_star(bowl_s, safe_set(GRID, bowl_s, safety, limit=1e9), safety, spacing=0.005)[0] == pytest.approx(0.3, abs=1e-3)
 
 
+def test_past_the_queries_theta_star_of_a_trusted_model_does_not_fall_through_the_models_rise():
+    """The model's curve falls to its optimum at 0.35 and rises steeply towards the stability
+    margin beyond, where the sampled models' spread is large (their variance of ``log J`` 20, as a
+    few exploding models make it): the 'data' surrogate, which weighs each model point by that
+    spread, carries the fall on into the rise. With the model uncontradicted, theta* past the one
+    query at 0.3 is judged by the model's own curve from there on and stays before the rise."""
+    x = GRID[:, 0]
+    curve = np.log(10.0 - 14.0 * np.minimum(x, 0.35) + 400.0 * np.clip(x - 0.35, 0.0, None) ** 2)
+    spread = np.where(x > 0.36, 20.0, 1e-2)
+    d = SourceData(BOX, GRID, curve, spread, np.array([[0.3]]), np.array([np.log(5.8)]), np.array([1e-3]))
+    s = fit_surrogate("data", d)
+    safety = Safety(safe_theta=(0.0,))
+    safe = safe_set(GRID, s, safety, limit=1e9)
+    m, _ = s.predict_log(GRID)
+    assert x[np.argmin(m)] > 0.4 and np.exp(np.interp(x[np.argmin(m)], x, curve)) > 6.5  # on the rise
+    th = theta_star(s, safe, safety, spacing=0.005, extrapolated=False)[0]
+    assert 0.3 < th < 0.38
+    assert np.exp(np.interp(th, x, curve)) < 1.05 * np.exp(curve.min())
+
+
 def test_the_model_density_proposal_draws_inversely_to_the_model_cost():
     s = one_query_surrogate()
     cand = np.array([[0.0], [0.1], [0.2], [0.3]])
