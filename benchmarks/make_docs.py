@@ -127,7 +127,9 @@ WHITE_RUNS = ("declared",)
 #: pair only with each other, not with ``auto``'s runs
 EARLIER_SEARCH = ("nogain", "noisecorrected", "white", "declared", "weighed", "guarded", "noreference")
 EARLIER_SEARCH_NOTE = ("searched for actuator limits only, where the linear model missed its data (no dead zones or "
-                       "cubics), so it is not compared pair by pair with `auto`")
+                       "cubics), took the in-sample simulation residual for the output noise, with checks that did not "
+                       "count that estimate's error, and did not bound theta* past the queries by the model's curve, so "
+                       "it is not compared pair by pair with `auto`")
 
 
 def _base(names, variant: str = "") -> str:
