@@ -50,6 +50,8 @@ CONSTANTS = {
                                    "that tell coloured noise from model error"),
     "CROSS_CORRELATION_LAGS": Constant(("mixtune.evidence",), "lags of the residual's cross-correlation with the "
                                        "input in that test"),
+    "SEARCH_LEVEL": Constant(("mixtune.evidence",), "level of the test of the linear model's residual on past inputs' "
+                             "squares and cubes below which an input nonlinearity is searched for"),
 }
 
 
