@@ -51,7 +51,9 @@ def mismatch_section() -> list[str]:
             out += ["`auto-declared` is `auto` with the declared model kept where it misses its data "
                     "(`reference_model = false`), the output noise taken for white (`coloured_noise = false`) and no "
                     "gain correction (`gain_correction = false`), on `auto`'s random streams; the other variants of "
-                    "`auto` in this table ran with those three too.", ""]
+                    "`auto` in this table ran with those three too. These variants and the mixed-k splits "
+                    "ran the earlier `auto` and model code of the suite's variants: they " + EARLIER_SEARCH_NOTE
+                    .replace(", so it is not compared pair by pair with `auto`", "") + ".", ""]
         limits = d["strategies"].get("auto", {}).get("limits_found")
         if limits:
             found = [x for x in limits if x]
