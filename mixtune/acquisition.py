@@ -22,6 +22,8 @@ predicts ``log J_plant``) and a set of candidate thetas:
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -397,7 +399,8 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
     ``extrapolated`` is false (the strategies pass whether the plant has contradicted the model:
     past the queries the surrogate's mean is the model's shape, and an uncontradicted model is
     what the extrapolation rests on). Then, past the queries, the predicted cost falls no faster
-    than the model's own curve (the sampled models' mean ``log J``, from the outermost query on):
+    than the model's own curve (the sampled models' mean ``log J``) once that curve turns upwards
+    (from its minimiser beyond the outermost query on):
     a surrogate that weighs the model's points by the sampled models' spread gives little weight
     to the points near the stability margin, where a few models' returns explode, and would
     otherwise carry the fall before it on through the rise that every model sees.
@@ -415,17 +418,24 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
     edges = shape = None
     if q.shape[0] and q.shape[1] == 1:  # the queries' outermost thetas and the sd there
         edges = np.array([q.min(), q.max()])
-        edge_m, edge_v = surrogate.predict_log(edges[:, None])
-        edge_sd = np.sqrt(np.maximum(edge_v, 0.0))
+        edge_sd = np.sqrt(np.maximum(surrogate.predict_log(edges[:, None])[1], 0.0))
         if not extrapolated and surrogate.data.mb_log is not None:
             gx = np.asarray(surrogate.data.mb_theta, dtype=float)[:, 0]
             order = np.argsort(gx)
             gx, gy = gx[order], np.asarray(surrogate.data.mb_log, dtype=float)[order]
 
-            def shape(x):  # the model's log J, from each edge's value on
-                return np.interp(x, gx, gy)
+            shape = functools.partial(np.interp, xp=gx, fp=gy)  # the model's log J, piecewise linear
 
-            edge_shape = shape(edges)
+            # on each side, from the model point past the model's own minimiser there (the edge,
+            # or a model point beyond it) on: before it the model sees no rise for the surrogate to
+            # fall through, and between its points a piecewise-linear curve cannot tell where
+            # the optimum lies (it would pull theta* onto them)
+            lo_pts, hi_pts = np.r_[edges[0], gx[gx < edges[0]]], np.r_[edges[1], gx[gx > edges[1]]]
+            lo, hi = lo_pts[np.argmin(shape(lo_pts))], hi_pts[np.argmin(shape(hi_pts))]
+            below, above = gx[gx < lo], gx[gx > hi]
+            turn = np.array([below.max() if below.size else lo, above.min() if above.size else hi])
+            turn_m = surrogate.predict_log(turn[:, None])[0]
+            turn_shape = shape(turn)
 
     def objective(t):
         m, v = surrogate.predict_log(t)
@@ -434,8 +444,8 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
         x = np.asarray(t, dtype=float)[:, 0]
         if shape is not None:
             side = np.where(x < edges[0], 0, 1)
-            beyond = (x < edges[0]) | (x > edges[1])
-            floor = edge_m[side] + shape(x) - edge_shape[side]
+            beyond = (x < turn[0]) | (x > turn[1])
+            floor = turn_m[side] + shape(x) - turn_shape[side]
             return np.where(beyond, np.maximum(m, floor), m)
         if not extrapolated:
             return m
