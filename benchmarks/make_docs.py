@@ -52,7 +52,7 @@ def mismatch_section() -> list[str]:
                     "(`reference_model = false`), the output noise taken for white (`coloured_noise = false`) and no "
                     "gain correction (`gain_correction = false`), on `auto`'s random streams; the other variants of "
                     "`auto` in this table ran with those three too. These variants and the mixed-k splits "
-                    "ran the earlier `auto` and model code of the suite's variants: they " + EARLIER_SEARCH_NOTE
+                    "ran as the suite's variants did: they " + EARLIER_SEARCH_NOTE
                     .replace(", so it is not compared pair by pair with `auto`", "") + ".", ""]
         limits = d["strategies"].get("auto", {}).get("limits_found")
         if limits:
