@@ -398,9 +398,9 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
     queries (``d = 1``) penalised by the sd that extrapolating added (:data:`RECOMMEND_Z`), unless
     ``extrapolated`` is false (the strategies pass whether the plant has contradicted the model:
     past the queries the surrogate's mean is the model's shape, and an uncontradicted model is
-    what the extrapolation rests on). Then, past the queries, the predicted cost falls no faster
-    than the model's own curve (the sampled models' mean ``log J``) once that curve turns upwards
-    (from its minimiser beyond the outermost query on):
+    what the extrapolation rests on). Then, past the queries (from one candidate ``spacing``
+    beyond the outermost on), the predicted cost falls no faster than the model's own curve
+    (the sampled models' mean ``log J``):
     a surrogate that weighs the model's points by the sampled models' spread gives little weight
     to the points near the stability margin, where a few models' returns explode, and would
     otherwise carry the fall before it on through the rise that every model sees.
@@ -426,14 +426,11 @@ def theta_star(surrogate, safe: SafeSet, safety: Safety, returns_at=None, spacin
 
             shape = functools.partial(np.interp, xp=gx, fp=gy)  # the model's log J, piecewise linear
 
-            # on each side, from the model point past the model's own minimiser there (the edge,
-            # or a model point beyond it) on: before it the model sees no rise for the surrogate to
-            # fall through, and between its points a piecewise-linear curve cannot tell where
-            # the optimum lies (it would pull theta* onto them)
-            lo_pts, hi_pts = np.r_[edges[0], gx[gx < edges[0]]], np.r_[edges[1], gx[gx > edges[1]]]
-            lo, hi = lo_pts[np.argmin(shape(lo_pts))], hi_pts[np.argmin(shape(hi_pts))]
-            below, above = gx[gx < lo], gx[gx > hi]
-            turn = np.array([below.max() if below.size else lo, above.min() if above.size else hi])
+            # from one candidate spacing past the queries on: between candidates the refinement
+            # decides, where a piecewise-linear curve between coarse model points cannot tell
+            # where the optimum lies (it would pull theta* onto the query)
+            slack = 0.0 if spacing is None else float(spacing)
+            turn = np.array([edges[0] - slack, edges[1] + slack])
             turn_m = surrogate.predict_log(turn[:, None])[0]
             turn_shape = shape(turn)
 
