@@ -23,7 +23,6 @@ predicts ``log J_plant``) and a set of candidate thetas:
 from __future__ import annotations
 
 import functools
-
 from dataclasses import dataclass, replace
 
 import numpy as np

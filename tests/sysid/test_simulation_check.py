@@ -18,6 +18,15 @@ def _posterior(n=100, seed=0):
     return ARX(na=4, nb=4, nk=1, kernel=None).fit(u, y)
 
 
+def _runs_of_posterior_plants(est, rng, runs: int, n: int):
+    """``(u, y)`` of ``runs`` records of ``n`` samples, each of a plant drawn afresh from the same
+    posterior, with output noise of variance ``NOISE``."""
+    for _ in range(runs):
+        truth = est.sample(1, random_state=rng)
+        u = rng.standard_normal(n)
+        yield u, truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(n)
+
+
 def test_sampled_models_simulate_as_their_polynomials():
     est = _posterior()
     s = est.sample(3, random_state=1)
@@ -34,10 +43,7 @@ def test_the_check_is_chi_square_when_the_plant_is_one_of_the_sampled_models():
     samples = est.sample(2000, random_state=0)
     rng = np.random.default_rng(5)
     p = []
-    for i in range(300):
-        truth = est.sample(1, random_state=rng)  # the plant: a fresh draw from the same posterior
-        u = rng.standard_normal(30)
-        y = truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(30)
+    for u, y in _runs_of_posterior_plants(est, rng, 300, 30):
         d2, n, pi = simulation_check(samples, [(u, y)], NOISE)
         assert n == 30
         p.append(pi)
@@ -68,10 +74,7 @@ def test_the_check_holds_its_level_when_the_noise_variance_is_an_estimate():
     samples = est.sample(1000, random_state=0)
     rng = np.random.default_rng(7)
     plain, aware = [], []
-    for _ in range(300):
-        truth = est.sample(1, random_state=rng)
-        u = rng.standard_normal(40)
-        y = truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(40)
+    for u, y in _runs_of_posterior_plants(est, rng, 300, 40):
         estimate = NOISE * rng.chisquare(20) / 20
         plain.append(simulation_check(samples, [(u, y)], estimate)[2])
         aware.append(simulation_check(samples, [(u, y)], estimate, noise_dof=20)[2])
@@ -86,10 +89,7 @@ def test_the_gain_check_is_standard_normal_when_the_plant_is_one_of_the_sampled_
     samples = est.sample(2000, random_state=0)
     rng = np.random.default_rng(6)
     z, p = [], []
-    for i in range(300):
-        truth = est.sample(1, random_state=rng)
-        u = rng.standard_normal(30)
-        y = truth.simulate(u)[0] + np.sqrt(NOISE) * rng.standard_normal(30)
+    for u, y in _runs_of_posterior_plants(est, rng, 300, 30):
         _, zi, pi = gain_check(samples, [(u, y)], NOISE)
         z.append(zi)
         p.append(pi)
