@@ -13,7 +13,7 @@ from mixtune.plants import PROTOTYPE_A, PROTOTYPE_B, LTIPlant
 from mixtune.policies import PI, LQRPolicy
 from mixtune.simulators import CallableSimulator, GymSimulator, LTISimulator, simulator_cost
 from mixtune.problem import TuningProblem
-from mixtune.strategies import FixedSplit, SafeSequential
+from mixtune.strategies import FixedSplit, SafeOptions, SafeSequential
 from mixtune.study import Study
 
 SPEC = ReturnSpec(T=20, L=100, cost=cartpole_cost)
@@ -136,8 +136,13 @@ def test_strategies_use_the_simulator_as_the_model_and_spend_the_budget_on_queri
         FixedSplit(problem, 1, n_mb=50)
 
 
-def test_with_a_simulator_a_query_is_never_trusted_more_than_the_simulator_scatters():
-    """One run's windows share its start: (5.36) alone misses the scatter between runs."""
+def test_with_a_simulator_a_query_s_variance_is_the_simulator_s_scatter_between_runs():
+    """A cart-pole query is one run from the same push: its first windows hold the transient, and
+    (5.36) reads their scatter as noise, many times the scatter of the return from one run to the
+    next. The default (query_variance='run') takes the spread of the simulator's episodes at the
+    queried theta: the design model's scatter between runs (with its parameter uncertainty), which
+    is not the plant's (its pole is 30 % short) but far nearer to it. 'model' floors (5.36) by it,
+    'own' keeps (5.36)."""
     from mixtune.experiments.controllers import TASKS
 
     task = TASKS["cartpole"]
@@ -149,10 +154,23 @@ def test_with_a_simulator_a_query_is_never_trusted_more_than_the_simulator_scatt
     assert all(r.y.shape == (100, 4) for r in history)  # the measured state is recorded
     mf = strat.model_free(history)
     q = np.array([e.theta for e in mf])
-    src = strat.state(history).source  # log-scale variances: var / mean^2 (delta method)
-    var = src.q_var * np.array([e.mean for e in mf]) ** 2
+    mean = np.array([e.mean for e in mf])
+    own = np.array([e.var_mean for e in mf])
     spread = strat.model_returns(history, q).var(axis=0, ddof=1)
-    assert np.all(var >= spread * (1 - 1e-12)) and np.all(var >= np.array([e.var_mean for e in mf]) * (1 - 1e-12))
+    # the plant's own scatter between runs: 400 runs of the true cart-pole at each queried theta
+    plant = simulator_cost(CartPoleSimulator(init_state=(0.0, 0.0, 0.1, 0.0), init_spread=0.0), task.policy, q,
+                           task.spec, np.zeros(task.spec.L), 400, 7).var
+    assert np.all(own > 4.0 * plant)
+    off_run, off_own = np.abs(np.log(spread / plant)), np.abs(np.log(own / plant))
+    assert np.all(off_run < off_own) and np.median(off_own - off_run) > 1.0  # nearer at each, by e at the median
+    variances = {}
+    for kind in ("run", "model", "own"):
+        s = SafeSequential(problem, options=SafeOptions(query_variance=kind),
+                           safety=Safety(safe_theta=(0.0, 0.0), limit=2.0), seed=0)
+        variances[kind] = s.state(history).source.q_var * mean**2  # log-scale variances: var / mean^2
+    np.testing.assert_allclose(variances["run"], spread, rtol=1e-10)
+    np.testing.assert_allclose(variances["model"], np.maximum(spread, own), rtol=1e-10)
+    np.testing.assert_allclose(variances["own"], own, rtol=1e-10)
 
 
 def test_a_full_state_record_goes_through_the_store_and_the_export(tmp_path):

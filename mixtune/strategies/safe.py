@@ -69,10 +69,10 @@ class CheckNoise(StrEnum):
 class QueryVariance(StrEnum):
     """The variance of a query's return."""
 
-    #: the spread of one noisy run's return under the identified model, when the model
-    #: reproduces its own data; its own estimate (5.36) otherwise
+    #: the spread of one noisy run's return under the identified model (under the flexible
+    #: reference where the model misses its own data; with a simulator, its episodes' spread)
     RUN = "run"
-    #: its own estimate (5.36), floored by the spread of one noisy run under the identified model
+    #: its own estimate (5.36), floored by that spread
     MODEL = "model"
     #: its own estimate (5.36) alone
     OWN = "own"
@@ -578,22 +578,23 @@ class SafeSequential(Strategy):
         reference's fitted to the same records (:meth:`~mixtune.evidence.ModelEvidence.reference`):
         (5.36) takes the ``L - T + 1`` overlapping windows of a run that has settled for
         independent ones, and falls far below the scatter from one run to the next. With a
-        simulator, (5.36) is floored by the spread of the simulator's episodes at that theta
-        (one run's windows share its initial state; the episodes show the scatter from
-        one run to the next, with the parameter uncertainty on top: a conservative floor)."""
+        simulator the runs are the simulator's episodes at that theta: the model's scatter from
+        one run to the next, its parameter uncertainty included. A wrong simulator's scatter is
+        not the plant's, but a run from a push (the cart-pole's) holds the transient in its
+        first windows, which (5.36) reads as noise, and it overstates the plant's scatter far
+        more than the simulator's misses it (the cart-pole with a short design pole)."""
         var = np.array([e.var_mean for e in mf], dtype=float)
-        if ev is None or not mf:
+        if ev is None or not mf or self.options.query_variance == QueryVariance.OWN:
             return var
         if ev.identified:
-            if self.options.query_variance == QueryVariance.OWN:
-                return var
             # each query's runs drawn from its own stream: its variance does not depend on the queries
             # after it, so a history's prefix sees the same data as its own state did
             run = np.concatenate([ev.run_variance(q_theta[i : i + 1], self._rng(Stream.QUERY_VARIANCE, i),
                                                   reference=misfit > MAX_MISFIT)
                                   for i in range(q_theta.shape[0])])
-            return run if self.options.query_variance == QueryVariance.RUN else np.maximum(var, run)
-        return np.maximum(var, ev.cost_at(q_theta).returns.var(axis=0, ddof=1))
+        else:
+            run = ev.cost_at(q_theta).returns.var(axis=0, ddof=1)
+        return run if self.options.query_variance == QueryVariance.RUN else np.maximum(var, run)
 
     # ------------------------------------------------------------------ model checks
     def model_checks(self, history, src=None) -> ModelChecks | None:
