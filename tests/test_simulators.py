@@ -163,14 +163,12 @@ def test_with_a_simulator_a_query_s_variance_is_the_simulator_s_scatter_between_
     assert np.all(own > 4.0 * plant)
     off_run, off_own = np.abs(np.log(spread / plant)), np.abs(np.log(own / plant))
     assert np.all(off_run < off_own) and np.median(off_own - off_run) > 1.0  # nearer at each, by e at the median
-    variances = {}
-    for kind in ("run", "model", "own"):
-        s = SafeSequential(problem, options=SafeOptions(query_variance=kind),
-                           safety=Safety(safe_theta=(0.0, 0.0), limit=2.0), seed=0)
-        variances[kind] = s.state(history).source.q_var * mean**2  # log-scale variances: var / mean^2
-    np.testing.assert_allclose(variances["run"], spread, rtol=1e-10)
-    np.testing.assert_allclose(variances["model"], np.maximum(spread, own), rtol=1e-10)
-    np.testing.assert_allclose(variances["own"], own, rtol=1e-10)
+    # log-scale variances: var / mean^2 (delta method); the default's state is the study's own
+    np.testing.assert_allclose(strat.state(history).source.q_var * mean**2, spread, rtol=1e-10)
+    ev = strat.model_evidence(history)
+    for kind, expected in (("model", np.maximum(spread, own)), ("own", own)):
+        s = SafeSequential(problem, options=SafeOptions(query_variance=kind), seed=0)
+        np.testing.assert_allclose(s._query_variances(ev, mf, q, 0.0), expected, rtol=1e-10)
 
 
 def test_a_full_state_record_goes_through_the_store_and_the_export(tmp_path):
