@@ -1,7 +1,7 @@
 """mixtune: controller tuning under a plant-interaction budget by mixing
 model-based and model-free reinforcement learning."""
 
-__version__ = "0.3.0"
+__version__ = "0.3.1"
 
 __all__ = ["__version__", "sysid", "Study"]
 

@@ -12,7 +12,7 @@ def run(*args, cwd=None):
 
 def test_version_and_help():
     r = run("--version")
-    assert r.returncode == 0 and "mixtune 0.3.0" in r.stdout
+    assert r.returncode == 0 and "mixtune 0.3.1" in r.stdout
     r = run("identify", "--help")
     assert r.returncode == 0 and "--kernel" in r.stdout
 
